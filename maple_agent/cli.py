@@ -1,0 +1,89 @@
+"""The ``maple-agent`` command line: one subcommand per thing a user does."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from maple_agent.errors import MapleAgentError
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers 'CM,DEG', got {text!r}") from None
+    return a, b
+
+
+def _cmd_bench_grasp_exec(args: argparse.Namespace) -> int:
+    from maple_agent.bench import grasp_exec
+
+    figures = grasp_exec.run(
+        trials=args.trials,
+        split=args.split,
+        clutter=args.clutter,
+        pose_noise=args.pose_noise,
+        tilt_deg=args.tilt,
+        seed=args.seed,
+        robot=args.robot,
+        out_dir=args.out,
+    )
+    print(json.dumps(figures, indent=None if args.json else 2))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from maple_agent.bench.grasp_exec import run_trial
+    from maple_agent.control.motions import Motions
+    from maple_agent.world.world import World
+
+    world = World(args.robot)
+    trial = run_trial(world, Motions(world), args.seed, args.split, args.objects, (0.0, 0.0), 0.0)
+    print(json.dumps(asdict(trial), indent=2))
+    return 0 if trial.success else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="maple-agent",
+        description="Language-driven robotic grasping (MapleGrasp) as typed tools, on a simulated Franka Panda.",
+    )
+    parser.add_argument("--robot", metavar="PATH", default=None, help="a Menagerie franka_emika_panda folder (default: the embedded Panda)")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    demo = commands.add_parser("demo", help="pick one object of a seeded scene with its ground-truth grasp and report what happened")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
+    demo.add_argument("--objects", type=int, default=5, help="objects on the table (1-12)")
+    demo.set_defaults(func=_cmd_demo)
+
+    bench = commands.add_parser("bench", help="benchmarks: figures as JSON, a table and a plot")
+    benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    grasp = benches.add_parser("grasp-exec", help="pick objects with ground-truth (oracle) grasps")
+    grasp.add_argument("--trials", type=int, default=20)
+    grasp.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
+    grasp.add_argument("--clutter", default="single", choices=["single", "cluttered"])
+    grasp.add_argument("--pose-noise", type=_pair, default=(0.0, 0.0), metavar="CM,DEG", help="perturb the grasp by up to CM sideways and DEG about its axis")
+    grasp.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="tilt the approach away from vertical")
+    grasp.add_argument("--seed", type=int, default=0)
+    grasp.add_argument("--out", default="bench_out", help="folder for the table (.md), plot (.png) and raw trials (.json)")
+    grasp.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
+    grasp.set_defaults(func=_cmd_bench_grasp_exec)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MapleAgentError as error:
+        print(json.dumps({"ok": False, "error": error.to_dict()}), file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Ground-truth grasps from object geometry: the benchmark's upper bound and the test oracle.
+
+Antipodal by construction: the jaws close across a graspable extent of the object
+(its narrow side, a mug's body beside the handle, a dumbbell's bar) at a height where
+the pads meet it. Reads ``ObjectState`` ground truth, so no perception skill may use it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from maple_agent.types import Grasp6D, Pose
+from maple_agent.world.scene import TYPES
+from maple_agent.world.world import ObjectState
+
+MIN_PAD_HEIGHT = 0.016  # the TCP stays this far above the table so the pads clear it
+TOP_MARGIN = 0.025  # default depth of the pads below an object's top
+MAX_DEPTH = 0.037  # the Franka hand's palm is 0.045 m behind the TCP: keep it clear of the top
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def grasp_frame(center: np.ndarray, closing: np.ndarray, tilt: float = 0.0) -> Pose:
+    """TCP pose closing along ``closing`` (horizontal), approaching from above, tilted by ``tilt``.
+
+    The tilt turns the approach about the closing axis, away from the robot base, so the
+    jaws still close across the same extent.
+    """
+    y = closing - closing @ DOWN * DOWN
+    y /= np.linalg.norm(y)
+    z = DOWN.copy()
+    x = np.cross(y, z)
+    rotation = np.column_stack([x, y, z])
+    if tilt:
+        outward = center[:2] / max(np.linalg.norm(center[:2]), 1e-9)
+        sign = 1.0 if x[:2] @ outward >= 0 else -1.0
+        rotation = _axis_angle(y, -sign * tilt) @ rotation
+    return Pose.from_matrix(center, rotation)
+
+
+def oracle_grasps(
+    obj: ObjectState, tilt: float = 0.0, preferred_closing: np.ndarray | None = None, n_round: int = 4
+) -> list[Grasp6D]:
+    """Ranked top-down (or tilted) grasps of one object, best first."""
+    kind = TYPES[obj.type_name]
+    scale = obj.dims[0] / kind.size[0]
+    rotation = obj.pose.rotation
+    up_axis = int(np.argmax(np.abs(rotation[2, :])))
+    height = obj.dims[up_axis]
+    offset = np.array([kind.grasp_offset[0] * obj.dims[0], kind.grasp_offset[1] * obj.dims[1], 0.0])
+    base_xy = (obj.pose.position + rotation @ offset)[:2]
+    table_z = obj.pose.position[2] if up_axis == 2 else 0.0
+    if kind.grasp_height is not None:
+        z = table_z + kind.grasp_height * height
+    else:
+        z = table_z + height - min(TOP_MARGIN, 0.5 * height)
+    z = max(z, table_z + height - MAX_DEPTH, MIN_PAD_HEIGHT)
+    center = np.array([base_xy[0], base_xy[1], z])
+    preferred = np.array([0.0, 1.0, 0.0]) if preferred_closing is None else np.asarray(preferred_closing, float)
+
+    if kind.round and up_axis == 2:
+        base_angle = np.arctan2(preferred[1], preferred[0])
+        angles = base_angle + np.deg2rad([0, 45, -45, 90][:n_round])
+        closings = [np.array([np.cos(a), np.sin(a), 0.0]) for a in angles]
+        widths = [kind.grasp_extent(0, scale)] * len(closings)
+    else:
+        axes = sorted((a for a in kind.grasp_axes if a != up_axis), key=lambda a: kind.grasp_extent(a, scale))
+        closings = [rotation[:, a] for a in axes]
+        widths = [kind.grasp_extent(a, scale) for a in axes]
+    grasps = []
+    for rank, (closing, width) in enumerate(zip(closings, widths)):
+        closing = closing if closing @ preferred >= 0 else -closing
+        grasps.append(Grasp6D(grasp_frame(center, closing, tilt), width=float(width), score=1.0 - 0.1 * rank))
+    return grasps
