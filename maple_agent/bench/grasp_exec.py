@@ -89,6 +89,13 @@ def run_trial(world: World, motions: Motions, seed: int, split: str, n_objects: 
     return Trial(seed, target.label, bool(success), error_kind, wall, sim, lift)
 
 
+def _count(kinds) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for kind in kinds:
+        counts[kind] = counts.get(kind, 0) + 1
+    return counts
+
+
 def render_ms(world: World, repeats: int = 20) -> float:
     world.observe(("overhead",))  # first frame builds the GL context
     times = []
@@ -133,7 +140,7 @@ def run(
         "ik_ms_median": float(np.median(motions.ik.step_seconds) * 1000),
         "render_ms_median": render_ms(world),
         "render_size": list(world.image_size),
-        "failures": {k: sum(t.error_kind == k for t in results) for k in {t.error_kind for t in results if not t.success}},
+        "failures": _count(t.error_kind or "not_held" for t in results if not t.success),
     }
     world.close()
     if out_dir is not None:

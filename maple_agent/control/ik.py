@@ -92,8 +92,8 @@ class DifferentialIK:
         self,
         target: Pose,
         q_start: np.ndarray,
-        position_tol: float = 1e-3,
-        rotation_tol: float = np.deg2rad(0.5),
+        position_tol: float = 2e-3,
+        rotation_tol: float = np.deg2rad(1.0),
         max_iters: int = 600,
     ) -> np.ndarray:
         """A joint configuration that puts the TCP at ``target``, or ``Unreachable``."""

@@ -39,7 +39,7 @@ def grasp_frame(center: np.ndarray, closing: np.ndarray, tilt: float = 0.0) -> P
     if tilt:
         outward = center[:2] / max(np.linalg.norm(center[:2]), 1e-9)
         sign = 1.0 if x[:2] @ outward >= 0 else -1.0
-        rotation = _axis_angle(y, -sign * tilt) @ rotation
+        rotation = _axis_angle(y, sign * tilt) @ rotation
     return Pose.from_matrix(center, rotation)
 
 

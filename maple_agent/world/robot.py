@@ -74,14 +74,14 @@ class RobotModel:
     are whatever the file says; ``v_max`` and ``q_home`` are Franka's published values.
     """
 
-    name: str
+    name: str  # "embedded-panda" or "menagerie-panda"
     mjcf_path: Path
-    arm_joints: tuple[str, ...]
-    arm_actuators: tuple[str, ...]
-    finger_joints: tuple[str, str]
-    gripper_actuator: str
-    pad_geoms: tuple[str, str]
-    finger_bodies: tuple[str, str]
+    arm_joints: tuple[str, ...]  # 7 hinge joints, base to wrist
+    arm_actuators: tuple[str, ...]  # position servos on arm_joints, ctrl in rad
+    finger_joints: tuple[str, str]  # slide joints, each 0..max_width/2, coupled by an equality
+    gripper_actuator: str  # one actuator for the whole jaw; see width_to_ctrl
+    pad_geoms: tuple[str, str]  # left, right fingertip pad
+    finger_bodies: tuple[str, str]  # left, right; decide "finger touches object" by these
     hand_body: str
     base_body: str
     tcp_site: str
@@ -89,9 +89,9 @@ class RobotModel:
     q_home: tuple[float, ...]
     q_min: tuple[float, ...]
     q_max: tuple[float, ...]
-    v_max: tuple[float, ...]
-    max_width: float
-    gripper_ctrl_range: tuple[float, float]
+    v_max: tuple[float, ...]  # rad/s
+    max_width: float  # jaw opening with both fingers at their limit (m)
+    gripper_ctrl_range: tuple[float, float]  # ctrl for width 0 and for max_width (linear)
 
     def width_to_ctrl(self, width: float) -> float:
         """Gripper ctrl for a jaw opening in metres (the actuator's ctrl is linear in width)."""

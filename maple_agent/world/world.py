@@ -132,6 +132,8 @@ class World:
         self.object_qpos = [model.joint(f"object{i}_joint").qposadr[0] for i in range(1, len(self.scene.objects) + 1)]
         robot_root = model.body(robot.base_body).id
         self.robot_bodies = {b for b in range(model.nbody) if self._is_descendant(b, robot_root)}
+        self.is_robot_body = np.zeros(model.nbody, dtype=bool)
+        self.is_robot_body[list(self.robot_bodies)] = True
         self.finger_bodies = [model.body(b).id for b in robot.finger_bodies]
         instance_of_body = np.zeros(model.nbody, dtype=np.int32)
         instance_of_body[self.object_bodies] = np.arange(1, len(self.object_bodies) + 1)
@@ -188,26 +190,28 @@ class World:
         site = self.data.site(self.tcp_site)
         return Pose.from_matrix(site.xpos.copy(), site.xmat.reshape(3, 3))
 
+    def _contact_bodies(self) -> np.ndarray:
+        """(ncon, 2) body ids of the current contacts."""
+        return self.model.geom_bodyid[self.data.contact.geom[: self.data.ncon]]
+
     def finger_contacts(self) -> list[set[int]]:
         """For each finger, the bodies (outside the robot) it touches now."""
-        touching: list[set[int]] = [set(), set()]
-        for contact in self.data.contact[: self.data.ncon]:
-            bodies = (self.model.geom_bodyid[contact.geom1], self.model.geom_bodyid[contact.geom2])
-            for side, finger in enumerate(self.finger_bodies):
-                if finger in bodies:
-                    other = bodies[1] if bodies[0] == finger else bodies[0]
-                    if other not in self.robot_bodies:
-                        touching[side].add(int(other))
+        pairs = self._contact_bodies()
+        touching = []
+        for finger in self.finger_bodies:
+            rows = pairs[(pairs == finger).any(axis=1)]
+            others = rows[rows != finger]
+            touching.append({int(b) for b in others if not self.is_robot_body[b]})
         return touching
 
     def robot_contacts(self, allowed: set[int] = frozenset()) -> list[tuple[str, str]]:
         """Contacts between the robot and anything outside it, except ``allowed`` bodies."""
+        pairs = self._contact_bodies()
+        robot = self.is_robot_body[pairs]
+        mixed = pairs[robot[:, 0] != robot[:, 1]]
         hits = []
-        for contact in self.data.contact[: self.data.ncon]:
-            b1, b2 = self.model.geom_bodyid[contact.geom1], self.model.geom_bodyid[contact.geom2]
-            if (b1 in self.robot_bodies) == (b2 in self.robot_bodies):
-                continue
-            other = b2 if b1 in self.robot_bodies else b1
+        for b1, b2 in mixed:
+            other = b2 if self.is_robot_body[b1] else b1
             if other not in allowed:
                 hits.append((self.model.body(b1).name, self.model.body(b2).name))
         return hits

@@ -15,9 +15,15 @@
   itself but does with scene geoms that have contype=1 conaffinity=3. Decorative geoms are
   visual only (contype=conaffinity=0, group 2).
 
+  Arm servos: kv is as high as explicit Euler at dt=0.002 tolerates with 0.1 armature
+  (about 1.4x margin at the worst configuration), so the arm is stable whatever integrator
+  the scene picks; tracking lags by kv/kp = 20 ms (about 0.02 rad at 1 rad/s).
+
   Gripper: tendon jaw_width = finger_joint1 + finger_joint2 is the jaw opening in metres;
   actuator "gripper" is a position servo on it (ctrl = commanded width, 0..0.08 m) whose
-  force saturates at the hand's 70 N continuous grasp force.
+  force saturates at the hand's 70 N continuous grasp force for any error above 14 mm.
+  Its damping is finger joint damping (integrated implicitly, never unstable) and sets the
+  closing speed: a full stroke takes about 0.2 s, without bounce.
 -->
 <mujoco model="panda">
   <compiler angle="radian" autolimits="true"/>
