@@ -76,3 +76,18 @@ def test_bad_grasps_are_refused_before_moving(world):
     with pytest.raises(Unreachable):
         motions.pregrasp(Grasp6D(Pose(np.array([1.4, 0.0, 0.05])), width=0.04))
     np.testing.assert_allclose(world.arm_q(), q_before, atol=1e-6)
+
+
+def test_oriented_grasp_tilted_30_degrees_picks_in_clutter(world):
+    world.reset(seed=7, split="seen", n_objects=6)
+    motions = Motions(world)
+    objects = world.ground_truth()
+    target = next(o for o in objects if o.type_name not in ("pyramid",))
+    candidates = oracle_grasps(target, tilt=np.deg2rad(30))
+    grasp = next(g for g in candidates if motions.reachable(g))
+    assert np.rad2deg(np.arccos(-grasp.approach[2])) == pytest.approx(30, abs=0.5)
+    motions.grasp(grasp)
+    motions.lift()
+    motions.hold(0.5)
+    body = world.model.body(target.body).id
+    assert world.data.xpos[body][2] - target.pose.position[2] > 0.15

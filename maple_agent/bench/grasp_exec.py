@@ -1,7 +1,7 @@
 """Benchmark: how well and how fast the executor picks objects given ground-truth grasps.
 
-Each trial builds a seeded scene, perturbs the oracle's best grasp by the requested pose
-noise, runs pre-grasp → approach → close → lift, and holds for a second. The judge reads
+Each trial builds a seeded scene, takes the oracle's best grasp that IK can reach (as a
+planner would), perturbs it by the requested pose noise, runs pre-grasp → approach → close → lift, and holds for a second. The judge reads
 the simulator: the object at least 15 cm above where it started, touching both fingers.
 """
 
@@ -72,7 +72,9 @@ def run_trial(world: World, motions: Motions, seed: int, split: str, n_objects: 
     objects = world.ground_truth()
     target = objects[rng.integers(len(objects))]
     start_z = target.pose.position[2]
-    grasp = perturb(oracle_grasps(target, tilt=tilt)[0], rng, *noise)
+    candidates = oracle_grasps(target, tilt=tilt)
+    best = next((g for g in candidates if motions.reachable(g)), candidates[0])
+    grasp = perturb(best, rng, *noise)
     body = world.model.body(target.body).id
     wall0, sim0 = time.perf_counter(), world.time
     error_kind = None

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maple_agent.control.ik import DifferentialIK, PoseError, pose_error
-from maple_agent.errors import Collision, GraspFailed, Timeout, ToolInputError
+from maple_agent.errors import Collision, GraspFailed, Timeout, ToolInputError, Unreachable
 from maple_agent.types import Grasp6D, Pose, matrix_to_quat, quat_to_matrix
 from maple_agent.world.world import CONTROL_DT, TIMESTEP, World
 
@@ -202,6 +202,16 @@ class Motions:
             return grasp
         flipped = grasp.pose.rotation @ np.diag([-1.0, -1.0, 1.0])
         return Grasp6D(Pose.from_matrix(grasp.pose.position, flipped), grasp.width, grasp.score)
+
+    def reachable(self, grasp: Grasp6D) -> bool:
+        """Whether IK finds both the pre-grasp and the grasp pose (nothing moves)."""
+        grasp = self.canonical(grasp)
+        try:
+            self.check_reachable(self.pregrasp_pose(grasp))
+            self.check_reachable(grasp.pose)
+        except Unreachable:
+            return False
+        return True
 
     def pregrasp_pose(self, grasp: Grasp6D) -> Pose:
         return Pose(grasp.pose.position - self.settings.standoff * grasp.approach, grasp.pose.quat)

@@ -17,6 +17,7 @@ MIN_PAD_HEIGHT = 0.016  # the TCP stays this far above the table so the pads cle
 TOP_MARGIN = 0.025  # default depth of the pads below an object's top
 MAX_DEPTH = 0.037  # the Franka hand's palm is 0.045 m behind the TCP: keep it clear of the top
 DOWN = np.array([0.0, 0.0, -1.0])
+NEAR = 0.5  # m from the base: nearer objects are approached leaning back toward it
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -28,8 +29,9 @@ def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
 def grasp_frame(center: np.ndarray, closing: np.ndarray, tilt: float = 0.0) -> Pose:
     """TCP pose closing along ``closing`` (horizontal), approaching from above, tilted by ``tilt``.
 
-    The tilt turns the approach about the closing axis, away from the robot base, so the
-    jaws still close across the same extent.
+    The tilt turns the approach about the closing axis, so the jaws still close across the
+    same extent; a positive tilt leans the approach away from the robot base, a negative
+    one toward it (better for objects close to the base).
     """
     y = closing - closing @ DOWN * DOWN
     y /= np.linalg.norm(y)
@@ -72,8 +74,12 @@ def oracle_grasps(
         axes = sorted((a for a in kind.grasp_axes if a != up_axis), key=lambda a: kind.grasp_extent(a, scale))
         closings = [rotation[:, a] for a in axes]
         widths = [kind.grasp_extent(a, scale) for a in axes]
+    # Far objects are easier with the hand leaning out, near ones with it leaning back.
+    tilts = [tilt, -tilt] if np.linalg.norm(center[:2]) > NEAR else [-tilt, tilt]
     grasps = []
-    for rank, (closing, width) in enumerate(zip(closings, widths)):
+    for closing, width in zip(closings, widths):
         closing = closing if closing @ preferred >= 0 else -closing
-        grasps.append(Grasp6D(grasp_frame(center, closing, tilt), width=float(width), score=1.0 - 0.1 * rank))
+        for signed_tilt in tilts[: 2 if tilt else 1]:
+            score = 1.0 - 0.05 * len(grasps)
+            grasps.append(Grasp6D(grasp_frame(center, closing, signed_tilt), width=float(width), score=score))
     return grasps
