@@ -178,3 +178,23 @@ class Grasp6D:
     @property
     def closing_axis(self) -> np.ndarray:
         return self.pose.rotation[:, 1]
+
+
+@dataclass(frozen=True)
+class Grasp2D:
+    """A 4-DoF grasp in an image: centre (px), jaw-closing angle (rad, counter-clockwise on
+    screen from +u, in (-pi/2, pi/2]), opening and finger width (px), and its quality."""
+
+    u: float
+    v: float
+    theta: float
+    width: float
+    height: float
+    quality: float = 1.0
+
+    def corners(self) -> np.ndarray:
+        """The rectangle's four corners (4, 2) in pixel coordinates (u right, v down)."""
+        along = np.array([np.cos(self.theta), -np.sin(self.theta)]) * self.width / 2
+        across = np.array([np.sin(self.theta), np.cos(self.theta)]) * self.height / 2
+        centre = np.array([self.u, self.v])
+        return np.array([centre + along + across, centre - along + across, centre - along - across, centre + along - across])

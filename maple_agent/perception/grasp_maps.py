@@ -1,0 +1,63 @@
+"""Grasp rectangles ↔ dense maps (quality, cos 2θ, sin 2θ, width), and maps → ranked grasps.
+
+The maps are what the network regresses; ranked rectangles are what the metric and the
+6-DoF lifter take. Angles are doubled so that θ and θ + π (the same parallel-jaw grasp)
+have one encoding.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from maple_agent.types import Grasp2D
+
+WIDTH_SCALE = 40.0  # px: width maps hold width / WIDTH_SCALE so they live near [0, 1]
+CENTRE_FRACTION = 0.5  # only the middle of a rectangle along the closing axis is labelled graspable
+
+
+def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (4, H, W) float32 maps."""
+    quality = np.zeros(shape, np.float32)
+    cos2 = np.zeros(shape, np.float32)
+    sin2 = np.zeros(shape, np.float32)
+    width = np.zeros(shape, np.float32)
+    for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
+        region = np.zeros(shape, np.uint8)
+        box = ((float(u), float(v)), (max(float(w) * CENTRE_FRACTION, 1.0), max(float(h), 1.0)), -np.rad2deg(theta))
+        cv2.fillPoly(region, [np.round(cv2.boxPoints(box)).astype(np.int32)], 1)
+        inside = region.astype(bool)
+        quality[inside] = 1.0
+        cos2[inside] = np.cos(2 * theta)
+        sin2[inside] = np.sin(2 * theta)
+        width[inside] = w / WIDTH_SCALE
+    return np.stack([quality, cos2, sin2, width])
+
+
+def extract_grasps(
+    maps: np.ndarray,
+    mask: np.ndarray | None = None,
+    k: int = 5,
+    nms_radius: int = 4,
+    finger_px: float = 5.0,
+    min_quality: float = 0.05,
+) -> list[Grasp2D]:
+    """Top-``k`` peaks of the quality map (inside ``mask``), with non-maximum suppression."""
+    quality, cos2, sin2, width = (np.asarray(m, np.float32) for m in maps)
+    quality = cv2.GaussianBlur(quality, (5, 5), 1.0)
+    if mask is not None:
+        quality = quality * (np.asarray(mask) > 0.5)
+    kernel = np.ones((2 * nms_radius + 1, 2 * nms_radius + 1), np.uint8)
+    peaks = (quality == cv2.dilate(quality, kernel)) & (quality > min_quality)
+    vs, us = np.nonzero(peaks)
+    order = np.argsort(-quality[vs, us])
+    grasps: list[Grasp2D] = []
+    for index in order:
+        v, u = int(vs[index]), int(us[index])
+        if any((g.u - u) ** 2 + (g.v - v) ** 2 < nms_radius**2 for g in grasps):
+            continue
+        theta = 0.5 * float(np.arctan2(sin2[v, u], cos2[v, u]))
+        grasps.append(Grasp2D(u, v, theta, max(float(width[v, u]) * WIDTH_SCALE, 1.0), finger_px, float(quality[v, u])))
+        if len(grasps) == k:
+            break
+    return grasps

@@ -1,0 +1,1 @@
+"""MapleGrasp: mask-guided feature pooling for language-driven grasping."""

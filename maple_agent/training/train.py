@@ -1,0 +1,183 @@
+"""Two-stage MapleGrasp training on RefGraspNet shards.
+
+Stage I trains the mask branch (encoders, fusion, FPN, mask head) with the grasp heads
+frozen; stage II trains end to end with the weighted smooth L1 loss ``w = 1 + alpha·Q_gt``
+on the grasp maps (``standard-l1`` uses ``w = 1``). Seeded, resumable from ``state.pt``,
+with a progress bar, a JSONL log of the curves, a checkpoint and a model card.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import yaml
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from maple_agent.data.expressions import VOCABULARY
+from maple_agent.data.refgrasp_sim import RefGraspShards
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.grasp_maps import rects_to_maps
+from maple_agent.perception.maplegrasp import checkpoint
+from maple_agent.perception.maplegrasp.model import VARIANTS, MapleGrasp, ModelConfig, normalise_input
+from maple_agent.perception.maplegrasp.text import Tokenizer
+
+
+@dataclass
+class TrainConfig:
+    data: str = "data/refgrasp"
+    out: str = "runs/maplegrasp"
+    variant: str = "maplegrasp"
+    seed: int = 0
+    steps: int = 4000
+    batch_size: int = 32
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    stage1_fraction: float = 0.3
+    alpha: float = 10.0
+    threads: int = 2
+    log_every: int = 50
+    save_every: int = 500
+    command: str = field(default="")
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
+        path = Path(path)
+        if not path.is_file():
+            raise ToolInputError(f"no training config at {path}")
+        values = yaml.safe_load(path.read_text()) or {}
+        unknown = set(values) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ToolInputError(f"unknown keys in {path}: {sorted(unknown)}")
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        config = cls(**values)
+        if config.variant not in VARIANTS:
+            raise ToolInputError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
+        return config
+
+
+class MapleSamples(Dataset):
+    """RefGraspNet samples as network inputs and dense targets."""
+
+    def __init__(self, shards: RefGraspShards, tokenizer: Tokenizer) -> None:
+        self.shards, self.tokenizer = shards, tokenizer
+
+    def __len__(self) -> int:
+        return len(self.shards)
+
+    def __getitem__(self, index: int) -> dict:
+        s = self.shards[index]
+        maps = rects_to_maps(s["rects"], s["mask"].shape)
+        return {
+            "rgb": torch.from_numpy(np.ascontiguousarray(s["rgb"])),
+            "depth": torch.from_numpy(s["depth"].astype(np.float32)),
+            "mask": torch.from_numpy((s["mask"] > 0).astype(np.float32))[None],
+            "maps": torch.from_numpy(maps),
+            "ids": self.tokenizer.encode([str(s["text"])])[0],
+        }
+
+
+def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool) -> dict[str, torch.Tensor]:
+    image = normalise_input(batch["rgb"], batch["depth"])
+    out = model(image, batch["ids"])
+    mask = batch["mask"]
+    bce = F.binary_cross_entropy_with_logits(out.mask_logits, mask)
+    probability = torch.sigmoid(out.mask_logits)
+    dice = 1 - (2 * (probability * mask).flatten(1).sum(1) + 1) / (probability.flatten(1).sum(1) + mask.flatten(1).sum(1) + 1)
+    terms = {"mask_bce": bce, "mask_dice": dice.mean()}
+    if grasp:
+        target = batch["maps"]
+        weight = 1.0 + alpha * target[:, :1] if model.config.variant != "standard-l1" else torch.ones_like(target[:, :1])
+        per_pixel = F.smooth_l1_loss(out.grasp_maps, target, reduction="none", beta=0.1)
+        terms["grasp"] = (weight * per_pixel).mean() * 4
+    terms["total"] = sum(terms.values())
+    return terms
+
+
+def _set_grasp_heads_trainable(model: MapleGrasp, trainable: bool) -> None:
+    for p in model.grasp_head.parameters():
+        p.requires_grad_(trainable)
+
+
+def train(config: TrainConfig, progress: bool = True) -> Path:
+    """Train (or resume) a run; returns the checkpoint path."""
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    torch.set_num_threads(config.threads)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tokenizer = Tokenizer(VOCABULARY)
+    train_set = MapleSamples(RefGraspShards(config.data, "train"), tokenizer)
+    model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant))
+    optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
+    step, elapsed = 0, 0.0
+    state_path = out / "state.pt"
+    if state_path.is_file():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        schedule.load_state_dict(state["schedule"])
+        step, elapsed = int(state["step"]), float(state["elapsed"])
+        torch.set_rng_state(state["torch_rng"])
+    generator = torch.Generator().manual_seed(config.seed + step)
+    loader = DataLoader(train_set, batch_size=config.batch_size, shuffle=True, drop_last=True, generator=generator)
+    stage1_steps = int(config.stage1_fraction * config.steps)
+    log = (out / "curves.jsonl").open("a")
+    bar = tqdm(total=config.steps, initial=step, desc=f"train {config.variant}", unit="step", disable=not progress)
+    model.train()
+    started = time.perf_counter() - elapsed
+    while step < config.steps:
+        for batch in loader:
+            if step >= config.steps:
+                break
+            in_stage2 = step >= stage1_steps
+            _set_grasp_heads_trainable(model, in_stage2)
+            terms = losses(model, batch, config.alpha, grasp=in_stage2)
+            optimiser.zero_grad(set_to_none=True)
+            terms["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            optimiser.step()
+            schedule.step()
+            step += 1
+            bar.update(1)
+            if step % config.log_every == 0:
+                record = {"step": step, "stage": 2 if in_stage2 else 1, "lr": schedule.get_last_lr()[0]}
+                record.update({k: round(float(v), 5) for k, v in terms.items()})
+                record["seconds"] = round(time.perf_counter() - started, 1)
+                log.write(json.dumps(record) + "\n")
+                log.flush()
+                bar.set_postfix(loss=f"{record['total']:.3f}", stage=record["stage"])
+            if step % config.save_every == 0 or step == config.steps:
+                torch.save(
+                    {
+                        "model": model.state_dict(),
+                        "optimiser": optimiser.state_dict(),
+                        "schedule": schedule.state_dict(),
+                        "step": step,
+                        "elapsed": time.perf_counter() - started,
+                        "torch_rng": torch.get_rng_state(),
+                    },
+                    state_path,
+                )
+    bar.close()
+    log.close()
+    model.eval()
+    meta = {
+        "train_config": asdict(config),
+        "train_samples": len(train_set),
+        "train_seconds": round(time.perf_counter() - started, 1),
+        "params": sum(p.numel() for p in model.parameters()),
+        "torch": torch.__version__,
+        "python": sys.version.split()[0],
+    }
+    path = out / "checkpoint.pt"
+    checkpoint.save(path, model, tokenizer, meta)
+    return path
