@@ -17,20 +17,28 @@ CENTRE_FRACTION = 0.5  # only the middle of a rectangle along the closing axis i
 
 
 def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (4, H, W) float32 maps."""
+    """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (4, H, W) float32 maps.
+
+    Quality peaks at each rectangle's centre and falls off towards its middle part's edges,
+    so the best pixel of a predicted map is a rectangle's centre, not any plateau pixel.
+    """
     quality = np.zeros(shape, np.float32)
     cos2 = np.zeros(shape, np.float32)
     sin2 = np.zeros(shape, np.float32)
     width = np.zeros(shape, np.float32)
+    vs, us = np.indices(shape, dtype=np.float32)
     for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
-        region = np.zeros(shape, np.uint8)
-        box = ((float(u), float(v)), (max(float(w) * CENTRE_FRACTION, 1.0), max(float(h), 1.0)), -np.rad2deg(theta))
-        cv2.fillPoly(region, [np.round(cv2.boxPoints(box)).astype(np.int32)], 1)
-        inside = region.astype(bool)
-        quality[inside] = 1.0
-        cos2[inside] = np.cos(2 * theta)
-        sin2[inside] = np.sin(2 * theta)
-        width[inside] = w / WIDTH_SCALE
+        du, dv = us - u, vs - v
+        along = du * np.cos(theta) - dv * np.sin(theta)
+        across = du * np.sin(theta) + dv * np.cos(theta)
+        half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
+        inside = (np.abs(along) <= half_along) & (np.abs(across) <= half_across)
+        peak = np.exp(-2.0 * ((along / half_along) ** 2 + (across / half_across) ** 2)).astype(np.float32)
+        better = inside & (peak > quality)
+        quality[better] = peak[better]
+        cos2[better] = np.cos(2 * theta)
+        sin2[better] = np.sin(2 * theta)
+        width[better] = w / WIDTH_SCALE
     return np.stack([quality, cos2, sin2, width])
 
 

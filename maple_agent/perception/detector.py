@@ -1,0 +1,94 @@
+"""One face for language-driven grasp detection: a camera view and a query in, a mask and
+ranked 4-DoF grasps out (lift them with ``lift6d``).
+
+Pure perception: it takes an RGB-D ``CameraView`` (a real camera's would do) and never
+the simulator or its instance ids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.grasp_maps import extract_grasps
+from maple_agent.perception.maplegrasp import checkpoint
+from maple_agent.perception.maplegrasp.model import normalise_input
+from maple_agent.types import CameraView, Grasp2D
+
+NETWORK_SIZE = (160, 120)  # (width, height) the network sees
+
+
+@dataclass(frozen=True)
+class Detection:
+    query: str
+    mask: np.ndarray  # (H, W) mask probability at the view's resolution
+    confidence: float  # mean mask probability over the predicted region
+    quality: np.ndarray  # (H, W) grasp quality at the view's resolution
+    grasps: list[Grasp2D]  # ranked, in the view's pixel coordinates
+
+
+def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int] = NETWORK_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    if rgb.shape[1::-1] == size:
+        return rgb, depth
+    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+
+
+def scale_grasp(grasp: Grasp2D, scale: float) -> Grasp2D:
+    """A grasp found at one resolution, in the pixel coordinates of another (pixel centres kept)."""
+    return Grasp2D(
+        (grasp.u + 0.5) * scale - 0.5,
+        (grasp.v + 0.5) * scale - 0.5,
+        grasp.theta,
+        grasp.width * scale,
+        grasp.height * scale,
+        grasp.quality,
+    )
+
+
+class MapleDetector:
+    """The MapleGrasp network behind ``detect(view, query)``."""
+
+    def __init__(self, checkpoint_path: str | Path | None = None, threads: int | None = None) -> None:
+        self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
+        self.model, self.tokenizer, self.meta = checkpoint.load(self.checkpoint_path)
+        self.sha256 = checkpoint.sha256(self.checkpoint_path)
+        if threads:
+            torch.set_num_threads(threads)
+
+    @property
+    def params(self) -> int:
+        return sum(p.numel() for p in self.model.parameters())
+
+    def infer(self, rgb: np.ndarray, depth: np.ndarray, query: str, pooling_mask: np.ndarray | None = None):
+        """Raw network outputs at network resolution: (mask probability, grasp maps, confidence)."""
+        ids = self.tokenizer.encode([query])
+        image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
+        pool = None if pooling_mask is None else torch.from_numpy(pooling_mask.astype(np.float32))[None, None]
+        with torch.inference_mode():
+            out = self.model(image, ids, pooling_mask=pool)
+        return out.mask[0, 0].numpy(), out.grasp_maps[0].numpy(), float(out.confidence[0])
+
+    def detect(self, view: CameraView, query: str, pooling_mask: np.ndarray | None = None, k: int = 5) -> Detection:
+        if not isinstance(query, str) or not query.strip():
+            raise ToolInputError("query must be a non-empty referring expression, e.g. 'the red can'")
+        rgb, depth = resize_view(view.rgb, view.depth)
+        small_pool = None
+        if pooling_mask is not None:
+            small_pool = cv2.resize(np.asarray(pooling_mask, np.float32), NETWORK_SIZE, interpolation=cv2.INTER_AREA)
+        mask, maps, confidence = self.infer(rgb, depth, query, small_pool)
+        region = mask if small_pool is None else small_pool
+        grasps = extract_grasps(maps, region if (region > 0.5).any() else None, k=k)
+        height, width = view.depth.shape
+        scale = width / NETWORK_SIZE[0]
+        return Detection(
+            query=query,
+            mask=cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR),
+            confidence=confidence,
+            quality=cv2.resize(maps[0], (width, height), interpolation=cv2.INTER_LINEAR),
+            grasps=[scale_grasp(g, scale) for g in grasps],
+        )

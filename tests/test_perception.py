@@ -1,0 +1,153 @@
+"""Grasp maps, the paper's metric, the MapleGrasp network, checkpoints and the 6-DoF lifter."""
+
+import numpy as np
+import pytest
+import torch
+
+from maple_agent.errors import GraspFailed
+from maple_agent.perception.grasp_maps import extract_grasps, rects_to_maps
+from maple_agent.perception.lift6d import lift_to_6dof
+from maple_agent.perception.maplegrasp import checkpoint
+from maple_agent.perception.maplegrasp.model import MapleGrasp, ModelConfig, normalise_input
+from maple_agent.perception.maplegrasp.text import Tokenizer
+from maple_agent.perception.metrics import angle_difference, grasp_success, mask_iou, rectangle_iou
+from maple_agent.types import Grasp2D
+from maple_agent.world.oracle import oracle_grasps
+
+
+def test_rectangle_to_maps_to_grasp_gives_the_rectangle_back():
+    rect = np.array([[80.0, 60.0, np.deg2rad(35.0), 24.0, 6.0]])
+    maps = rects_to_maps(rect, (120, 160))
+    (grasp,) = extract_grasps(maps, k=1)
+    assert (grasp.u, grasp.v) == pytest.approx((80, 60), abs=1.0)
+    assert np.rad2deg(grasp.theta) == pytest.approx(35.0, abs=0.5)
+    assert grasp.width == pytest.approx(24.0, abs=0.1)
+
+
+def test_top_k_peaks_are_ranked_and_suppressed():
+    rects = np.array([[40.0, 40.0, 0.0, 20.0, 6.0], [120.0, 80.0, 1.0, 20.0, 6.0]])
+    maps = rects_to_maps(rects, (120, 160))
+    maps[0, 80, 120] = 1.5
+    grasps = extract_grasps(maps, k=5)
+    assert len(grasps) == 2
+    assert (grasps[0].u, grasps[0].v) == (120, 80)
+    only_left = extract_grasps(maps, mask=np.pad(np.ones((60, 80)), ((0, 60), (0, 80))), k=5)
+    assert [(g.u, g.v) for g in only_left] == [(40, 40)]
+
+
+def test_metric_iou_and_angle_wrap_around():
+    a = Grasp2D(50, 50, 0.0, 20, 10)
+    assert rectangle_iou(a, a) == pytest.approx(1.0, abs=1e-3)
+    assert rectangle_iou(a, Grasp2D(60, 50, 0.0, 20, 10)) == pytest.approx(1 / 3, abs=0.01)
+    assert rectangle_iou(a, Grasp2D(90, 50, 0.0, 20, 10)) == 0.0
+    assert np.rad2deg(angle_difference(np.deg2rad(89), np.deg2rad(-89))) == pytest.approx(2.0)
+    # +89° and -89° are nearly the same jaw orientation: a success.
+    assert grasp_success(Grasp2D(50, 50, np.deg2rad(89), 20, 10), [Grasp2D(50, 50, np.deg2rad(-89), 20, 10)])
+    # +40° against -40° differs by 80°: a mirrored grasp must fail (a public implementation accepts it).
+    assert not grasp_success(Grasp2D(50, 50, np.deg2rad(40), 20, 10), [Grasp2D(50, 50, np.deg2rad(-40), 20, 10)])
+    assert mask_iou(np.eye(4), np.eye(4)) == 1.0
+    assert mask_iou(np.eye(4), np.zeros((4, 4))) == 0.0
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    torch.manual_seed(0)
+    tokenizer = Tokenizer(["grasp", "the", "red", "blue", "can", "box", "leftmost"])
+    return MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer))), tokenizer
+
+
+def _batch(tokenizer, n=4):
+    rng = np.random.default_rng(0)
+    rgb = torch.from_numpy(rng.integers(0, 255, (n, 120, 160, 3), dtype=np.uint8))
+    depth = torch.from_numpy(rng.uniform(0.8, 0.9, (n, 120, 160)).astype(np.float32))
+    ids = tokenizer.encode(["grasp the red can", "the blue box", "the leftmost can", "grasp the zebra"][:n])
+    return normalise_input(rgb, depth), ids
+
+
+def test_model_shapes_and_external_pooling_mask(tiny_model):
+    model, tokenizer = tiny_model
+    image, ids = _batch(tokenizer)
+    out = model(image, ids)
+    assert out.mask_logits.shape == (4, 1, 120, 160)
+    assert out.grasp_maps.shape == (4, 4, 120, 160)
+    assert out.confidence.shape == (4,)
+    assert ((out.grasp_maps[:, 0] >= 0) & (out.grasp_maps[:, 0] <= 1)).all()
+    empty = model(image, ids, pooling_mask=torch.zeros(4, 1, 120, 160))
+    # With nothing to pool, the grasp heads see zeros: the maps no longer depend on the image.
+    assert torch.allclose(empty.grasp_maps[0], empty.grasp_maps[1], atol=1e-5)
+    assert tokenizer.encode(["grasp the zebra"])[0, 2] == 1  # unknown word → <unk>
+
+
+def test_a_few_training_steps_lower_the_loss(tiny_model):
+    from maple_agent.training.train import losses
+
+    model, tokenizer = tiny_model
+    model = MapleGrasp(model.config)
+    image, ids = _batch(tokenizer)
+    mask = torch.zeros(4, 1, 120, 160)
+    mask[:, :, 40:70, 60:90] = 1
+    maps = torch.from_numpy(np.stack([rects_to_maps(np.array([[75.0, 55.0, 0.3, 20.0, 6.0]]), (120, 160))] * 4))
+    rgb = (image[:, :3].permute(0, 2, 3, 1) * 255).to(torch.uint8)
+    batch = {"rgb": rgb, "depth": torch.full((4, 120, 160), 0.85), "mask": mask, "maps": maps, "ids": ids}
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(15):
+        terms = losses(model, batch, alpha=10.0, grasp=True)
+        optimiser.zero_grad()
+        terms["total"].backward()
+        optimiser.step()
+        first = first if first is not None else float(terms["total"])
+    assert float(terms["total"]) < 0.7 * first
+
+
+def test_checkpoints_round_trip_and_refuse_bad_files(tiny_model, tmp_path):
+    model, tokenizer = tiny_model
+    path = tmp_path / "model.pt"
+    checkpoint.save(path, model, tokenizer, {"note": "test"})
+    loaded, loaded_tokenizer, meta = checkpoint.load(path)
+    assert meta == {"note": "test"} and loaded_tokenizer.vocabulary == tokenizer.vocabulary
+    image, ids = _batch(tokenizer)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(image, ids).mask_logits, model.eval()(image, ids).mask_logits)
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[:2000])
+    with pytest.raises(checkpoint.CheckpointError, match="not a readable"):
+        checkpoint.load(corrupt)
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["feature_dim"] = 32
+    mismatched = tmp_path / "mismatched.pt"
+    torch.save(payload, mismatched)
+    with pytest.raises(checkpoint.CheckpointError, match="does not match"):
+        checkpoint.load(mismatched)
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint"):
+        checkpoint.load(tmp_path / "missing.pt")
+
+
+def _oracle_rect(view, grasp6d):
+    centre = view.project_world(grasp6d.pose.position[None])[0]
+    tip = view.project_world((grasp6d.pose.position + 0.02 * grasp6d.closing_axis)[None])[0]
+    du, dv = tip - centre
+    theta = np.arctan2(-dv, du)
+    theta = (theta + np.pi / 2) % np.pi - np.pi / 2
+    px_per_m = np.hypot(du, dv) / 0.02
+    return Grasp2D(centre[0], centre[1], theta, grasp6d.width * px_per_m, 0.02 * px_per_m)
+
+
+def test_lifting_the_oracle_rectangle_recovers_a_6dof_grasp_on_the_object(world):
+    world.reset(seed=2, split="seen", n_objects=6)
+    view = world.observe(("overhead",)).view("overhead")
+    for obj in world.ground_truth():
+        truth = oracle_grasps(obj)[0]
+        lifted = lift_to_6dof(view, _oracle_rect(view, truth))
+        assert np.linalg.norm(lifted.pose.position[:2] - truth.pose.position[:2]) < 0.015, obj.label
+        assert abs(lifted.closing_axis @ truth.closing_axis) > np.cos(np.deg2rad(15)), obj.label
+        assert lifted.width >= truth.width - 0.01
+
+
+def test_lifting_a_rectangle_on_the_bare_table_fails_clearly(world):
+    world.reset(seed=2, split="seen", n_objects=1)
+    view = world.observe(("overhead",)).view("overhead")
+    obj = world.ground_truth()[0]
+    u, v = view.project_world(np.array([[obj.pose.position[0], -obj.pose.position[1] or 0.2, 0.0]]))[0]
+    with pytest.raises(GraspFailed, match="no object points"):
+        lift_to_6dof(view, Grasp2D(u, v, 0.0, 20, 5))
