@@ -47,6 +47,30 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0 if trial.success else 1
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from maple_agent.training.train import TrainConfig, train
+
+    config = TrainConfig.from_file(
+        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data, seed=args.seed
+    )
+    config.command = "maple-agent " + " ".join(sys.argv[1:])
+    path = train(config)
+    print(json.dumps({"checkpoint": str(path)}))
+    return 0
+
+
+def _cmd_eval_perception(args: argparse.Namespace) -> int:
+    from maple_agent.training.evaluate import compare, evaluate
+
+    if args.compare:
+        table = compare(split=args.split, n=args.n, out_dir=args.out)
+        print(json.dumps(table, indent=None if args.json else 2))
+        return 0
+    figures = evaluate(split=args.split, n=args.n, checkpoint_path=args.checkpoint, variant=args.variant, data_dir=args.data)
+    print(json.dumps(figures, indent=None if args.json else 2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="maple-agent",
@@ -60,6 +84,32 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
     demo.add_argument("--objects", type=int, default=5, help="objects on the table (1-12)")
     demo.set_defaults(func=_cmd_demo)
+
+    from maple_agent.data.refgrasp_sim import add_data_commands
+
+    add_data_commands(commands)
+
+    train = commands.add_parser("train", help="train MapleGrasp (two stages) from a config file; resumable")
+    train.add_argument("--config", required=True, help="YAML file, e.g. configs/maplegrasp.yaml")
+    train.add_argument("--steps", type=int)
+    train.add_argument("--out", help="run folder (state.pt, curves.jsonl, checkpoint.pt)")
+    train.add_argument("--variant", choices=["maplegrasp", "no-pooling", "standard-l1"])
+    train.add_argument("--data", help="folder of RefGraspNet shards")
+    train.add_argument("--seed", type=int)
+    train.set_defaults(func=_cmd_train)
+
+    evaluation = commands.add_parser("eval", help="evaluate perception with the paper's metrics")
+    evaluations = evaluation.add_subparsers(dest="eval", metavar="WHAT", required=True)
+    perception = evaluations.add_parser("perception", help="Top-1/Top-5, mask IoU, by band, latency on fresh test scenes")
+    perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-unseen", "val"])
+    perception.add_argument("--n", type=int, default=500, help="samples to generate and evaluate")
+    perception.add_argument("--variant", default="maplegrasp", choices=["maplegrasp", "no-pooling", "standard-l1"])
+    perception.add_argument("--checkpoint", help="a checkpoint file (default: the shipped one of --variant)")
+    perception.add_argument("--data", help="evaluate these shards instead of generating fresh ones")
+    perception.add_argument("--compare", action="store_true", help="all variants side by side: Markdown table and plot")
+    perception.add_argument("--out", default="bench_out", help="where --compare writes its table and plot")
+    perception.add_argument("--json", action="store_true")
+    perception.set_defaults(func=_cmd_eval_perception)
 
     bench = commands.add_parser("bench", help="benchmarks: figures as JSON, a table and a plot")
     benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)

@@ -32,27 +32,23 @@ def camera_pose(data: mujoco.MjData, camera: str) -> Pose:
 
 
 class CameraRig:
-    """Renders any named camera of one compiled model into ``CameraView``s.
+    """Renders any named camera of a compiled model into ``CameraView``s.
 
-    ``geom_instance`` maps a geom id to the anonymous instance number written to
-    ``CameraView.instance_ids`` (0 for table, robot and background).
+    The OpenGL context lives as long as the rig (a software renderer compiles its
+    shaders per context, which costs more than a frame); ``bind`` points it at a new
+    model after a reset. ``geom_instance`` maps a geom id to the anonymous instance
+    number written to ``CameraView.instance_ids`` (0 for table, robot and background).
     """
 
-    def __init__(self, model: mujoco.MjModel, geom_instance: np.ndarray, width: int = 320, height: int = 240) -> None:
-        self.model, self.width, self.height = model, width, height
-        self._lookup = np.concatenate([[0], np.asarray(geom_instance, dtype=np.int32)])
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    def __init__(self, width: int = 320, height: int = 240) -> None:
+        self.width, self.height = width, height
+        self.model: mujoco.MjModel | None = None
+        self._context = None
         try:
             self._gl = mujoco.GLContext(width, height)
             self._gl.make_current()
-            self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
         except Exception as error:  # the GL backends raise a zoo of types
-            backend = os.environ.get("MUJOCO_GL", "<unset>")
-            raise RenderError(f"cannot create an offscreen OpenGL context with MUJOCO_GL={backend} ({error})") from error
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
-        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-        self._scene = mujoco.MjvScene(model, maxgeom=2000)
+            raise RenderError(self._no_gl_message(error)) from error
         self._option = mujoco.MjvOption()
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -60,6 +56,27 @@ class CameraRig:
         self._rgb = np.empty((height, width, 3), dtype=np.uint8)
         self._ids = np.empty((height, width, 3), dtype=np.uint8)
         self._zbuf = np.empty((height, width), dtype=np.float32)
+
+    @staticmethod
+    def _no_gl_message(error: Exception) -> str:
+        backend = os.environ.get("MUJOCO_GL", "<unset>")
+        return f"cannot create an offscreen OpenGL context with MUJOCO_GL={backend} ({error})"
+
+    def bind(self, model: mujoco.MjModel, geom_instance: np.ndarray) -> None:
+        """Render ``model`` from now on."""
+        self._free_context()
+        self.model = model
+        self._lookup = np.concatenate([[0], np.asarray(geom_instance, dtype=np.int32)])
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        self._gl.make_current()
+        try:
+            self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50)
+        except Exception as error:
+            raise RenderError(self._no_gl_message(error)) from error
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._scene = mujoco.MjvScene(model, maxgeom=2000)
         extent = model.stat.extent
         self._near = np.float32(model.vis.map.znear * extent)
         self._far = np.float32(model.vis.map.zfar * extent)
@@ -72,6 +89,8 @@ class CameraRig:
         return (d / (self._zbuf.astype(np.float64) + c)).astype(np.float32)
 
     def render(self, data: mujoco.MjData, camera: str) -> CameraView:
+        if self._context is None:
+            raise RenderError("the camera rig is not bound to a model", hint="call bind(model, geom_instance) first")
         self._gl.make_current()
         self._camera.fixedcamid = self.model.camera(camera).id
         mujoco.mjv_updateScene(
@@ -108,9 +127,14 @@ class CameraRig:
             pose=camera_pose(data, camera),
         )
 
-    def close(self) -> None:
+    def _free_context(self) -> None:
         if self._context is not None:
             self._gl.make_current()
             self._context.free()
-            self._gl.free()
             self._context = None
+
+    def close(self) -> None:
+        self._free_context()
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None

@@ -67,7 +67,9 @@ def oracle_grasps(
 
     if kind.round and up_axis == 2:
         base_angle = np.arctan2(preferred[1], preferred[0])
-        angles = base_angle + np.deg2rad([0, 45, -45, 90][:n_round])
+        # Coarse to fine: 0, 90, ±45, then the 22.5° in-betweens (a half-turn covers all).
+        order = [0.0, 90.0, 45.0, -45.0, 22.5, -22.5, 67.5, -67.5]
+        angles = base_angle + np.deg2rad(order[: max(1, min(n_round, len(order)))])
         closings = [np.array([np.cos(a), np.sin(a), 0.0]) for a in angles]
         widths = [kind.grasp_extent(0, scale)] * len(closings)
     else:

@@ -160,7 +160,7 @@ class SceneSpec:
         return cls(data["split"], int(data["seed"]), tuple(ObjectSpec(**o) for o in data["objects"]))
 
 
-def _fit_scale(kind: ObjectType, wanted: float) -> float:
+def fit_scale(kind: ObjectType, wanted: float) -> float:
     """Shrink a scale until the object's narrowest grasp fits the hand."""
     narrowest = min(kind.grasp_extent(axis, 1.0) for axis in kind.grasp_axes)
     return min(wanted, MAX_GRASP_EXTENT / narrowest) if kind.graspable else wanted
@@ -178,7 +178,7 @@ def sample_scene(seed: int, split: str = "seen", n_objects: int = 1, max_tries: 
             break
         kind = kinds[rng.integers(len(kinds))]
         size_label = list(SIZES)[rng.integers(len(SIZES))]
-        scale = _fit_scale(kind, SIZES[size_label])
+        scale = fit_scale(kind, SIZES[size_label])
         candidate = ObjectSpec(
             type_name=kind.name,
             colour=COLOURS[rng.integers(len(COLOURS))].name,

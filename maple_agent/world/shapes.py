@@ -17,6 +17,7 @@ OBJECT_CONTYPE = 1
 OBJECT_CONAFFINITY = 3
 OBJECT_FRICTION = (1.0, 0.02, 0.002)
 OBJECT_SOLREF = (0.004, 1.0)
+MATTE = "matte"  # low-specular material (added by the world): no highlights to mistake for colour
 OBJECT_DENSITY = 400.0  # kg/m^3: light household objects, 30-300 g at these sizes
 
 
@@ -67,6 +68,7 @@ class BodyBuilder:
             solref=list(OBJECT_SOLREF),
             condim=4,
             density=OBJECT_DENSITY,
+            material=MATTE,
         )
         for key, value in attrs.items():
             setattr(geom, key, value)

@@ -18,7 +18,7 @@ from maple_agent.types import Observation, Pose, matrix_to_quat
 from maple_agent.world.camera import CameraRig
 from maple_agent.world.robot import RobotModel, load_robot
 from maple_agent.world.scene import SceneSpec, sample_scene
-from maple_agent.world.shapes import BUILDERS, BodyBuilder
+from maple_agent.world.shapes import BUILDERS, MATTE, BodyBuilder
 
 TIMESTEP = 0.002
 CONTROL_DT = 0.01  # one IK solve and one actuator update per 10 ms
@@ -62,6 +62,7 @@ def build_scene_spec(robot: RobotModel, scene: SceneSpec) -> mujoco.MjSpec:
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.stat.extent = 1.5
     spec.stat.center = [0.4, 0.0, 0.2]
+    spec.add_material(name=MATTE, specular=0.15, shininess=0.2, reflectance=0.0)
     world = spec.worldbody
     world.add_light(pos=[0.5, 0.0, 2.0], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5], castshadow=False)
     world.add_geom(
@@ -70,6 +71,7 @@ def build_scene_spec(robot: RobotModel, scene: SceneSpec) -> mujoco.MjSpec:
         size=list(TABLE_HALF),
         pos=list(TABLE_CENTER),
         rgba=[0.62, 0.52, 0.42, 1.0],
+        material=MATTE,
         contype=1,
         conaffinity=3,
         friction=[1.0, 0.02, 0.002],
@@ -110,7 +112,6 @@ class World:
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
             raise ToolInputError(f"seed must be an integer, got {seed!r}")
         self.scene = scene if scene is not None else sample_scene(int(seed), split, n_objects)
-        self.close()
         self.model = build_scene_spec(self.robot, self.scene).compile()
         self.data = mujoco.MjData(self.model)
         self._index_model()
@@ -118,6 +119,8 @@ class World:
         self.set_jaw(self.robot.max_width, instant=True)
         mujoco.mj_forward(self.model, self.data)
         self.step(int(SETTLE_SECONDS / TIMESTEP))
+        if self._rig is not None:
+            self._rig.bind(self.model, self.geom_instance)
         return self.scene
 
     def _index_model(self) -> None:
@@ -221,7 +224,8 @@ class World:
         """RGB-D and instance ids from the named cameras, plus the arm's joint state."""
         self._require_scene()
         if self._rig is None:
-            self._rig = CameraRig(self.model, self.geom_instance, *self.image_size)
+            self._rig = CameraRig(*self.image_size)
+            self._rig.bind(self.model, self.geom_instance)
         available = [self.model.camera(i).name for i in range(self.model.ncam)]
         views = {}
         for name in cameras:
