@@ -157,7 +157,10 @@ def write_report(out_dir: Path, figures: dict, results: list[Trial]) -> None:
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    noise_cm, noise_deg = figures["pose_noise_cm_deg"]
     stem = f"grasp-exec-{figures['split']}-{figures['clutter']}"
+    stem += f"-noise{noise_cm:g}cm{noise_deg:g}deg" if noise_cm or noise_deg else ""
+    stem += f"-tilt{figures['tilt_deg']:g}" if figures["tilt_deg"] else ""
     (out_dir / f"{stem}.json").write_text(json.dumps({"figures": figures, "trials": [asdict(t) for t in results]}, indent=2))
     lines = ["| seed | target | success | error | wall s | sim s | lift m |", "|---|---|---|---|---|---|---|"]
     lines += [

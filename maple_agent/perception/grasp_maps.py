@@ -26,19 +26,25 @@ def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     cos2 = np.zeros(shape, np.float32)
     sin2 = np.zeros(shape, np.float32)
     width = np.zeros(shape, np.float32)
-    vs, us = np.indices(shape, dtype=np.float32)
     for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
+        half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
+        reach = int(np.ceil(np.hypot(half_along, half_across))) + 1
+        v0, v1 = max(int(v) - reach, 0), min(int(v) + reach + 1, shape[0])
+        u0, u1 = max(int(u) - reach, 0), min(int(u) + reach + 1, shape[1])
+        if v0 >= v1 or u0 >= u1:
+            continue
+        vs, us = np.mgrid[v0:v1, u0:u1].astype(np.float32)
         du, dv = us - u, vs - v
         along = du * np.cos(theta) - dv * np.sin(theta)
         across = du * np.sin(theta) + dv * np.cos(theta)
-        half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
         inside = (np.abs(along) <= half_along) & (np.abs(across) <= half_across)
         peak = np.exp(-2.0 * ((along / half_along) ** 2 + (across / half_across) ** 2)).astype(np.float32)
-        better = inside & (peak > quality)
-        quality[better] = peak[better]
-        cos2[better] = np.cos(2 * theta)
-        sin2[better] = np.sin(2 * theta)
-        width[better] = w / WIDTH_SCALE
+        window = (slice(v0, v1), slice(u0, u1))
+        better = inside & (peak > quality[window])
+        quality[window][better] = peak[better]
+        cos2[window][better] = np.cos(2 * theta)
+        sin2[window][better] = np.sin(2 * theta)
+        width[window][better] = w / WIDTH_SCALE
     return np.stack([quality, cos2, sin2, width])
 
 

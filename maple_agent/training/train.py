@@ -114,7 +114,8 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     tokenizer = Tokenizer(VOCABULARY)
-    train_set = MapleSamples(RefGraspShards(config.data, "train"), tokenizer)
+    # Shuffled access touches every shard: keep them all in RAM (~30 MB per 256 samples).
+    train_set = MapleSamples(RefGraspShards(config.data, "train", cache_shards=1_000_000), tokenizer)
     model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
