@@ -1,5 +1,11 @@
-"""maple-agent: language-driven robotic grasping as typed tools."""
+"""maple-agent: language-driven robotic grasping as typed tools.
 
+The public surface is small: ``World`` (the simulated tabletop), ``Toolbox`` (every skill as
+a typed tool), ``run_plan`` (a plan file end to end) and ``read_episode`` (an MCAP log back
+as typed steps). They are imported on first use, so ``import maple_agent`` stays cheap.
+"""
+
+import importlib as _importlib
 import os as _os
 import sys as _sys
 
@@ -9,3 +15,17 @@ if _sys.platform.startswith("linux"):
     _os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
+
+_PUBLIC = {
+    "World": "maple_agent.world.world",
+    "Toolbox": "maple_agent.skills.toolbox",
+    "run_plan": "maple_agent.agent.runner",
+    "read_episode": "maple_agent.episode.audit",
+}
+__all__ = list(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name in _PUBLIC:
+        return getattr(_importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'maple_agent' has no attribute {name!r}")

@@ -48,14 +48,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from maple_agent.training.train import TrainConfig, train
+    from maple_agent.training.train import TrainConfig, ship, train
 
     config = TrainConfig.from_file(
         args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data, seed=args.seed
     )
     config.command = "maple-agent " + " ".join(sys.argv[1:])
     path = train(config)
-    print(json.dumps({"checkpoint": str(path)}))
+    report = {"checkpoint": str(path)}
+    if args.ship:
+        report["shipped"] = str(ship(path, config, eval_n=args.ship_eval_n))
+    print(json.dumps(report))
     return 0
 
 
@@ -96,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--variant", choices=["maplegrasp", "no-pooling", "standard-l1"])
     train.add_argument("--data", help="folder of RefGraspNet shards")
     train.add_argument("--seed", type=int)
+    train.add_argument("--ship", action="store_true", help="then evaluate on fresh test scenes and install into maple_agent/checkpoints/ with a model card")
+    train.add_argument("--ship-eval-n", type=int, default=500, help="test samples per split for the model card")
     train.set_defaults(func=_cmd_train)
 
     evaluation = commands.add_parser("eval", help="evaluate perception with the paper's metrics")

@@ -176,9 +176,28 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         "train_samples": len(train_set),
         "train_seconds": round(time.perf_counter() - started, 1),
         "params": sum(p.numel() for p in model.parameters()),
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
         "python": sys.version.split()[0],
     }
     path = out / "checkpoint.pt"
     checkpoint.save(path, model, tokenizer, meta)
     return path
+
+
+def ship(run_checkpoint: Path, config: TrainConfig, eval_n: int = 500) -> Path:
+    """Evaluate a finished run on fresh test scenes and install it, with its model card, in the package."""
+    import shutil
+
+    from maple_agent.training.evaluate import evaluate
+    from maple_agent.training.model_card import write_model_card
+
+    figures = [evaluate(split, eval_n, run_checkpoint, config.variant) for split in ("test-seen", "test-unseen")]
+    target = checkpoint.shipped_checkpoint(config.variant)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_checkpoint, target)
+    _, _, meta = checkpoint.load(target)
+    curves_path = Path(config.out) / "curves.jsonl"
+    curves = [json.loads(line) for line in curves_path.read_text().splitlines()] if curves_path.is_file() else []
+    (target.with_suffix(".json")).write_text(json.dumps({"meta": meta, "figures": figures}, indent=2))
+    write_model_card(target.with_suffix(".md"), meta, figures, curves)
+    return target
