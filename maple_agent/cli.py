@@ -34,19 +34,6 @@ def _cmd_bench_grasp_exec(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from dataclasses import asdict
-
-    from maple_agent.bench.grasp_exec import run_trial
-    from maple_agent.control.motions import Motions
-    from maple_agent.world.world import World
-
-    world = World(args.robot)
-    trial = run_trial(world, Motions(world), args.seed, args.split, args.objects, (0.0, 0.0), 0.0)
-    print(json.dumps(asdict(trial), indent=2))
-    return 0 if trial.success else 1
-
-
 def _cmd_train(args: argparse.Namespace) -> int:
     from maple_agent.training.train import TrainConfig, ship, train
 
@@ -82,11 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", metavar="PATH", default=None, help="a Menagerie franka_emika_panda folder (default: the embedded Panda)")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    demo = commands.add_parser("demo", help="pick one object of a seeded scene with its ground-truth grasp and report what happened")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
-    demo.add_argument("--objects", type=int, default=5, help="objects on the table (1-12)")
-    demo.set_defaults(func=_cmd_demo)
+    from maple_agent.skills.commands import add_run_options, add_tool_commands, cmd_demo
+
+    demo = commands.add_parser("demo", help="run plans/pick_and_lift.yaml: find, grasp, lift and verify, with retries")
+    add_run_options(demo)
+    demo.set_defaults(func=cmd_demo)
+    add_tool_commands(commands)
 
     from maple_agent.data.refgrasp_sim import add_data_commands
 
@@ -128,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--out", default="bench_out", help="folder for the table (.md), plot (.png) and raw trials (.json)")
     grasp.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
     grasp.set_defaults(func=_cmd_bench_grasp_exec)
+    from maple_agent.bench.episodes import add_episode_bench
+
+    add_episode_bench(benches)
     return parser
 
 

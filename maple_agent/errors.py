@@ -69,3 +69,60 @@ class RenderError(MapleAgentError):
 
     kind = "render"
     default_hint = "Set MUJOCO_GL=egl (Mesa) or MUJOCO_GL=osmesa; a display is not needed."
+
+
+# -- tools, handles and plans (the typed-tools issue) ---------------------------------------
+class UnknownTool(MapleAgentError):
+    """A call names a tool the registry does not have."""
+
+    kind = "unknown_tool"
+    default_hint = "List the tools with `maple-agent tools export` or Toolbox.tools() and use one of their names."
+
+
+class HandleError(MapleAgentError):
+    """A handle (observation_id, mask_id, grasp_id) is unknown, of the wrong kind or from another episode."""
+
+    kind = "unknown_handle"
+    default_hint = "Use a handle returned earlier in this episode; observe again to get a fresh one."
+
+
+class NotAvailable(MapleAgentError):
+    """The tool exists (its schema is stable) but its implementation has not landed yet."""
+
+    kind = "not_available"
+    default_hint = "Use another tool for now; retry policies skip this step while it is not available."
+
+
+class TargetNotFound(MapleAgentError):
+    """Perception found nothing the query could refer to."""
+
+    kind = "not_found"
+    default_hint = "Rephrase the query (colour, shape, position) or observe again."
+
+
+class NoGraspFound(MapleAgentError):
+    """The target was found but no grasp candidate on it could be lifted to a collision-free 6-DoF grasp."""
+
+    kind = "no_grasp"
+    default_hint = "Observe again after the scene changed, ask for more candidates (k), or try mask ensembling."
+
+
+class StateError(MapleAgentError):
+    """The robot is not in a state where this tool makes sense (e.g. placing with an empty hand)."""
+
+    kind = "invalid_state"
+    default_hint = "Bring the robot into the needed state first (execute_grasp before place, open_gripper before a new grasp)."
+
+
+class PlanError(MapleAgentError):
+    """A plan file is malformed or inconsistent; found before anything moves."""
+
+    kind = "invalid_plan"
+    default_hint = "Fix the plan file; the message names the step and field."
+
+
+class PlanReferenceError(MapleAgentError):
+    """A ``${name.field}`` reference could not be resolved while the plan ran."""
+
+    kind = "bad_reference"
+    default_hint = "Check that the step saving that name succeeded and returned the field referred to."

@@ -219,6 +219,39 @@ class World:
                 hits.append((self.model.body(b1).name, self.model.body(b2).name))
         return hits
 
+    def finger_forces(self) -> tuple[float, float]:
+        """Normal force (N) each finger presses on things outside the robot: the hand's force sensing."""
+        forces = [0.0, 0.0]
+        wrench = np.zeros(6)
+        for i, (b1, b2) in enumerate(self._contact_bodies()):
+            for side, finger in enumerate(self.finger_bodies):
+                if finger in (b1, b2) and not self.is_robot_body[b2 if b1 == finger else b1]:
+                    mujoco.mj_contactForce(self.model, self.data, i, wrench)
+                    forces[side] += abs(float(wrench[0]))
+        return forces[0], forces[1]
+
+    def joint_state(self) -> dict[str, float]:
+        """Arm and finger joint positions by name."""
+        names = (*self.robot.arm_joints, *self.robot.finger_joints)
+        addresses = (*self.arm_qpos, *self.finger_qpos)
+        return {name: float(self.data.qpos[adr]) for name, adr in zip(names, addresses)}
+
+    # -- simulator state (logging and replay) ----------------------------------------------
+    _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def sim_state(self) -> np.ndarray:
+        """The full physics state (``mj_getState``), enough to restore this instant exactly."""
+        state = np.empty(mujoco.mj_stateSize(self.model, self._STATE))
+        mujoco.mj_getState(self.model, self.data, state, self._STATE)
+        return state
+
+    def restore_state(self, state: np.ndarray) -> None:
+        expected = mujoco.mj_stateSize(self.model, self._STATE)
+        if np.shape(state) != (expected,):
+            raise ToolInputError(f"a state of this scene has {expected} numbers, got {np.shape(state)}")
+        mujoco.mj_setState(self.model, self.data, np.asarray(state, float), self._STATE)
+        mujoco.mj_forward(self.model, self.data)
+
     # -- sensing ------------------------------------------------------------------------
     def observe(self, cameras: tuple[str, ...] = (OVERHEAD_CAMERA, "wrist")) -> Observation:
         """RGB-D and instance ids from the named cameras, plus the arm's joint state."""
@@ -234,7 +267,11 @@ class World:
             views[name] = self._rig.render(self.data, name)
         return Observation(time=self.time, views=views, joint_positions=self.arm_q(), jaw_width=self.jaw_width())
 
-    # -- ground truth (judge and data generator only) ---------------------------------------
+    # -- ground truth (judge, data generator and episode log only) ---------------------------
+    def object_frames(self) -> dict[str, Pose]:
+        """World poses of the objects' bodies, for the episode log's transforms."""
+        return {self.model.body(b).name: Pose(self.data.xpos[b].copy(), self.data.xquat[b].copy()) for b in self.object_bodies}
+
     def ground_truth(self) -> list[ObjectState]:
         self._require_scene()
         states = []

@@ -1,0 +1,487 @@
+"""Plan files: a pick (or a whole tidy-up) as data, checked whole before the robot moves.
+
+A plan lists steps. A step is one of
+
+- ``tool``: call a tool with ``args``; ``save_as`` names its result for later steps; an
+  optional ``retry`` policy makes it a retried block of one step.
+- ``do``: a block of steps run as one unit, with a ``retry`` policy (the closed loop:
+  execute → lift → verify, retried with the next-ranked grasp, then a fresh observation,
+  then mask ensembling, up to ``max_attempts``).
+- ``repeat: N`` / ``for_each: [items] | "${ref}"``: run ``steps`` N times or once per item
+  (``${loop.index}``, ``${loop.item}``), ending early at a ``stop_if`` step or when a step
+  fails with a kind in ``stop_on`` ("nothing red is left").
+- ``stop_if: {value: "${target.confidence}", lt: 0.5}``: end the innermost loop.
+
+Arguments may refer to earlier results: ``"${detect.grasps[0].grasp_id}"`` (a whole string
+that is one reference takes the referred value with its type; references inside a longer
+string are interpolated; ``$${`` writes a literal ``${``). ``vars`` are the plan's own
+values (``${vars.query}``), overridable from the command line.
+
+Plans are data: YAML is read with ``safe_load``, references are paths (names, fields,
+integer indices), never expressions; nothing is evaluated or executed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import jsonschema
+import pydantic
+import yaml
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+
+from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
+from maple_agent.skills.registry import JSON_SCHEMA_DIALECT, REGISTRY, Registry
+
+NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]{0,63}$"
+RESERVED_NAMES = frozenset({"vars", "loop"})
+REFERENCE = re.compile(r"(?<!\$)\$\{([^{}]*)\}")
+PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\.[A-Za-z_][A-Za-z0-9_]*|\[-?[0-9]+\])*)$")
+PART = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(-?[0-9]+)\]")
+RUNGS = ("next_grasp", "reobserve", "ensemble")
+# Failures worth another attempt: the world or the grasp was the problem, not the call.
+DEFAULT_RETRY_ON = ("grasp_failed", "collision", "timeout", "unreachable", "no_grasp", "not_found")
+STEP_KINDS = ("tool", "do", "repeat", "for_each", "stop_if")
+
+Name = Annotated[str, Field(pattern=NAME_PATTERN, description="a name for later references")]
+ErrorKind = Annotated[str, Field(pattern=r"^[a-z][a-z_]{0,40}$")]
+
+
+class _Closed(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+
+
+class SceneDefaults(_Closed):
+    """The scene a plan is meant for; ``maple-agent run --seed`` overrides the seed."""
+
+    split: Literal["seen", "unseen", "all"] = "seen"
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    n_objects: int = Field(default=1, ge=1, le=12)
+
+
+class RetryPolicy(_Closed):
+    """How a failed attempt is retried: which failures, how often, and what changes each time.
+
+    After a failure the runner recovers (``recover`` tools, e.g. open the hand and go home),
+    then takes the next rung of the ``ladder`` (wrapping around): ``next_grasp`` tries the
+    next-ranked candidate of ``grasps_from``, ``reobserve`` takes a fresh observation and
+    detects again, ``ensemble`` pools mask ensembling's mask. A rung that cannot apply now
+    is skipped with a log line (``ensemble`` while it is not available).
+    """
+
+    max_attempts: int = Field(default=3, ge=1, le=20)
+    ladder: list[Literal["next_grasp", "reobserve", "ensemble"]] = Field(default=list(RUNGS), max_length=10)
+    on: list[ErrorKind] = Field(default=list(DEFAULT_RETRY_ON), description="error kinds that trigger a retry")
+    recover: list[Literal["open_gripper", "move_home"]] = Field(default=["open_gripper", "move_home"])
+    grasps_from: Name | None = Field(default=None, description="saved detect_grasp result whose candidates the ladder walks; "
+                                                              "omitted: the one the block's references use")
+
+
+class Condition(_Closed):
+    """``value`` compared with exactly one of lt, le, gt, ge, eq, ne."""
+
+    value: Any
+    lt: Any = None
+    le: Any = None
+    gt: Any = None
+    ge: Any = None
+    eq: Any = None
+    ne: Any = None
+
+    @model_validator(mode="after")
+    def _one_comparison(self) -> Condition:
+        given = [op for op in ("lt", "le", "gt", "ge", "eq", "ne") if op in self.model_fields_set]
+        if len(given) != 1:
+            raise ValueError(f"a condition needs exactly one of lt, le, gt, ge, eq, ne (got {given or 'none'})")
+        return self
+
+    @property
+    def op(self) -> str:
+        return next(op for op in ("lt", "le", "gt", "ge", "eq", "ne") if op in self.model_fields_set)
+
+
+class ToolStep(_Closed):
+    tool: str = Field(description="a tool name (see tools/)")
+    args: dict[str, Any] = Field(default_factory=dict)
+    save_as: Name | None = None
+    retry: RetryPolicy | None = None
+    note: str | None = None
+
+
+class DoStep(_Closed):
+    do: list[Step] = Field(min_length=1)
+    retry: RetryPolicy | None = None
+    note: str | None = None
+
+
+class RepeatStep(_Closed):
+    repeat: int = Field(ge=1, le=100, description="most iterations")
+    steps: list[Step] = Field(min_length=1)
+    stop_on: list[ErrorKind] = Field(default_factory=list, description="error kinds that end the loop cleanly")
+    note: str | None = None
+
+
+class ForEachStep(_Closed):
+    for_each: list[Any] | str = Field(description="a list, or a reference to one")
+    steps: list[Step] = Field(min_length=1)
+    stop_on: list[ErrorKind] = Field(default_factory=list, description="error kinds that end the loop cleanly")
+    note: str | None = None
+
+
+class StopIfStep(_Closed):
+    stop_if: Condition
+    note: str | None = None
+
+
+def _step_kind(value: Any) -> str | None:
+    keys = value.keys() if isinstance(value, dict) else {k for k in STEP_KINDS if hasattr(value, k)}
+    found = [k for k in STEP_KINDS if k in keys]
+    return found[0] if len(found) == 1 else None
+
+
+Step = Annotated[
+    Union[
+        Annotated[ToolStep, Tag("tool")],
+        Annotated[DoStep, Tag("do")],
+        Annotated[RepeatStep, Tag("repeat")],
+        Annotated[ForEachStep, Tag("for_each")],
+        Annotated[StopIfStep, Tag("stop_if")],
+    ],
+    Discriminator(
+        _step_kind,
+        custom_error_type="step_kind",
+        custom_error_message="a step needs exactly one of the keys: tool, do, repeat, for_each, stop_if",
+    ),
+]
+
+
+class Plan(_Closed):
+    """A plan file: a scene to run in, values, and steps."""
+
+    model_config = _Closed.model_config | {"title": "maple-agent plan"}
+    name: str = Field(min_length=1, max_length=100)
+    description: str = ""
+    scene: SceneDefaults = Field(default_factory=SceneDefaults)
+    vars: dict[str, Any] = Field(default_factory=dict, description="values the steps refer to as ${vars.name}")
+    steps: list[Step] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _var_names(self) -> Plan:
+        for name in self.vars:
+            if not re.match(NAME_PATTERN, name):
+                raise ValueError(f"var name {name!r} must match {NAME_PATTERN}")
+        return self
+
+
+for _model in (DoStep, RepeatStep, ForEachStep, Plan):
+    _model.model_rebuild()
+
+
+def plan_json_schema() -> dict:
+    """The plan file's JSON Schema (recursive, so it keeps its ``$defs``)."""
+    return {"$schema": JSON_SCHEMA_DIALECT, **Plan.model_json_schema()}
+
+
+# -- loading ---------------------------------------------------------------------------------
+def _loc(parts) -> str:
+    text = ""
+    for part in parts:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        elif part in ("tool", "do", "repeat", "for_each", "stop_if") and text.endswith("]"):
+            continue  # the union's tag, not a field the user wrote
+        else:
+            text += f".{part}" if text else str(part)
+    return text
+
+
+def load_plan(source: str | Path | dict | Plan) -> Plan:
+    """A plan from a YAML/JSON file, a dict, or a Plan; a malformed one is a ``PlanError``."""
+    if isinstance(source, Plan):
+        return source
+    origin = "plan"
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.is_file():
+            raise PlanError(f"no plan file at {path}", hint="give the path of a .yaml plan, e.g. plans/pick_and_lift.yaml")
+        origin = str(path)
+        try:
+            source = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except yaml.YAMLError as error:
+            raise PlanError(f"{origin} is not valid YAML: {error}") from None
+    if not isinstance(source, dict):
+        raise PlanError(f"{origin}: a plan must be a mapping with name and steps, got {type(source).__name__}")
+    try:
+        return Plan.model_validate(source)
+    except pydantic.ValidationError as error:
+        problems = [f"{_loc(e['loc']) or 'plan'}: {e['msg']}" for e in error.errors()[:5]]
+        raise PlanError(f"{origin}: " + "; ".join(problems)) from None
+
+
+def with_vars(plan: Plan, overrides: dict[str, Any] | None) -> Plan:
+    """The plan with some of its ``vars`` replaced; an unknown name is a ``PlanError``."""
+    if not overrides:
+        return plan
+    unknown = sorted(set(overrides) - set(plan.vars))
+    if unknown:
+        raise PlanError(f"plan {plan.name!r} has no var {', '.join(unknown)}; it has {', '.join(plan.vars) or 'none'}")
+    return plan.model_copy(update={"vars": {**plan.vars, **overrides}})
+
+
+def with_scene(plan: Plan, **changes: Any) -> Plan:
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return plan.model_copy(update={"scene": SceneDefaults.model_validate({**plan.scene.model_dump(), **changes})}) if changes else plan
+
+
+# -- references ------------------------------------------------------------------------------
+def parse_path(text: str) -> tuple[str, list[str | int]]:
+    """``detect.grasps[0].grasp_id`` → ("detect", ["grasps", 0, "grasp_id"]); anything else is refused."""
+    match = PATH.match(text.strip())
+    if not match:
+        raise PlanReferenceError(
+            f"${{{text}}} is not a reference; write ${{name.field[0].sub}} (names, fields and integer indices only)"
+        )
+    parts: list[str | int] = [g1 if g1 else int(g2) for g1, g2 in PART.findall(match.group(2))]
+    return match.group(1), parts
+
+
+def references(value: Any) -> list[str]:
+    """Every reference path inside ``value`` (strings, lists and dicts, recursively)."""
+    if isinstance(value, str):
+        return REFERENCE.findall(value)
+    if isinstance(value, dict):
+        return [r for v in value.values() for r in references(v)]
+    if isinstance(value, list):
+        return [r for v in value for r in references(v)]
+    return []
+
+
+def lookup(scope: dict[str, Any], text: str) -> Any:
+    name, parts = parse_path(text)
+    if name not in scope:
+        raise PlanReferenceError(f"${{{text}}}: nothing was saved as {name!r} (saved: {', '.join(sorted(scope)) or 'none'})")
+    node, where = scope[name], name
+    for part in parts:
+        if isinstance(part, int):
+            if not isinstance(node, list):
+                raise PlanReferenceError(f"${{{text}}}: {where} is not a list")
+            if not -len(node) <= part < len(node):
+                raise PlanReferenceError(f"${{{text}}}: {where} has {len(node)} items, no [{part}]")
+            node = node[part]
+            where += f"[{part}]"
+        else:
+            if not isinstance(node, dict) or part not in node:
+                keys = ", ".join(node) if isinstance(node, dict) else type(node).__name__
+                raise PlanReferenceError(f"${{{text}}}: {where} has no field {part!r} ({keys})")
+            node = node[part]
+            where += f".{part}"
+    return copy.deepcopy(node)
+
+
+def resolve(value: Any, scope: dict[str, Any]) -> Any:
+    """``value`` with its references replaced from ``scope`` (saved results, vars, loop)."""
+    if isinstance(value, dict):
+        return {k: resolve(v, scope) for k, v in value.items()}
+    if isinstance(value, list):
+        return [resolve(v, scope) for v in value]
+    if not isinstance(value, str):
+        return value
+    whole = REFERENCE.fullmatch(value)
+    if whole:
+        return lookup(scope, whole.group(1))
+
+    def substitute(match: re.Match) -> str:
+        found = lookup(scope, match.group(1))
+        if isinstance(found, (dict, list)):
+            raise PlanReferenceError(f"${{{match.group(1)}}} is a {type(found).__name__} and cannot be part of a string")
+        return str(found)
+
+    return REFERENCE.sub(substitute, value).replace("$${", "${")
+
+
+def resolve_vars(value: Any, plan_vars: dict[str, Any]) -> Any:
+    """``value`` with only its ``${vars...}`` references filled in (known before the plan runs)."""
+    if isinstance(value, dict):
+        return {k: resolve_vars(v, plan_vars) for k, v in value.items()}
+    if isinstance(value, list):
+        return [resolve_vars(v, plan_vars) for v in value]
+    if not isinstance(value, str) or not REFERENCE.search(value):
+        return value
+    texts = REFERENCE.findall(value)
+    if not all(t.strip().startswith("vars.") or t.strip() == "vars" for t in texts):
+        return value
+    try:
+        return resolve(value, {"vars": plan_vars})
+    except MapleAgentError:
+        return value  # reported by the reference check
+
+
+def evaluate(condition: Condition, scope: dict[str, Any]) -> bool:
+    left = resolve(condition.value, scope)
+    right = resolve(getattr(condition, condition.op), scope)
+    op = condition.op
+    if op in ("eq", "ne"):
+        return (left == right) if op == "eq" else (left != right)
+    numbers = all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (left, right))
+    if not numbers:
+        raise PlanReferenceError(f"stop_if: cannot compare {left!r} {op} {right!r}; lt/le/gt/ge need numbers")
+    return {"lt": left < right, "le": left <= right, "gt": left > right, "ge": left >= right}[op]
+
+
+# -- the whole-plan check ------------------------------------------------------------------------
+def _walk_schema(schema: dict, parts: list[str | int]) -> str | None:
+    """Why ``parts`` cannot exist in a value of ``schema`` (None: it can)."""
+    node = schema
+    for part in parts:
+        options = [node, *node.get("anyOf", []), *node.get("oneOf", [])]
+        nxt = None
+        for option in options:
+            if isinstance(part, int) and (option.get("type") == "array" or "items" in option):
+                nxt = option.get("items", {})
+                break
+            if isinstance(part, str) and part in option.get("properties", {}):
+                nxt = option["properties"][part]
+                break
+        if nxt is None:
+            return f"no {'item' if isinstance(part, int) else 'field ' + repr(part)} there"
+        node = nxt
+    return None
+
+
+class _Checker:
+    def __init__(self, plan: Plan, registry: Registry, given: set[str]) -> None:
+        self.plan, self.registry = plan, registry
+        self.problems: list[str] = []
+        self.known: dict[str, str | None] = {name: None for name in given}  # name → tool that saved it
+
+    def ref(self, where: str, text: str, loops: int) -> None:
+        try:
+            name, parts = parse_path(text)
+        except MapleAgentError as error:
+            self.problems.append(f"{where}: {error.message}")
+            return
+        if name == "vars":
+            try:
+                lookup({"vars": self.plan.vars}, text)
+            except MapleAgentError as error:
+                self.problems.append(f"{where}: {error.message}")
+        elif name == "loop":
+            if not loops:
+                self.problems.append(f"{where}: ${{{text}}} outside a repeat/for_each loop")
+            elif parts[:1] not in (["index"], ["item"]):
+                self.problems.append(f"{where}: ${{{text}}}: loop has only index and item")
+        elif name not in self.known:
+            saved = ", ".join(sorted(self.known)) or "nothing yet"
+            self.problems.append(f"{where}: ${{{text}}} refers to {name!r}, which no earlier step saves (saved so far: {saved})")
+        elif self.known[name] is not None:
+            schema = self.registry.get(self.known[name]).result_schema["anyOf"][0]
+            why = _walk_schema(schema, parts)
+            if why:
+                self.problems.append(f"{where}: ${{{text}}}: the result of {self.known[name]} has {why}")
+
+    def refs(self, where: str, value: Any, loops: int) -> None:
+        for text in references(value):
+            self.ref(where, text, loops)
+
+    def steps(self, steps: list, where: str, loops: int) -> None:
+        for index, step in enumerate(steps):
+            self.step(step, f"{where}[{index}]", loops)
+
+    def step(self, step: Any, where: str, loops: int) -> None:
+        if isinstance(step, ToolStep):
+            self.tool_step(step, where, loops)
+            if step.retry is not None:
+                self.policy(step.retry, [step], where)
+        elif isinstance(step, DoStep):
+            self.steps(step.do, f"{where}.do", loops)
+            if step.retry is not None:
+                self.policy(step.retry, step.do, where)
+        elif isinstance(step, (RepeatStep, ForEachStep)):
+            if isinstance(step, ForEachStep):
+                if isinstance(step.for_each, str) and not REFERENCE.fullmatch(step.for_each):
+                    self.problems.append(f"{where}.for_each: give a list or one reference to a list, got {step.for_each!r}")
+                self.refs(f"{where}.for_each", step.for_each, loops)
+            self.steps(step.steps, f"{where}.steps", loops + 1)
+        elif isinstance(step, StopIfStep):
+            if not loops:
+                self.problems.append(f"{where}: stop_if outside a repeat/for_each loop")
+            self.refs(f"{where}.stop_if", step.stop_if.model_dump(exclude_unset=True), loops)
+
+    def tool_step(self, step: ToolStep, where: str, loops: int) -> None:
+        if step.tool not in self.registry:
+            self.problems.append(f"{where}: unknown tool {step.tool!r}; tools: {', '.join(self.registry.names())}")
+        else:
+            self.refs(f"{where}.args", step.args, loops)
+            skill = self.registry.get(step.tool)
+            args = resolve_vars(step.args, self.plan.vars)
+            for error in skill.validator.iter_errors(args):
+                if isinstance(error.instance, str) and REFERENCE.search(error.instance):
+                    continue  # filled in when the step runs; checked then
+                field = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in error.absolute_path)
+                self.problems.append(f"{where}.args{field}: {error.message}")
+            if not references(args):
+                try:
+                    skill.parse(args)
+                except MapleAgentError as error:
+                    problem = f"{where}.args: {error.message}"
+                    if not any(p.startswith(f"{where}.args") for p in self.problems):
+                        self.problems.append(problem)
+        if step.save_as is not None:
+            if step.save_as in RESERVED_NAMES:
+                self.problems.append(f"{where}.save_as: {step.save_as!r} is reserved")
+            self.known[step.save_as] = step.tool if step.tool in self.registry else None
+
+    def policy(self, policy: RetryPolicy, block: list, where: str) -> None:
+        if policy.grasps_from is not None:
+            if policy.grasps_from not in self.known:
+                self.problems.append(f"{where}.retry.grasps_from: {policy.grasps_from!r} is not saved before this block")
+
+
+def check_plan(plan: Plan, registry: Registry = REGISTRY, given: set[str] | frozenset[str] = frozenset()) -> Plan:
+    """Refuse the plan (``PlanError``, every problem listed) unless all of it can run.
+
+    Checked before anything moves: every tool exists, literal arguments validate against
+    the tool's schema, every reference names a value saved earlier (or a var, or the loop)
+    and a field its tool's result has, and loop-only steps sit in loops. ``given`` are
+    names the caller provides before the plan starts.
+    """
+    checker = _Checker(plan, registry, set(given))
+    checker.steps(plan.steps, "steps", 0)
+    if checker.problems:
+        count = len(checker.problems)
+        shown = "; ".join(checker.problems[:8]) + (f"; and {count - 8} more" if count > 8 else "")
+        raise PlanError(f"plan {plan.name!r} refused before anything moved ({count} problem{'s' * (count > 1)}): {shown}")
+    return plan
+
+
+def validate_plan_document(document: Any) -> None:
+    """Validate a raw plan document against the plan's JSON Schema (what editors use)."""
+    try:
+        jsonschema.validate(document, plan_json_schema())
+    except jsonschema.ValidationError as error:
+        raise PlanError(f"plan: {'.'.join(map(str, error.absolute_path)) or 'document'}: {error.message}") from None
+
+
+def grasps_source(steps: list, known: set[str] | None = None) -> str | None:
+    """The saved result whose ``grasps`` a block's references use (``${detect.grasps[0]...}``)."""
+    def walk(items: list) -> list[str]:
+        found = []
+        for step in items:
+            if isinstance(step, ToolStep):
+                found += references(step.args)
+            elif isinstance(step, DoStep):
+                found += walk(step.do)
+        return found
+
+    for text in walk(steps):
+        try:
+            name, parts = parse_path(text)
+        except MapleAgentError:
+            continue
+        if parts[:1] == ["grasps"] and name not in RESERVED_NAMES and (known is None or name in known):
+            return name
+    return None

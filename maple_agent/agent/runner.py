@@ -1,0 +1,377 @@
+"""Run a plan on a Toolbox: steps in order, closed-loop retries, loops, and a summary.
+
+Each attempt of a retried block is its own set of logged steps: the calls carry the
+attempt number and, from the second attempt on, the step that failed as their parent;
+before each retry the episode log says why the last attempt failed and what changes now
+(the next-ranked grasp, a fresh observation, ensembling, or a rung skipped and why).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from maple_agent.agent.plan import (
+    RESERVED_NAMES,
+    DoStep,
+    ForEachStep,
+    Plan,
+    RepeatStep,
+    RetryPolicy,
+    StopIfStep,
+    ToolStep,
+    check_plan,
+    evaluate,
+    grasps_source,
+    load_plan,
+    resolve,
+    with_scene,
+    with_vars,
+)
+from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
+from maple_agent.skills.toolbox import Toolbox
+
+ENSEMBLE_TOOL = "ensemble_masks"
+
+
+class StepSummary(BaseModel):
+    step: int
+    tool: str
+    attempt: int
+    parent: int | None
+    ok: bool
+    duration_s: float
+    error_kind: str | None = None
+
+
+class BlockSummary(BaseModel):
+    where: str = Field(description="the block's place in the plan, e.g. steps[2]")
+    attempts: int
+    success: bool
+    rungs: list[str] = Field(description="the ladder rung used before each retry")
+
+
+class Retry(BaseModel):
+    attempt: int = Field(description="the attempt that failed")
+    step: int | None
+    tool: str
+    kind: str
+    message: str
+    rung: str | None = Field(description="what the next attempt changed")
+
+
+class RunSummary(BaseModel):
+    """What happened when a plan ran: outcome, attempts, steps and time."""
+
+    plan: str
+    episode_id: str
+    seed: int | None
+    success: bool
+    error: dict | None = Field(description="the failure that stopped the plan: kind, message, hint, step, tool")
+    attempts: int = Field(description="attempts of retried blocks, summed (0 when the plan has none)")
+    first_attempt_success: bool
+    blocks: list[BlockSummary]
+    retries: list[Retry]
+    steps: list[StepSummary]
+    duration_s: float
+    log_path: str | None
+    saved: dict[str, Any] = Field(description="results saved by save_as, as they ended up")
+
+    def to_dict(self) -> dict:
+        return self.model_dump(mode="json")
+
+
+class _StepFailed(Exception):
+    def __init__(self, error: dict, step: int | None, tool: str) -> None:
+        super().__init__(error.get("message", ""))
+        self.error, self.step, self.tool = error, step, tool
+
+    @property
+    def kind(self) -> str:
+        return self.error.get("kind", "error")
+
+
+class _StopLoop(Exception):
+    pass
+
+
+@dataclass
+class _Attempt:
+    number: int = 1
+    parent: int | None = None
+
+
+class Runner:
+    """Runs checked plans on one Toolbox (one episode)."""
+
+    def __init__(self, toolbox: Toolbox) -> None:
+        self.toolbox = toolbox
+
+    def run(self, plan: Plan | dict | str | Path, given: dict[str, dict] | None = None) -> RunSummary:
+        """Check ``plan`` whole (``PlanError`` before anything moves), then run it.
+
+        ``given`` pre-sets saved results (name → result dict), e.g. grasp candidates from a
+        grasp source outside the tools.
+        """
+        plan = load_plan(plan)
+        given = dict(given or {})
+        reserved = sorted(set(given) & RESERVED_NAMES)
+        if reserved:
+            raise PlanError(f"given results may not be named {', '.join(reserved)} (reserved)")
+        check_plan(plan, self.toolbox.registry, set(given))
+        self.scope: dict[str, Any] = {"vars": plan.vars, **given}
+        self.producers: dict[str, ToolStep] = {}
+        self.blocks: list[BlockSummary] = []
+        self.retries: list[Retry] = []
+        first_step = self.toolbox.last_step
+        start = time.perf_counter()
+        self.toolbox.log("info", f"plan {plan.name!r} starts ({len(plan.steps)} steps)")
+        error = None
+        try:
+            self._steps(plan.steps, "steps", _Attempt())
+        except _StepFailed as failure:
+            error = {**failure.error, "step": failure.step, "tool": failure.tool}
+            self.toolbox.log("error", f"plan {plan.name!r} failed at step {failure.step} ({failure.tool}): {failure.kind}: {failure.error.get('message')}")
+        except _StopLoop:  # check_plan keeps stop_if inside loops; be safe anyway
+            pass
+        duration = time.perf_counter() - start
+        success = error is None
+        if success:
+            self.toolbox.log("info", f"plan {plan.name!r} succeeded in {duration:.1f} s")
+        steps = [
+            StepSummary(step=r.step, tool=r.name, attempt=r.attempt, parent=r.parent, ok=r.ok, duration_s=r.duration_s, error_kind=r.error_kind)
+            for r in self.toolbox.history
+            if r.step > first_step
+        ]
+        return RunSummary(
+            plan=plan.name,
+            episode_id=self.toolbox.episode_id,
+            seed=self.toolbox.world.scene.seed if self.toolbox.world.scene is not None else None,
+            success=success,
+            error=error,
+            attempts=sum(b.attempts for b in self.blocks),
+            first_attempt_success=success and all(b.attempts == 1 for b in self.blocks),
+            blocks=self.blocks,
+            retries=self.retries,
+            steps=steps,
+            duration_s=duration,
+            log_path=str(self.toolbox.log_path) if self.toolbox.log_path else None,
+            saved={k: v for k, v in self.scope.items() if k not in ("vars", "loop")},
+        )
+
+    # -- steps -----------------------------------------------------------------------------
+    def _steps(self, steps: list, where: str, attempt: _Attempt) -> None:
+        for index, step in enumerate(steps):
+            here = f"{where}[{index}]"
+            if isinstance(step, ToolStep):
+                if step.retry is not None:
+                    self._block([step.model_copy(update={"retry": None})], step.retry, here)
+                else:
+                    self._tool(step, attempt)
+            elif isinstance(step, DoStep):
+                if step.retry is not None:
+                    self._block(step.do, step.retry, here)
+                else:
+                    self._steps(step.do, f"{here}.do", attempt)
+            elif isinstance(step, (RepeatStep, ForEachStep)):
+                self._loop(step, here, attempt)
+            elif isinstance(step, StopIfStep):
+                try:
+                    stop = evaluate(step.stop_if, self.scope)
+                except MapleAgentError as error:
+                    self.toolbox.log("error", f"{here}: {error.message}")
+                    raise _StepFailed({**error.to_dict()}, None, "stop_if") from None
+                if stop:
+                    self.toolbox.log("info", f"{here}: stop_if holds ({step.note or step.stop_if.model_dump(exclude_unset=True)}); loop ends")
+                    raise _StopLoop()
+
+    def _resolve(self, args: Any, tool: str) -> Any:
+        try:
+            return resolve(args, self.scope)
+        except PlanReferenceError as error:
+            self.toolbox.log("error", f"{tool}: {error.message}")
+            raise _StepFailed(error.to_dict(), None, tool) from None
+
+    def _call(self, tool: str, args: dict, attempt: _Attempt) -> dict:
+        result = self.toolbox.call(tool, args, attempt=attempt.number, parent=attempt.parent)
+        if not result["ok"]:
+            raise _StepFailed(result["error"], self.toolbox.last_step, tool)
+        return result
+
+    def _tool(self, step: ToolStep, attempt: _Attempt) -> dict:
+        result = self._call(step.tool, self._resolve(step.args, step.tool), attempt)
+        if step.save_as is not None:
+            self.scope[step.save_as] = result
+            self.producers[step.save_as] = step
+        return result
+
+    # -- loops -------------------------------------------------------------------------------
+    def _loop(self, step: RepeatStep | ForEachStep, where: str, attempt: _Attempt) -> None:
+        if isinstance(step, RepeatStep):
+            items: list = [None] * step.repeat
+        else:
+            items = self._resolve(step.for_each, "for_each")
+            if not isinstance(items, list):
+                raise _StepFailed(
+                    PlanReferenceError(f"{where}.for_each: {step.for_each!r} is a {type(items).__name__}, not a list").to_dict(), None, "for_each"
+                )
+        outer = self.scope.get("loop")
+        try:
+            for index, item in enumerate(items):
+                self.scope["loop"] = {"index": index, "item": item}
+                try:
+                    self._steps(step.steps, f"{where}.steps", attempt)
+                except _StopLoop:
+                    return
+                except _StepFailed as failure:
+                    if failure.kind in step.stop_on:
+                        self.toolbox.log("info", f"{where}: loop ends after {index} iterations: step {failure.step} {failure.tool}: {failure.kind}")
+                        return
+                    raise
+            self.toolbox.log("info", f"{where}: loop ran all {len(items)} iterations")
+        finally:
+            if outer is None:
+                self.scope.pop("loop", None)
+            else:
+                self.scope["loop"] = outer
+
+    # -- closed-loop retries ---------------------------------------------------------------------------
+    def _block(self, steps: list, policy: RetryPolicy, where: str) -> None:
+        source = policy.grasps_from or grasps_source(steps, set(self.scope))
+        attempt = _Attempt()
+        rungs: list[str] = []
+        ladder_position = [0]  # the next rung to try, per block (blocks nest)
+        while True:
+            try:
+                if attempt.number > 1:
+                    rungs.append(self._apply_rung(policy, source, attempt, ladder_position))
+                self._steps(steps, where, attempt)
+                self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=True, rungs=rungs))
+                return
+            except _StepFailed as failure:
+                last = failure.kind not in policy.on or attempt.number >= policy.max_attempts
+                self.retries.append(
+                    Retry(attempt=attempt.number, step=failure.step, tool=failure.tool, kind=failure.kind,
+                          message=failure.error.get("message", ""), rung=None if last else "pending")
+                )
+                if last:
+                    why = "not a retried kind" if failure.kind not in policy.on else f"{policy.max_attempts} attempts used"
+                    self.toolbox.log("error", f"{where}: attempt {attempt.number} failed ({failure.kind}); giving up: {why}")
+                    self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=False, rungs=rungs))
+                    raise
+                self.toolbox.log(
+                    "warning",
+                    f"{where}: attempt {attempt.number}/{policy.max_attempts} failed at step {failure.step} ({failure.tool}): "
+                    f"{failure.kind}: {failure.error.get('message')}; recovering and retrying",
+                )
+                attempt = _Attempt(attempt.number + 1, failure.step if failure.step is not None else attempt.parent)
+                for tool in policy.recover:
+                    result = self.toolbox.call(tool, {}, attempt=attempt.number, parent=attempt.parent)
+                    if not result["ok"]:
+                        self.toolbox.log("warning", f"{where}: recovery {tool} failed: {result['error']['kind']}: {result['error']['message']}")
+
+    def _rung_blocker(self, rung: str, source: str | None) -> str | None:
+        """Why ``rung`` cannot apply now (None: it can)."""
+        if source is None or source not in self.scope:
+            return "this block's steps take no grasp candidates from a detection"
+        if rung == "next_grasp":
+            grasps = self.scope[source].get("grasps", [])
+            return None if len(grasps) > 1 else f"no more ranked grasps in {source!r}"
+        if rung == "reobserve":
+            return None if source in self.producers else f"{source!r} was not detected by a step of this plan"
+        if rung == "ensemble":
+            if not self.toolbox.available(ENSEMBLE_TOOL):
+                return "mask ensembling is not available yet (it lands with issue 7)"
+            return None if "query" in self.scope[source] else f"{source!r} has no query to ensemble"
+        return f"unknown rung {rung!r}"
+
+    def _apply_rung(self, policy: RetryPolicy, source: str | None, attempt: _Attempt, position: list[int]) -> str:
+        ladder = policy.ladder
+        for offset in range(len(ladder)):
+            rung = ladder[(position[0] + offset) % len(ladder)]
+            blocker = self._rung_blocker(rung, source)
+            if blocker:
+                self.toolbox.log("info", f"attempt {attempt.number}: skipping rung {rung}: {blocker}")
+                continue
+            position[0] = (position[0] + offset + 1) % len(ladder)
+            self._mark_rung(rung)
+            getattr(self, f"_rung_{rung}")(source, attempt)
+            return rung
+        self._mark_rung("repeat")
+        self.toolbox.log("warning", f"attempt {attempt.number}: no rung of the ladder applies; repeating the attempt as it was")
+        return "repeat"
+
+    def _mark_rung(self, rung: str) -> None:
+        if self.retries and self.retries[-1].rung == "pending":
+            self.retries[-1].rung = rung
+
+    def _rung_next_grasp(self, source: str, attempt: _Attempt) -> None:
+        result = self.scope[source]
+        tried, rest = result["grasps"][0], result["grasps"][1:]
+        self.scope[source] = {**result, "grasps": rest}
+        self.toolbox.log("info", f"attempt {attempt.number}: next-ranked grasp {rest[0]['grasp_id']} (after {tried['grasp_id']})")
+
+    def _redetect(self, source: str, tool: str, args: dict, attempt: _Attempt) -> None:
+        camera = args.get("camera", "overhead")
+        observed = self._call("observe", {"cameras": [camera]}, attempt)
+        if "observation_id" in self.toolbox.skill(tool).input_schema.get("properties", {}):
+            args = {**args, "observation_id": observed["observation_id"]}
+        if tool == ENSEMBLE_TOOL:
+            args.pop("mask_id", None)
+        self.scope[source] = self._call(tool, args, attempt)
+        grasps = self.scope[source].get("grasps", [])
+        self.toolbox.log("info", f"attempt {attempt.number}: {tool} on {observed['observation_id']} gave {len(grasps)} grasps")
+
+    def _rung_reobserve(self, source: str, attempt: _Attempt) -> None:
+        producer = self.producers[source]
+        self.toolbox.log("info", f"attempt {attempt.number}: fresh observation, then {producer.tool} again")
+        self._redetect(source, producer.tool, self._resolve(producer.args, producer.tool), attempt)
+
+    def _rung_ensemble(self, source: str, attempt: _Attempt) -> None:
+        previous = self.scope[source]
+        args = {"query": previous["query"]}
+        self.toolbox.log("info", f"attempt {attempt.number}: mask ensembling for {previous['query']!r}")
+        self._redetect(source, ENSEMBLE_TOOL, args, attempt)
+
+
+def run_plan(
+    path_or_plan: Plan | dict | str | Path,
+    seed: int | None = None,
+    world=None,
+    log_dir: str | Path | None = "logs",
+    checkpoint: str | Path | None = None,
+    vars: dict[str, Any] | None = None,
+    recorder: Any = None,
+    episode_id: str | None = None,
+    robot: str | None = None,
+) -> RunSummary:
+    """Load, check, and run a plan in its scene; the convenience behind ``maple-agent run``.
+
+    The plan is checked before the world is touched. Without ``world`` a new one is built
+    (``robot``) and reset to the plan's scene (``seed`` overrides the plan's); a given
+    world is reset only when ``seed`` is given or it has no scene yet.
+    """
+    from maple_agent.world.world import World
+
+    plan = with_vars(load_plan(path_or_plan), vars)
+    check_plan(plan)
+    own_world = world is None
+    if own_world:
+        world = World(robot)
+    try:
+        if own_world or seed is not None or world.model is None:
+            scene = with_scene(plan, seed=seed).scene
+            world.reset(seed=scene.seed, split=scene.split, n_objects=scene.n_objects)
+        toolbox = Toolbox(world, log_dir=log_dir, checkpoint=checkpoint, recorder=recorder, episode_id=episode_id,
+                          plan=plan.model_dump(mode="json"))
+        try:
+            return Runner(toolbox).run(plan)
+        finally:
+            toolbox.close()
+    finally:
+        if own_world:
+            world.close()

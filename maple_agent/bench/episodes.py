@@ -1,0 +1,224 @@
+"""Benchmark: language picks end to end, as the paper's robot trials.
+
+Each episode builds a seeded scene, names one object with a referring expression from
+the RefGraspNet grammar, and runs ``plans/pick_and_lift.yaml`` on the Toolbox:
+perception (MapleGrasp), 6-DoF lifting, execution and the closed loop of retries — no
+oracle anywhere in the agent's path. Only the judge reads ground truth: the named object
+at least 10 cm above where it stood and touching both fingers when the plan ends.
+
+``maple-agent bench episodes --split seen --clutter cluttered --trials 20 --json``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from maple_agent.agent.plan import load_plan, with_vars
+from maple_agent.agent.runner import Runner
+from maple_agent.data.expressions import refer
+from maple_agent.skills.commands import DEFAULT_PLAN
+from maple_agent.skills.toolbox import Toolbox
+from maple_agent.world.world import World
+
+LIFT_SUCCESS = 0.10  # m the named object must rise
+GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70}
+CLUTTER_OBJECTS = (5, 10)
+
+
+def _judge(world: World, target_index: int, start_z: float) -> tuple[bool, float]:
+    """Ground truth, for the judge only: the target lifted and between both fingers."""
+    state = world.ground_truth()[target_index]
+    body = world.model.body(state.body).id
+    rise = float(state.pose.position[2] - start_z)
+    left, right = world.finger_contacts()
+    return bool(rise >= LIFT_SUCCESS and body in left and body in right), rise
+
+
+def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int) -> dict:
+    rng = np.random.default_rng(seed + 104_729)
+    world.reset(seed=seed, split=split, n_objects=n_objects)
+    objects = world.ground_truth()
+    order = rng.permutation(len(objects))
+    expression = None
+    for index in order:  # the first object the grammar can name uniquely
+        found = refer(objects, objects[index].instance_id, rng, k=1)
+        if found:
+            target_index, expression = int(index), found[0]
+            break
+    if expression is None:
+        return {"seed": seed, "skipped": "no unique referring expression in this scene"}
+    start_z = float(objects[target_index].pose.position[2])
+    started = time.perf_counter()
+    summary = runner_factory().run(with_vars(plan, {"query": expression.text}))
+    seconds = time.perf_counter() - started
+    success, rise = _judge(world, target_index, start_z)
+    pick = summary.blocks[-1] if summary.blocks else None
+    attempts = pick.attempts if pick else 1  # perception failed before the grasp loop: one failed attempt
+    return {
+        "seed": seed,
+        "episode_id": summary.episode_id,
+        "target": objects[target_index].label,
+        "query": expression.text,
+        "band": expression.band,
+        "n_objects": n_objects,
+        "success": success,
+        "first_attempt_success": bool(success and attempts == 1),
+        "agent_says_success": summary.success,
+        "attempts": attempts,
+        "rise_m": rise,
+        "error_kind": summary.error["kind"] if summary.error else None,
+        "seconds": seconds,
+    }
+
+
+def run(
+    split: str = "seen",
+    clutter: str = "single",
+    trials: int = 20,
+    seed: int = 0,
+    checkpoint: str | Path | None = None,
+    out_dir: str | Path | None = "bench_out",
+    log_dir: str | Path | None = None,
+    robot: str | None = None,
+    plan_path: str | Path = DEFAULT_PLAN,
+) -> dict:
+    """Run ``trials`` episodes; returns the figures and writes JSON and a Markdown table to ``out_dir``."""
+    plan = load_plan(plan_path)
+    world = World(robot)
+    rng = np.random.default_rng(seed)
+    shared: dict = {}
+
+    def runner_factory() -> Runner:
+        toolbox = Toolbox(world, log_dir=log_dir, checkpoint=checkpoint, detector=shared.get("detector"))
+        shared["toolbox"] = toolbox
+        return Runner(toolbox)
+
+    episodes = []
+    try:
+        for k in range(trials):
+            n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
+            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects)
+            toolbox = shared.pop("toolbox", None)
+            if toolbox is not None:
+                toolbox.close()
+                if toolbox.context._detector is not None:  # loaded once, shared by the next episodes
+                    shared["detector"] = toolbox.context._detector
+                shared["checkpoint"] = str(toolbox.checkpoint_path)
+            episodes.append(episode)
+    finally:
+        world.close()
+    run_ = [e for e in episodes if "skipped" not in e]
+    figures = {
+        "benchmark": "episodes",
+        "split": split,
+        "clutter": clutter,
+        "trials": len(run_),
+        "skipped": len(episodes) - len(run_),
+        "seed": seed,
+        "checkpoint": shared.get("checkpoint"),
+        "checkpoint_sha256": getattr(shared.get("detector"), "sha256", None),
+        "success_rate": _mean(e["success"] for e in run_),
+        "success_rate_first_attempt": _mean(e["first_attempt_success"] for e in run_),
+        "mean_attempts": _mean(e["attempts"] for e in run_),
+        "sec_per_episode_median": float(np.median([e["seconds"] for e in run_])) if run_ else None,
+        "agent_says_success_rate": _mean(e["agent_says_success"] for e in run_),
+        "verify_false_positive_rate": _mean(e["agent_says_success"] and not e["success"] for e in run_),
+        "goal_success_rate": GOALS.get((split, clutter)),
+        "failures": _count(e["error_kind"] or ("wrong_object_or_dropped" if not e["success"] else None) for e in run_),
+    }
+    if out_dir is not None:
+        write_report(Path(out_dir), figures, episodes)
+    return figures
+
+
+def _mean(values) -> float | None:
+    values = [float(v) for v in values]
+    return float(np.mean(values)) if values else None
+
+
+def _count(kinds) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for kind in kinds:
+        if kind is not None:
+            counts[kind] = counts.get(kind, 0) + 1
+    return counts
+
+
+COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("unseen", "cluttered"))
+
+
+def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
+    """``episodes_<split>_<clutter>.json`` for this run and ``episodes.md`` over every run in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    name = f"episodes_{figures['split']}_{figures['clutter']}.json"
+    (out / name).write_text(json.dumps({"figures": figures, "episodes": episodes}, indent=2) + "\n", encoding="utf-8")
+    cells = {}
+    for path in sorted(out.glob("episodes_*_*.json")):
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))["figures"]
+        except (OSError, ValueError, KeyError):
+            continue
+        cells[(data["split"], data["clutter"])] = data
+    (out / "episodes.md").write_text(markdown_table(cells), encoding="utf-8")
+
+
+def markdown_table(cells: dict) -> str:
+    def cell(key, field, percent=True):
+        data = cells.get(key)
+        if not data or data.get(field) is None:
+            return "–"
+        value = data[field]
+        return f"{100 * value:.0f} %" if percent else f"{value:.2f}"
+
+    header = "| Method | " + " | ".join(f"{s.capitalize()} {c}" for s, c in COLUMNS) + " |"
+    lines = [
+        "# Robot trials: language picks end to end (simulated Franka Panda)",
+        "",
+        header,
+        "|---|" + "---|" * len(COLUMNS),
+        "| MapleGrasp, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in COLUMNS) + " |",
+        "| MapleGrasp + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in COLUMNS) + " |",
+        "| Mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in COLUMNS) + " |",
+        "| Seconds per episode (median) | " + " | ".join(cell(k, "sec_per_episode_median", False) for k in COLUMNS) + " |",
+        "| Trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in COLUMNS) + " |",
+        "| Goal (with retries) | " + " | ".join(f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS else "–" for k in COLUMNS) + " |",
+        "",
+    ]
+    shas = sorted({(d.get("checkpoint_sha256") or "?")[:12] for d in cells.values()})
+    lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
+                 f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")
+    return "\n".join(lines) + "\n"
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    figures = run(
+        split=args.split,
+        clutter=args.clutter,
+        trials=args.trials,
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+        out_dir=args.out,
+        log_dir=args.log_dir,
+        robot=getattr(args, "robot", None),
+    )
+    print(json.dumps(figures, indent=None if args.json else 2))
+    return 0
+
+
+def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    """Add ``bench episodes`` to the CLI's ``bench`` subparsers."""
+    episodes = bench_subparsers.add_parser("episodes", help="language picks end to end (perception, retries, no oracle)")
+    episodes.add_argument("--split", default="seen", choices=["seen", "unseen"])
+    episodes.add_argument("--clutter", default="single", choices=["single", "cluttered"])
+    episodes.add_argument("--trials", type=int, default=20)
+    episodes.add_argument("--seed", type=int, default=0)
+    episodes.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
+    episodes.add_argument("--out", default="bench_out", help="folder for episodes_<split>_<clutter>.json and episodes.md")
+    episodes.add_argument("--log-dir", default=None, help="write each episode's log here (default: none)")
+    episodes.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
+    episodes.set_defaults(func=_cmd)

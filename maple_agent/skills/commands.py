@@ -1,0 +1,171 @@
+"""``maple-agent skill``, ``maple-agent tools export`` and ``maple-agent run``: the tools from the shell.
+
+``add_tool_commands(subparsers)`` adds the three commands to the CLI's subparsers.
+Exit codes: 0 ok, 1 the tool or plan failed (its typed error is printed as JSON on
+stdout), 2 a usage or plan error raised before anything ran (the CLI's handler).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+from maple_agent.errors import MapleAgentError, ToolInputError
+
+PLANS_DIR = Path(__file__).resolve().parents[2] / "plans"
+DEFAULT_PLAN = PLANS_DIR / "pick_and_lift.yaml"
+
+
+def _var(text: str) -> tuple[str, object]:
+    """``NAME=VALUE`` with VALUE read as a YAML scalar or list (``0.3``, ``[0.4, 0.2, 0]``, ``the red can``)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        return name.strip(), value
+
+
+def _robot(args: argparse.Namespace) -> str | None:
+    return getattr(args, "robot", None)
+
+
+def cmd_skill(args: argparse.Namespace) -> int:
+    from maple_agent.skills.toolbox import Toolbox
+    from maple_agent.world.world import World
+
+    world = World(_robot(args))
+    try:
+        world.reset(seed=args.seed, split=args.split, n_objects=args.objects)
+        with Toolbox(world, log_dir=args.log_dir, checkpoint=args.checkpoint) as toolbox:
+            result = toolbox.call(args.name, args.args)
+    finally:
+        world.close()
+    print(json.dumps(result, indent=2))
+    return 0 if result["ok"] else 1
+
+
+def cmd_tools_export(args: argparse.Namespace) -> int:
+    from maple_agent.skills.toolbox import check_tools, export_tools
+
+    if args.check:
+        drifted = check_tools(args.out)
+        if drifted:
+            print(f"{args.out}/ drifted from the code; run `maple-agent tools export --out {args.out}`:")
+            for name in drifted:
+                print(f"  {name}")
+            return 1
+        print(f"{args.out}/ is up to date")
+        return 0
+    written = export_tools(args.out)
+    print(json.dumps({"written": [str(p) for p in written]}, indent=2))
+    return 0
+
+
+def run_and_report(plan: str | Path, args: argparse.Namespace) -> int:
+    from maple_agent.agent.runner import run_plan
+
+    summary = run_plan(
+        plan,
+        seed=args.seed,
+        log_dir=args.log_dir,
+        checkpoint=getattr(args, "checkpoint", None),
+        vars=dict(getattr(args, "var", None) or []),
+        robot=_robot(args),
+    )
+    data = summary.to_dict()
+    if args.json:
+        print(json.dumps(data))
+    else:
+        print(format_summary(data))
+    return 0 if summary.success else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    return run_and_report(args.plan, args)
+
+
+def format_summary(data: dict) -> str:
+    lines = [
+        f"plan {data['plan']}  episode {data['episode_id']}  seed {data['seed']}",
+        f"{'SUCCESS' if data['success'] else 'FAILED'}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
+        + (f"  log {data['log_path']}" if data["log_path"] else ""),
+        f"{'step':>4}  {'tool':<15} {'try':>3} {'parent':>6}  {'ok':<3} {'s':>6}  error",
+    ]
+    for step in data["steps"]:
+        lines.append(
+            f"{step['step']:>4}  {step['tool']:<15} {step['attempt']:>3} {str(step['parent'] or ''):>6}  "
+            f"{'ok' if step['ok'] else '--':<3} {step['duration_s']:>6.2f}  {step['error_kind'] or ''}"
+        )
+    for retry in data["retries"]:
+        lines.append(f"retry after attempt {retry['attempt']} ({retry['tool']}: {retry['kind']}): {retry['rung'] or 'gave up'}")
+    if data["error"]:
+        lines.append(f"error: {data['error']['kind']}: {data['error']['message']}")
+    return "\n".join(lines)
+
+
+def add_tool_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``skill``, ``tools`` and ``run`` to the CLI."""
+    from maple_agent.skills.registry import REGISTRY
+
+    import maple_agent.skills.toolbox  # noqa: F401  (registers every tool)
+
+    skill = subparsers.add_parser("skill", help="call one tool in a fresh seeded scene and print its JSON result")
+    skill.add_argument("name", metavar="NAME", help=f"one of: {', '.join(REGISTRY.names())}")
+    skill.add_argument("--args", default="{}", metavar="JSON", help="the tool's arguments as a JSON object (validated by the tool)")
+    skill.add_argument("--seed", type=int, default=0)
+    skill.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
+    skill.add_argument("--objects", type=int, default=4, help="objects on the table (1-12)")
+    skill.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
+    skill.add_argument("--log-dir", default=None, help="write the episode log here (default: none)")
+    skill.set_defaults(func=cmd_skill)
+
+    tools = subparsers.add_parser("tools", help="the tools' JSON Schema manifests")
+    tool_commands = tools.add_subparsers(dest="tools", metavar="WHAT", required=True)
+    export = tool_commands.add_parser("export", help="write tools/: one JSON file per tool, openai.json, anthropic.json")
+    export.add_argument("--out", default="tools", help="folder to write (default: tools)")
+    export.add_argument("--check", action="store_true", help="write nothing; exit 1 listing files that drifted from the code")
+    export.set_defaults(func=cmd_tools_export)
+
+    run = subparsers.add_parser("run", help="run a plan file (YAML) in its seeded scene and print a summary")
+    run.add_argument("plan", help="a plan file, e.g. plans/pick_and_lift.yaml")
+    add_run_options(run)
+    run.set_defaults(func=cmd_run)
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options of ``run`` (``demo`` shares them)."""
+    parser.add_argument("--seed", type=int, default=None, help="scene seed (default: the plan's scene.seed)")
+    parser.add_argument("--log-dir", default="logs", help="where the episode log goes (default: logs)")
+    parser.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
+    parser.add_argument("--var", type=_var, action="append", metavar="NAME=VALUE", help="override one of the plan's vars")
+    parser.add_argument("--json", action="store_true", help="print the summary as one line of JSON")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``maple-agent demo``: run the default plan (plans/pick_and_lift.yaml)."""
+    if not DEFAULT_PLAN.is_file():
+        raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing", hint="run from a checkout of maple-agent")
+    return run_and_report(DEFAULT_PLAN, args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Standalone entry (for tests and before the CLI wires these commands)."""
+    parser = argparse.ArgumentParser(prog="maple-agent")
+    parser.add_argument("--robot", default=None)
+    add_tool_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except MapleAgentError as error:
+        print(json.dumps({"ok": False, "error": error.to_dict()}), file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""The episode's handle store: big data stays here, small strings travel.
+
+Observations, masks and grasp candidates are kept per episode and named by handles
+``obs-<episode>-<n>``, ``mask-<episode>-<n>``, ``grasp-<episode>-<n>``. A tool takes and
+returns handles, so an LLM never sees a megabyte of pixels, and every stored item can be
+logged once, when it is stored (listeners are told; the Toolbox feeds the recorder).
+
+A handle of another episode, of the wrong kind, or one that was never issued is a typed
+``HandleError`` (kind ``unknown_handle``), never a lookup that silently picks something.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import Field
+
+from maple_agent.errors import HandleError, ToolInputError
+from maple_agent.types import CameraView, Grasp2D, Grasp6D, Observation
+
+EPISODE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+KINDS = ("obs", "mask", "grasp")
+HANDLE = re.compile(r"^(obs|mask|grasp)-([A-Za-z0-9_-]{1,64})-([0-9]{1,9})$")
+# JSON Schema patterns of the three handle kinds (what the tools' schemas say).
+HANDLE_PATTERNS = {kind: rf"^{kind}-[A-Za-z0-9_-]{{1,64}}-[0-9]{{1,9}}$" for kind in KINDS}
+
+
+def validate_episode_id(episode_id: str) -> str:
+    """An id safe as a file name: letters, digits, ``_`` and ``-`` only (no path can escape)."""
+    if not isinstance(episode_id, str) or not EPISODE_ID.match(episode_id):
+        raise ToolInputError(
+            f"episode id must be 1-64 characters of [A-Za-z0-9_-], got {episode_id!r}",
+            hint="Choose an id like 'pick-0003'; it becomes a file name in the log folder.",
+        )
+    return episode_id
+
+
+@dataclass(frozen=True)
+class MaskRecord:
+    """A predicted mask of one camera view of one observation, with what produced it."""
+
+    observation_id: str
+    camera: str
+    mask: np.ndarray  # (H, W) probability in [0, 1]
+    confidence: float
+    query: str | None = None
+    quality: np.ndarray | None = None  # (H, W) grasp quality map, when a grasp head produced it
+    grasps: dict = field(default_factory=dict)  # JSON: ranked 2D and 6D grasps with scores
+    source: str = "maplegrasp"
+
+    @property
+    def binary(self) -> np.ndarray:
+        return np.asarray(self.mask) > 0.5
+
+
+@dataclass(frozen=True)
+class GraspRecord:
+    """A 6-DoF grasp candidate and where it came from (its observation, mask and 2D rectangle)."""
+
+    grasp: Grasp6D
+    observation_id: str | None = None
+    mask_id: str | None = None
+    camera: str = "overhead"
+    grasp2d: Grasp2D | None = None
+    rank: int | None = None
+    source: str = "detect_grasp"
+
+
+@dataclass
+class HeldState:
+    """What the hand did last: set by a successful close, cleared when the hand opens."""
+
+    grasp_id: str
+    grasp_z: float  # TCP height at the grasp (m): how far the TCP sits above the object's base
+    width_at_close: float
+
+
+class HandleStore:
+    """Everything big of one episode, by handle."""
+
+    def __init__(self, episode_id: str) -> None:
+        self.episode_id = validate_episode_id(episode_id)
+        self._items: dict[str, Any] = {}
+        self._counter = 0
+        self._reserved: dict[str, str] = {}
+        self.listeners: list[Callable[[str, str, Any], None]] = []  # (kind, handle, value)
+        self.held: HeldState | None = None
+        self.last_observation_id: str | None = None
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def _put(self, kind: str, value: Any) -> str:
+        return self._store(self.reserve(kind), value)
+
+    def reserve(self, kind: str) -> str:
+        """A fresh handle to fill later (so items stored meanwhile can refer to it)."""
+        if kind not in KINDS:
+            raise ValueError(f"unknown handle kind {kind!r}")
+        self._counter += 1
+        handle = f"{kind}-{self.episode_id}-{self._counter}"
+        self._reserved[handle] = kind
+        return handle
+
+    def fill(self, handle: str, value: Any) -> str:
+        """Store the item of a reserved handle (a mask: ``MaskRecord``)."""
+        kind = self._reserved.get(handle)
+        if kind is None:
+            raise HandleError(f"{handle!r} was not reserved in episode {self.episode_id!r}")
+        expected = {"obs": Observation, "mask": MaskRecord, "grasp": GraspRecord}[kind]
+        if not isinstance(value, expected):
+            raise TypeError(f"{handle} needs a {expected.__name__}, got {type(value).__name__}")
+        return self._store(handle, value)
+
+    def _store(self, handle: str, value: Any) -> str:
+        kind = self._reserved.pop(handle)
+        self._items[handle] = value
+        for listener in self.listeners:
+            listener(kind, handle, value)
+        return handle
+
+    def put_observation(self, observation: Observation) -> str:
+        if not isinstance(observation, Observation):
+            raise TypeError(f"expected an Observation, got {type(observation).__name__}")
+        handle = self._put("obs", observation)
+        self.last_observation_id = handle
+        return handle
+
+    def put_mask(self, record: MaskRecord) -> str:
+        if not isinstance(record, MaskRecord):
+            raise TypeError(f"expected a MaskRecord, got {type(record).__name__}")
+        self.observation(record.observation_id)  # a mask belongs to an observation of this episode
+        return self._put("mask", record)
+
+    def put_grasp(self, record: GraspRecord) -> str:
+        if not isinstance(record, GraspRecord):
+            raise TypeError(f"expected a GraspRecord, got {type(record).__name__}")
+        if record.observation_id is not None:
+            self.observation(record.observation_id)
+        if record.mask_id is not None and record.mask_id not in self._reserved:
+            self.mask(record.mask_id)
+        return self._put("grasp", record)
+
+    def get(self, handle: str, kind: str) -> Any:
+        """The item behind ``handle``, which must be of ``kind`` and of this episode."""
+        if not isinstance(handle, str):
+            raise HandleError(f"a {kind} handle must be a string, got {type(handle).__name__}")
+        match = HANDLE.match(handle)
+        if not match:
+            raise HandleError(f"{handle!r} is not a handle; handles look like '{kind}-{self.episode_id}-1'")
+        prefix, episode, _ = match.groups()
+        if prefix != kind:
+            raise HandleError(f"{handle!r} is a {prefix} handle where a {kind} handle is needed")
+        if episode != self.episode_id:
+            raise HandleError(
+                f"{handle!r} belongs to episode {episode!r}, not to this episode {self.episode_id!r}",
+                hint="Handles do not survive their episode; observe again in this one.",
+            )
+        if handle not in self._items:
+            raise HandleError(f"{handle!r} was never issued in episode {self.episode_id!r}")
+        return self._items[handle]
+
+    def observation(self, handle: str) -> Observation:
+        return self.get(handle, "obs")
+
+    def view(self, handle: str, camera: str) -> CameraView:
+        observation = self.observation(handle)
+        if camera not in observation.views:
+            raise ToolInputError(
+                f"observation {handle} has no {camera!r} view; it has {sorted(observation.views)}",
+                hint=f"observe with cameras including {camera!r}",
+            )
+        return observation.views[camera]
+
+    def mask(self, handle: str) -> MaskRecord:
+        return self.get(handle, "mask")
+
+    def grasp(self, handle: str) -> GraspRecord:
+        return self.get(handle, "grasp")
+
+    def handles(self, kind: str | None = None) -> list[str]:
+        return [h for h in self._items if kind is None or h.startswith(f"{kind}-")]
+
+
+# -- handle fields for the tools' input and output models ---------------------------------
+ObservationId = Annotated[
+    str,
+    Field(pattern=HANDLE_PATTERNS["obs"], max_length=140, description="an observation handle from observe, e.g. obs-ep1-1"),
+]
+MaskId = Annotated[
+    str,
+    Field(pattern=HANDLE_PATTERNS["mask"], max_length=140, description="a mask handle from segment_target or detect_grasp"),
+]
+GraspId = Annotated[
+    str,
+    Field(pattern=HANDLE_PATTERNS["grasp"], max_length=140, description="a grasp handle from detect_grasp or grasp_6dof"),
+]

@@ -1,0 +1,32 @@
+# Pick the object a referring expression names, lift it and check the hold.
+# The closed loop: a failed grasp (the jaw shut on nothing, the object slipped, the
+# target still standing where it was) is retried with the next-ranked grasp, then with a
+# fresh observation, then with mask ensembling (skipped while it is not available).
+#   maple-agent run plans/pick_and_lift.yaml --seed 10
+#   maple-agent run plans/pick_and_lift.yaml --seed 4 --var query="Get the orange carton."
+name: pick_and_lift
+description: Find the object the query names, grasp it, lift it and verify the hold; retry by the ladder.
+scene: {split: seen, seed: 10, n_objects: 4}
+vars:
+  query: Pick up the orange can.
+  lift_height: 0.2
+steps:
+  - tool: observe
+    save_as: obs
+  - tool: detect_grasp
+    args:
+      query: ${vars.query}
+      observation_id: ${obs.observation_id}
+      k: 8
+    save_as: detect
+  - note: grasp, lift and check; each attempt is its own logged set of steps
+    do:
+      - tool: execute_grasp
+        args: {grasp_id: "${detect.grasps[0].grasp_id}"}
+      - tool: lift
+        args: {height_m: "${vars.lift_height}"}
+      - tool: verify_grasp
+        args: {grasp_id: "${detect.grasps[0].grasp_id}"}
+    retry:
+      max_attempts: 4
+      ladder: [next_grasp, reobserve, ensemble]

@@ -1,0 +1,418 @@
+"""The typed tools: schemas, validation, handles, typed errors, the recorder hooks, the closed loop's judge.
+
+Perception tests use the shipped MapleGrasp checkpoint when it exists, else the probe
+checkpoint of a short training run; its answers are poor, so tests that need a pick to
+succeed feed a ground-truth grasp through ``Toolbox.add_grasp`` (the test stands in for a
+grasp source; the oracle is never a tool).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from maple_agent.control.motions import Motions
+from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.skills import commands
+from maple_agent.skills.registry import REGISTRY, Registry, ToolInput, ToolOutput, contains_ref, skill
+from maple_agent.skills.toolbox import Toolbox, ToolError, anthropic_tools, check_tools, export_tools, openai_tools
+from maple_agent.types import Grasp6D, Pose
+from maple_agent.world.oracle import oracle_grasps
+from maple_agent.world.world import World
+
+REPO = Path(__file__).resolve().parents[1]
+PROBE = Path("/tmp/run_probe/checkpoint.pt")
+HANDLE_PREFIXES = {"^obs-": "obs", "^mask-": "mask", "^grasp-": "grasp"}
+
+
+# -- fixtures ------------------------------------------------------------------------------------
+def usable_checkpoint(tmp_dir: Path) -> Path | None:
+    """The shipped checkpoint, else the probe one; re-saved with plain metadata if it holds a
+    ``TorchVersion`` (which ``torch.load(weights_only=True)`` refuses)."""
+    from maple_agent.perception.maplegrasp import checkpoint
+
+    for path in (checkpoint.shipped_checkpoint(), PROBE):
+        if not path.is_file():
+            continue
+        try:
+            checkpoint.load(path)
+            return path
+        except MapleAgentError:
+            import torch
+            from torch.torch_version import TorchVersion
+
+            with torch.serialization.safe_globals([TorchVersion]):
+                payload = torch.load(path, map_location="cpu", weights_only=True)
+            payload["meta"] = json.loads(json.dumps(payload.get("meta", {}), default=str))
+            fixed = tmp_dir / f"plain-{path.parent.name}-{path.name}"
+            torch.save(payload, fixed)
+            checkpoint.load(fixed)
+            return fixed
+    return None
+
+
+@pytest.fixture(scope="module")
+def checkpoint_path(tmp_path_factory) -> Path:
+    path = usable_checkpoint(tmp_path_factory.mktemp("checkpoint"))
+    if path is None:
+        pytest.skip("no MapleGrasp checkpoint (shipped or /tmp/run_probe) to run perception with")
+    return path
+
+
+class FakeRecorder:
+    """List-backed stand-in for the episode recorder: every hook appends (name, args)."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, tuple]] = []
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return lambda *args: self.events.append((name, args))
+
+    def of(self, name: str) -> list[tuple]:
+        return [args for event, args in self.events if event == name]
+
+
+@pytest.fixture(scope="module")
+def scene_world():
+    world = World()
+    world.reset(seed=10, split="seen", n_objects=4)
+    yield world
+    world.close()
+
+
+# -- schemas -----------------------------------------------------------------------------------
+def test_every_tool_has_a_ref_free_schema_that_validates_its_own_examples():
+    assert len(REGISTRY) >= 11
+    for tool in REGISTRY:
+        for schema in (tool.input_schema, tool.output_schema, tool.result_schema):
+            jsonschema.Draft202012Validator.check_schema(schema)
+            assert not contains_ref(schema), tool.name
+        assert tool.input_schema["type"] == "object" and tool.input_schema["additionalProperties"] is False
+        assert tool.examples, f"{tool.name} has no examples"
+        for example in tool.examples:
+            jsonschema.validate(example, tool.input_schema)
+            tool.parse(example)  # pydantic agrees with the schema
+            tool.parse(json.dumps(example))  # and a JSON string is parsed, not refused
+
+
+def test_every_numeric_field_is_bounded():
+    """So 'huge numbers' are refused by the schema the caller sees."""
+
+    def walk(node, where):
+        if isinstance(node, dict):
+            if node.get("type") in ("number", "integer"):
+                assert "maximum" in node or "exclusiveMaximum" in node, where
+            for key, value in node.items():
+                walk(value, f"{where}.{key}")
+        elif isinstance(node, list):
+            for value in node:
+                walk(value, where)
+
+    for tool in REGISTRY:
+        walk(tool.input_schema["properties"], tool.name)
+
+
+def test_annotations_say_what_a_tool_may_do():
+    moving = {t.name for t in REGISTRY if t.annotations.moves_robot}
+    assert moving == {"execute_grasp", "lift", "place", "open_gripper", "move_home"}
+    for tool in REGISTRY:
+        assert not (tool.annotations.reads_only and tool.annotations.moves_robot)
+    assert REGISTRY.get("ensemble_masks").available is False
+
+
+def test_llm_formats_and_tools_dir_are_up_to_date(tmp_path):
+    for entry in openai_tools():
+        assert entry["type"] == "function" and entry["function"]["parameters"]["type"] == "object"
+        assert "$schema" not in entry["function"]["parameters"]
+    for entry in anthropic_tools():
+        assert set(entry) == {"name", "description", "input_schema"}
+        assert not any(k in entry["input_schema"] for k in ("anyOf", "oneOf", "allOf"))  # Anthropic refuses these on top
+    assert check_tools(REPO / "tools") == [], "run `maple-agent tools export` and commit tools/"
+    assert commands.main(["tools", "export", "--check", "--out", str(REPO / "tools")]) == 0
+
+    out = tmp_path / "tools"
+    assert commands.main(["tools", "export", "--out", str(out)]) == 0
+    (out / "lift.json").write_text("{}\n")
+    (out / "teleport.json").write_text("{}\n")
+    (out / "observe.json").unlink()
+    assert set(check_tools(out)) == {"lift.json (differs)", "teleport.json (no such tool)", "observe.json (missing)"}
+    assert commands.main(["tools", "export", "--check", "--out", str(out)]) == 1
+    export_tools(out)
+    assert check_tools(out) == [] and not (out / "teleport.json").exists()
+
+
+# -- validation and typed errors -------------------------------------------------------------------
+def test_registry_turns_every_failure_into_a_typed_result():
+    private = Registry()
+
+    class In(ToolInput):
+        value: int = 0
+
+    class Out(ToolOutput):
+        value: float
+
+    @skill(In, Out, "Raise whatever the value asks for.", reads_only=True, registry=private)
+    def boom(ctx, args):
+        if args.value == 1:
+            raise ZeroDivisionError("bad luck")
+        if args.value == 2:
+            raise ToolInputError("field 'value': two is not allowed")
+        if args.value == 3:
+            return Out(value=math.nan)  # a NaN in an output is a bug, not a result
+        return Out(value=args.value)
+
+    tool = private.get("boom")
+    assert tool.run(None, {"value": 5}) == {"ok": True, "value": 5.0}
+    internal = tool.run(None, {"value": 1})["error"]
+    assert internal["kind"] == "internal" and "ZeroDivisionError" in internal["message"]
+    assert tool.run(None, {"value": 2})["error"]["kind"] == "invalid_input"
+    assert tool.run(None, {"value": 3})["error"]["kind"] == "internal"
+    assert "value" in tool.run(None, '{"value": "five"}')["error"]["message"]
+    assert tool.run(None, "{not json")["error"]["kind"] == "invalid_input"
+    with pytest.raises(MapleAgentError) as unknown:
+        private.get("nope")
+    assert unknown.value.kind == "unknown_tool"
+    with pytest.raises(ValueError):
+        skill(In, Out, "two\nlines", registry=private)(lambda ctx, args: None)
+
+
+def test_episode_ids_cannot_escape_the_log_folder(scene_world):
+    for bad in ("../x", "a/b", "", "x" * 65, "ep 1", "..", "é"):
+        with pytest.raises(ToolInputError):
+            Toolbox(scene_world, log_dir=None, episode_id=bad)
+
+
+def _handle_kind(prop: dict) -> str | None:
+    for option in [prop, *prop.get("anyOf", [])]:
+        for prefix, kind in HANDLE_PREFIXES.items():
+            if option.get("pattern", "").startswith(prefix):
+                return kind
+    return None
+
+
+def _numeric_paths(prop: dict) -> list[tuple]:
+    paths = []
+    for option in [prop, *prop.get("anyOf", [])]:
+        if option.get("type") in ("number", "integer"):
+            paths.append(())
+        if option.get("type") == "array" and option.get("items", {}).get("type") in ("number", "integer"):
+            paths.append((0,))
+    return paths
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(10**6), 10**6) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=6,
+)
+
+
+@st.composite
+def bad_calls(draw):
+    """(tool name, raw args): wrong types, missing/extra fields, huge numbers, NaN, unknown handles, non-objects."""
+    tool = draw(st.sampled_from(list(REGISTRY)))
+    props = tool.input_schema["properties"]
+    required = tool.input_schema.get("required", [])
+    args = dict(draw(st.sampled_from(tool.examples)))
+    numeric = [(name, path) for name, prop in props.items() for path in _numeric_paths(prop)]
+    handles = [name for name, prop in props.items() if _handle_kind(prop)]
+    kinds = ["extra", "not_object"] + (["wrong_type"] if props else [])
+    kinds += ["missing"] if required else []
+    kinds += ["huge", "nan"] if numeric else []
+    kinds += ["unknown_handle"] * 2 if handles else []
+    mutation = draw(st.sampled_from(kinds))
+    if mutation == "extra":
+        args[draw(st.text(min_size=1, max_size=10).filter(lambda k: k not in props))] = draw(JSON_VALUES)
+    elif mutation == "wrong_type":
+        name = draw(st.sampled_from(sorted(props)))
+        validator = jsonschema.Draft202012Validator(props[name])
+        args[name] = draw(JSON_VALUES.filter(lambda v: not validator.is_valid(v)))
+    elif mutation == "missing":
+        args.pop(draw(st.sampled_from(required)), None)
+    elif mutation in ("huge", "nan"):
+        name, path = draw(st.sampled_from(numeric))
+        value = draw(st.sampled_from([1e308, -1e308, 10**40, math.inf, -math.inf, 1e12])) if mutation == "huge" else math.nan
+        if path:
+            args[name] = [value, 0.1, 0.0]
+        else:
+            args[name] = value
+    elif mutation == "unknown_handle":
+        name = draw(st.sampled_from(handles))
+        kind = _handle_kind(props[name])
+        episode = draw(st.from_regex(r"\A[A-Za-z0-9_-]{1,12}\Z"))
+        args[name] = f"{kind}-{episode}-{draw(st.integers(1, 10**6))}"
+    elif mutation == "not_object":
+        return tool.name, draw(st.lists(JSON_VALUES, max_size=3) | st.integers() | st.sampled_from(["[1, 2]", "null", "{oops", "3", '"text"']))
+    if draw(st.booleans()):
+        return tool.name, json.dumps(args)  # as an LLM might send it (NaN becomes the literal NaN)
+    return tool.name, args
+
+
+def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(scene_world):
+    toolbox = Toolbox(scene_world, log_dir=None, checkpoint="/nonexistent.pt", episode_id="fuzz")
+    q0, t0 = scene_world.arm_q(), scene_world.time
+    kinds: dict[str, int] = {}
+
+    @settings(max_examples=1000, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+    @given(bad_calls())
+    def check(call):
+        name, args = call
+        result = toolbox.call(name, args)
+        assert result["ok"] is False, (name, args, result)
+        error = result["error"]
+        assert set(error) == {"kind", "message", "hint"} and error["message"]
+        assert error["kind"] in ("invalid_input", "unknown_handle"), (name, args, error)
+        json.dumps(result, allow_nan=False)
+        kinds[error["kind"]] = kinds.get(error["kind"], 0) + 1
+
+    check()
+    assert sum(kinds.values()) >= 1000 and kinds.get("unknown_handle", 0) > 50
+    assert scene_world.time == t0 and np.array_equal(scene_world.arm_q(), q0), "bad input moved the robot"
+    assert toolbox.call("observe", {"cameras": ["overhead"]})["ok"]  # and the world is still usable
+
+
+def test_handles_are_checked_by_kind_and_episode(scene_world):
+    toolbox = Toolbox(scene_world, log_dir=None, episode_id="handles")
+    observed = toolbox.call("observe", '{"cameras": ["overhead"]}')
+    assert observed["ok"] and observed["observation_id"] == "obs-handles-1"
+    other = Toolbox(scene_world, log_dir=None, episode_id="other")
+    foreign = other.call("verify_grasp", {"grasp_id": "grasp-handles-1"})["error"]
+    assert foreign["kind"] == "unknown_handle" and "episode" in foreign["message"]
+    lift = {"observation_id": "obs-handles-1", "u": 10, "v": 10, "theta_deg": 0, "width_px": 10}
+    never = toolbox.call("grasp_6dof", {**lift, "mask_id": "mask-handles-7"})["error"]
+    assert never["kind"] == "unknown_handle" and "never issued" in never["message"]
+    wrong_kind = toolbox.call("grasp_6dof", {**lift, "mask_id": "obs-handles-1"})["error"]
+    assert wrong_kind["kind"] == "invalid_input" and "mask_id" in wrong_kind["message"]  # the schema's pattern
+    with pytest.raises(MapleAgentError, match="obs handle where a mask handle"):
+        toolbox.store.mask("obs-handles-1")  # and the store, for Python callers
+    assert toolbox.call("place", {"position": [0.4, 0.1, 0.0]})["error"]["kind"] == "invalid_state"
+    assert toolbox.call("place", {"position": [0.4, 0.1, 0.0], "on_query": "the box"})["error"]["kind"] == "invalid_input"
+    assert toolbox.call("execute_grasp", {"grasp_id": "grasp-handles-99"})["error"]["kind"] == "unknown_handle"
+    with pytest.raises(ToolError) as raised:
+        toolbox.lift(height_m=3.0)
+    assert raised.value.kind == "invalid_input" and "height_m" in raised.value.message
+
+
+def test_typed_methods_return_output_models(scene_world):
+    toolbox = Toolbox(scene_world, log_dir=None, episode_id="typed")
+    observed = toolbox.observe(cameras=["overhead", "wrist"])
+    assert type(observed).__name__ == "ObserveOutput" and observed.cameras == ["overhead", "wrist"]
+    import inspect
+
+    signature = inspect.signature(Toolbox.detect_grasp)
+    assert {"query", "observation_id", "k"} <= set(signature.parameters)
+    assert signature.parameters["query"].default is inspect.Parameter.empty
+    assert [t["name"] for t in toolbox.tools()] == REGISTRY.names()
+
+
+def test_cli_skill_prints_a_typed_error(capsys):
+    assert commands.main(["skill", "lift", "--args", '{"height_m": 9}', "--objects", "1"]) == 1
+    result = json.loads(capsys.readouterr().out)
+    assert result["error"]["kind"] == "invalid_input" and "height_m" in result["error"]["message"]
+    assert commands.main(["skill", "teleport", "--objects", "1"]) == 1
+    assert json.loads(capsys.readouterr().out)["error"]["kind"] == "unknown_tool"
+
+
+# -- perception tools and the recorder ------------------------------------------------------------------
+def test_every_call_and_result_reaches_the_recorder(scene_world, checkpoint_path):
+    recorder = FakeRecorder()
+    scene_world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(scene_world, checkpoint=checkpoint_path, recorder=recorder, episode_id="rec")
+    observed = toolbox.call("observe", {})
+    detected = toolbox.call("detect_grasp", {"query": "Pick up the orange can.", "observation_id": observed["observation_id"]})
+    assert detected["ok"] or detected["error"]["kind"] in ("no_grasp", "not_found")
+    toolbox.call("lift", '{"height_m": "high"}')  # a JSON string is logged as the object it parses to
+    toolbox.call("open_gripper", {"width_m": 0.06})  # a motion: joint states while it runs
+    toolbox.close()
+
+    calls, results = recorder.of("tool_call"), recorder.of("tool_result")
+    assert [c[0] for c in calls] == [r[0] for r in results] == [1, 2, 3, 4]
+    assert [c[1] for c in calls] == ["observe", "detect_grasp", "lift", "open_gripper"]
+    for (step, name, args, attempt, parent, schema), (_, _, result, duration, result_schema) in zip(calls, results):
+        assert attempt == 1 and parent is None and duration >= 0
+        jsonschema.validate(args, {"type": "object"})
+        jsonschema.validate(result, result_schema)  # every result matches the schema it is logged with
+        assert schema == REGISTRY.get(name).input_schema
+    assert results[2][2]["error"]["kind"] == "invalid_input" and calls[2][2] == {"height_m": "high"}
+    assert [o[0] for o in recorder.of("observation")] == [observed["observation_id"]]
+    if detected["ok"]:
+        mask_id, camera, mask, quality, grasps = recorder.of("perception")[0]
+        assert mask_id == detected["mask_id"] and mask.shape == (240, 320) and quality.shape == mask.shape
+        assert [g["grasp_id"] for g in grasps["grasps_6d"]] == [g["grasp_id"] for g in detected["grasps"]]
+        assert grasps["ranked_2d"] and all(toolbox.store.grasp(g["grasp_id"]) for g in detected["grasps"])
+        ranks = [(not g["reachable"], g["rank"]) for g in detected["grasps"]]
+        assert ranks == sorted(ranks)
+    states = recorder.of("robot_state")
+    assert len(states) >= 2 and states[-1][0] > states[0][0]
+    sim_time, joints, frames, sim_state = states[0]
+    assert len(joints) == 9 and "tcp" in frames and isinstance(frames["tcp"], Pose) and sim_state.ndim == 1
+    assert any("lift failed" in message for level, message in recorder.of("log") if level == "warning")
+    assert recorder.events[-1] == ("close", ())
+
+
+# -- verify_grasp: judged from what a robot senses -------------------------------------------------------
+def _target_and_neighbour(world: World, motions: Motions, label: str):
+    objects = world.ground_truth()
+    target = next(o for o in objects if o.label == label)
+    others = sorted((o for o in objects if o is not target), key=lambda o: -np.linalg.norm(o.pose.position - target.pose.position))
+    reach = lambda obj: next(g for g in oracle_grasps(obj) if motions.reachable(g))  # noqa: E731
+    return target, reach(target), others[0], reach(others[0])
+
+
+def _held(world: World, obj) -> bool:
+    body = world.model.body(obj.body).id
+    left, right = world.finger_contacts()
+    return body in left and body in right
+
+
+def test_verify_grasp_catches_a_grasp_displaced_onto_a_neighbour(scene_world):
+    scene_world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(scene_world, log_dir=None, episode_id="verify")
+    observed = toolbox.observe()
+    view = toolbox.store.view(observed.observation_id, "overhead")
+    target, good, neighbour, wrong = _target_and_neighbour(scene_world, toolbox.motions, "orange can")
+    mask_id = toolbox.add_mask(observed.observation_id, (view.instance_ids == target.instance_id).astype(np.float32))
+    displaced = toolbox.add_grasp(wrong, observed.observation_id, mask_id)  # perturbed onto the neighbour
+    right = toolbox.add_grasp(good, observed.observation_id, mask_id)
+
+    assert toolbox.call("execute_grasp", {"grasp_id": displaced})["ok"]  # the hand closes on *something*
+    not_yet = toolbox.call("verify_grasp", {"grasp_id": displaced, "require_held": False})
+    assert not_yet["look"]["skipped"] and "lift first" in not_yet["look"]["skipped"]
+    assert toolbox.call("lift", {"height_m": 0.15})["ok"]
+    assert _held(scene_world, neighbour)  # (ground truth, for the test only)
+    failed = toolbox.call("verify_grasp", {"grasp_id": displaced})
+    assert failed["error"]["kind"] == "grasp_failed" and "still stands where it was" in failed["error"]["message"]
+
+    for tool in ("open_gripper", "move_home"):
+        assert toolbox.call(tool, {})["ok"]
+    assert toolbox.call("execute_grasp", {"grasp_id": right})["ok"]
+    assert toolbox.call("lift", {"height_m": 0.15})["ok"]
+    verdict = toolbox.call("verify_grasp", {"grasp_id": right})
+    assert verdict["ok"] and verdict["held"] and verdict["look"]["target_gone"], verdict
+    assert verdict["left_force_n"] > 0 and verdict["right_force_n"] > 0 and verdict["jaw_width_now_m"] > 0.003
+    assert _held(scene_world, target)
+    assert toolbox.call("execute_grasp", {"grasp_id": right})["error"]["kind"] == "invalid_state"  # hand is full
+    placed = toolbox.call("place", {"position": [0.4, -0.3, 0.0]})
+    assert placed["ok"], placed
+    assert np.linalg.norm(scene_world.ground_truth()[target.instance_id - 1].pose.position[:2] - [0.4, -0.3]) < 0.03
+
+
+def test_a_grasp_beside_the_object_closes_on_nothing(scene_world):
+    scene_world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(scene_world, log_dir=None, episode_id="air")
+    observed = toolbox.observe()
+    target, good, _, _ = _target_and_neighbour(scene_world, toolbox.motions, "orange can")
+    beside = Grasp6D(Pose(good.pose.position + [0.0, 0.0, 0.12], good.pose.quat), good.width)  # high above it
+    handle = toolbox.add_grasp(beside, observed.observation_id)
+    failed = toolbox.call("execute_grasp", {"grasp_id": handle})
+    assert failed["error"]["kind"] == "grasp_failed" and "jaw closed" in failed["error"]["message"]
+    assert toolbox.call("verify_grasp", {})["error"]["kind"] == "invalid_state"  # nothing was held
