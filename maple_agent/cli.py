@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.data.refgrasp_sim import add_data_commands
 
     add_data_commands(commands)
+    from maple_agent.episode.commands import add_audit_commands, add_logging_bench
+
+    add_audit_commands(commands)
 
     train = commands.add_parser("train", help="train MapleGrasp (two stages) from a config file; resumable")
     train.add_argument("--config", required=True, help="YAML file, e.g. configs/maplegrasp.yaml")
@@ -119,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.bench.episodes import add_episode_bench
 
     add_episode_bench(benches)
+    add_logging_bench(benches)
     return parser
 
 

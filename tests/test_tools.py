@@ -354,7 +354,8 @@ def test_every_call_and_result_reaches_the_recorder(scene_world, checkpoint_path
     states = recorder.of("robot_state")
     assert len(states) >= 2 and states[-1][0] > states[0][0]
     sim_time, joints, frames, sim_state = states[0]
-    assert len(joints) == 9 and "tcp" in frames and isinstance(frames["tcp"], Pose) and sim_state.ndim == 1
+    position, quat = frames["tcp"]  # (position, quat_wxyz), as World.snapshot gives them
+    assert len(joints) == 9 and position.shape == (3,) and quat.shape == (4,) and sim_state.ndim == 1
     assert any("lift failed" in message for level, message in recorder.of("log") if level == "warning")
     assert recorder.events[-1] == ("close", ())
 

@@ -19,24 +19,14 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field
 
+from maple_agent.episode.recorder import safe_episode_id
 from maple_agent.errors import HandleError, ToolInputError
 from maple_agent.types import CameraView, Grasp2D, Grasp6D, Observation
 
-EPISODE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 KINDS = ("obs", "mask", "grasp")
 HANDLE = re.compile(r"^(obs|mask|grasp)-([A-Za-z0-9_-]{1,64})-([0-9]{1,9})$")
 # JSON Schema patterns of the three handle kinds (what the tools' schemas say).
 HANDLE_PATTERNS = {kind: rf"^{kind}-[A-Za-z0-9_-]{{1,64}}-[0-9]{{1,9}}$" for kind in KINDS}
-
-
-def validate_episode_id(episode_id: str) -> str:
-    """An id safe as a file name: letters, digits, ``_`` and ``-`` only (no path can escape)."""
-    if not isinstance(episode_id, str) or not EPISODE_ID.match(episode_id):
-        raise ToolInputError(
-            f"episode id must be 1-64 characters of [A-Za-z0-9_-], got {episode_id!r}",
-            hint="Choose an id like 'pick-0003'; it becomes a file name in the log folder.",
-        )
-    return episode_id
 
 
 @dataclass(frozen=True)
@@ -83,7 +73,7 @@ class HandleStore:
     """Everything big of one episode, by handle."""
 
     def __init__(self, episode_id: str) -> None:
-        self.episode_id = validate_episode_id(episode_id)
+        self.episode_id = safe_episode_id(episode_id)
         self._items: dict[str, Any] = {}
         self._counter = 0
         self._reserved: dict[str, str] = {}

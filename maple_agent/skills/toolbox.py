@@ -17,12 +17,9 @@ import inspect
 import json
 import logging
 import os
-import secrets
 import time
 import warnings
 from dataclasses import dataclass
-from datetime import datetime, timezone
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +38,9 @@ from maple_agent.skills.registry import (
     error_result,
     parse_raw_args,
 )
-from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord, validate_episode_id
-from maple_agent.types import Grasp6D, Pose
+from maple_agent.episode.recorder import EpisodeRecorder, episode_path, new_episode_id, package_versions, safe_episode_id
+from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
+from maple_agent.types import Grasp6D
 from maple_agent.world.world import World
 
 log = logging.getLogger("maple_agent")
@@ -81,21 +79,6 @@ class CallRecord:
     @property
     def error_kind(self) -> str | None:
         return None if self.ok else self.result.get("error", {}).get("kind")
-
-
-def new_episode_id() -> str:
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-    return f"ep-{stamp}-{secrets.token_hex(3)}"
-
-
-def package_versions() -> dict[str, str]:
-    versions = {}
-    for name in ("maple-agent", "mujoco", "mink", "torch", "numpy", "pydantic", "jsonschema"):
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
 
 
 def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
@@ -169,7 +152,7 @@ class Toolbox:
             raise MapleAgentError("the world has no scene yet", hint="call world.reset(seed=...) before making a Toolbox")
         self.world = world
         self.registry = registry
-        self.episode_id = validate_episode_id(episode_id) if episode_id is not None else new_episode_id()
+        self.episode_id = safe_episode_id(episode_id) if episode_id is not None else new_episode_id()
         self.checkpoint_path = resolve_checkpoint(checkpoint)
         self.motions = motions or Motions(world)
         self.store = HandleStore(self.episode_id)
@@ -200,14 +183,9 @@ class Toolbox:
     def _make_recorder(self, log_dir: str | Path | None, plan: dict | None) -> Any:
         if log_dir is None:
             return None
-        try:
-            from maple_agent.episode.recorder import EpisodeRecorder
-        except ImportError:
-            log.debug("maple_agent.episode.recorder is not installed; running without an episode log")
-            return None
         folder = Path(log_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        self.log_path = folder / f"{self.episode_id}.mcap"
+        self.log_path = episode_path(folder, self.episode_id)
         return EpisodeRecorder(self.log_path, self.meta(plan))
 
     def _record(self, method: str, *args: Any) -> None:
@@ -228,9 +206,7 @@ class Toolbox:
             self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps)
 
     def _robot_state(self) -> None:
-        world = self.world
-        frames: dict[str, Pose] = {"tcp": world.tcp_pose(), **world.object_frames()}
-        self._record("robot_state", world.time, world.joint_state(), frames, world.sim_state())
+        self._record("robot_state", *self.world.snapshot())
 
     def _on_tick(self, world: World) -> None:
         if self._previous_tick is not None:

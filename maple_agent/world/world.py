@@ -105,6 +105,7 @@ class World:
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._rig: CameraRig | None = None
+        self._snapshot_index = None
 
     # -- lifecycle ---------------------------------------------------------------------
     def reset(self, seed: int, split: str = "seen", n_objects: int = 1, scene: SceneSpec | None = None) -> SceneSpec:
@@ -115,6 +116,7 @@ class World:
         self.model = build_scene_spec(self.robot, self.scene).compile()
         self.data = mujoco.MjData(self.model)
         self._index_model()
+        self._snapshot_index = None
         self.set_arm(np.asarray(self.robot.q_home))
         self.set_jaw(self.robot.max_width, instant=True)
         mujoco.mj_forward(self.model, self.data)
@@ -230,14 +232,8 @@ class World:
                     forces[side] += abs(float(wrench[0]))
         return forces[0], forces[1]
 
-    def joint_state(self) -> dict[str, float]:
-        """Arm and finger joint positions by name."""
-        names = (*self.robot.arm_joints, *self.robot.finger_joints)
-        addresses = (*self.arm_qpos, *self.finger_qpos)
-        return {name: float(self.data.qpos[adr]) for name, adr in zip(names, addresses)}
-
     # -- simulator state (logging and replay) ----------------------------------------------
-    _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # everything mj_step reads: restoring it replays exactly
 
     def sim_state(self) -> np.ndarray:
         """The full physics state (``mj_getState``), enough to restore this instant exactly."""
@@ -268,9 +264,25 @@ class World:
         return Observation(time=self.time, views=views, joint_positions=self.arm_q(), jaw_width=self.jaw_width())
 
     # -- ground truth (judge, data generator and episode log only) ---------------------------
-    def object_frames(self) -> dict[str, Pose]:
-        """World poses of the objects' bodies, for the episode log's transforms."""
-        return {self.model.body(b).name: Pose(self.data.xpos[b].copy(), self.data.xquat[b].copy()) for b in self.object_bodies}
+    def snapshot(self) -> tuple[float, dict[str, float], dict[str, tuple[np.ndarray, np.ndarray]], np.ndarray]:
+        """One episode-log record: sim time, joint positions, TCP and object frames, sim state.
+
+        Frames are ``(position, quat_wxyz)`` straight from MjData: this runs 20 times per sim
+        second while logging, where named accessors and validated ``Pose``s would cost more
+        than the rest of the record.
+        """
+        if self._snapshot_index is None:
+            model = self.model
+            joints = [(n, int(model.joint(n).qposadr[0])) for n in (*self.robot.arm_joints, *self.robot.finger_joints)]
+            bodies = [(model.body(b).name, b) for b in self.object_bodies]
+            self._snapshot_index = (joints, bodies)
+        joints, bodies = self._snapshot_index
+        data = self.data
+        tcp_quat = np.empty(4)
+        mujoco.mju_mat2Quat(tcp_quat, data.site_xmat[self.tcp_site])
+        frames = {"tcp": (data.site_xpos[self.tcp_site].copy(), tcp_quat)}
+        frames.update({name: (data.xpos[b].copy(), data.xquat[b].copy()) for name, b in bodies})
+        return float(data.time), {name: float(data.qpos[a]) for name, a in joints}, frames, self.sim_state()
 
     def ground_truth(self) -> list[ObjectState]:
         self._require_scene()

@@ -1,0 +1,856 @@
+"""The episode recorder: every call, result, image, mask, grasp and joint state of one
+episode into one MCAP file that Foxglove opens as is.
+
+Why it looks the way it does (figures measured on this project's 2-core machine; rerun
+them with ``maple-agent bench logging``):
+
+* **Images are protobuf, through foxglove-sdk.** Encoding a ``foxglove.CompressedImage``
+  takes ~2-5 µs as protobuf against ~70-220 µs as JSON + base64, a 320x240 32FC1 depth
+  ``RawImage`` 0.02 ms against 1 ms (640x480: 0.2 ms against 8.7 ms), and the payload is
+  a third smaller before zstd. Rerun also converts Foxglove schemas from MCAP only when
+  they are protobuf. The agent's own data (calls, results, grasps, joints) stays JSON
+  with ``$ref``-free JSON Schemas, which Foxglove shows field by field.
+* **RGB is PNG, level 1, no row filter.** Replay re-runs perception on the logged
+  pixels, so they must be lossless (JPEG-90 is 0.15 ms but changes what the network
+  sees). On rendered 320x240 tabletop frames: PNG-1 with no filter 0.7-1.2 ms / 16-18 KB,
+  PNG-1 with OpenCV's adaptive filters 1.8-2.8 ms / 21-22 KB, PNG-6 4.4-5.6 ms / 13 KB,
+  OpenCV's lossless WebP 41-52 ms / 7 KB (640x480: PNG-1 6.3 ms, PNG-6 14 ms, WebP
+  113 ms). Flat-shaded renders need no PNG filter, and zstd cannot shrink a PNG further.
+  (The issue's "PNG-6 75 ms, WebP 11 ms" did not hold for these frames.)
+* **Depth is raw float32 (``32FC1``) and left to the chunk's zstd**: an overhead
+  camera sees the table as one plane, and zstd turns 307 KB of depth into ~7-10 KB in
+  0.1 ms, exactly (metres, bit for bit, for replay).
+* **Off the control loop.** PNG encoding runs on two background threads from the moment
+  an observation arrives (``cv2.imencode`` releases the GIL). Everything else is
+  serialised on the caller's thread, because Python-level work on another thread only
+  competes for the GIL: robot states are copied into a list (~3 µs a call, 20 calls per
+  sim second) and serialised in one warm batch before the next other message, at the
+  latest at the step's result. Messages that arrive while an observation is still being
+  encoded queue behind it, so the file stays in log-time order; more than 4 observations
+  in flight block (backpressure).
+* **The full sim state** goes to ``/sim/state`` at the first robot state of each step,
+  every ``sim_state_period`` (0.25 s) of sim time, and, for the latest robot state,
+  before any other message: so every step's end and every observation has its exact
+  state, at a quarter of the bytes and CPU of logging all 20 per sim second.
+* **Durable per step.** ``mcap.Writer.flush()`` (read in mcap 1.6's source) finishes the chunk in
+  progress, writes it and its message indexes and flushes the stream; chunks are sized
+  (8 MiB) so that in practice each step is one chunk closed by ``tool_result``, which
+  returns only once its step is in the file (in the OS's hands: a SIGKILL loses nothing
+  already written; a power cut may, no fsync). A killed process loses at most the step
+  in flight; ``maple-agent audit --recover`` turns such a file into an indexed one.
+
+Channels (DESIGN.md's table, plus what replay and audit need):
+
+====================================  ====================================================
+``/episode/meta``                     json: seed, scene spec, plan, checkpoint, versions
+``/tool/schema``                      json: each tool's ``$ref``-free input/output schema
+``/tool/call``, ``/tool/result``      json: step, tool, attempt, parent, args / result,
+                                      error, duration
+``/episode/observation``              json: observation id, step, sim time, cameras,
+                                      camera poses and intrinsics, joints (links the
+                                      camera messages through their MCAP sequence number)
+``/camera/<name>/image``              foxglove.CompressedImage (png)
+``/camera/<name>/depth``              foxglove.RawImage (32FC1, metres)
+``/camera/<name>/instances``          foxglove.RawImage (mono8 instance ids; 16UC1 past 255)
+``/camera/<name>/calibration``        foxglove.CameraCalibration
+``/perception/mask``                  foxglove.RawImage (mono8, probability x 255)
+``/perception/quality``               foxglove.RawImage (32FC1)
+``/perception/grasps``                json: mask id, camera, step, observation, query,
+                                      ranked grasps as given
+``/tf``                               foxglove.FrameTransforms (world -> frames, cameras)
+``/robot/joints``                     json: sim time, joint positions
+``/sim/state``                        json: the full ``mj_getState`` vector (base64 f8)
+``/log``                              foxglove.Log
+====================================  ====================================================
+"""
+
+from __future__ import annotations
+
+import base64
+import atexit
+import dataclasses
+import json
+import math
+import os
+import re
+import secrets
+import sys
+import threading
+import time
+import warnings
+import weakref
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.types import Observation, Pose
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import foxglove.messages as fox
+
+RECORDER_VERSION = 1
+PNG_LEVEL = 1
+# No PNG row filter: on flat-shaded renders it is ~2x faster than the adaptive filters and
+# the files come out no bigger (measured: 1.2 ms / 16.8 KB against 2.8 ms / 21.1 KB at 320x240).
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL] + (
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE] if hasattr(cv2, "IMWRITE_PNG_FILTER") else []
+)
+CHUNK_SIZE = 8 * 1024 * 1024
+MAX_PENDING_OBSERVATIONS = 4
+ROBOT_BATCH = 256  # robot states serialised in one go at the latest
+SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
+DEFAULT_LOG_DIR = Path("logs")
+SIM_STATE_SPEC = "mjSTATE_INTEGRATION"
+PERCEPTION_TOOLS = ("observe", "segment_target", "detect_grasp", "grasp_6dof", "ensemble_masks")
+MOTION_TOOLS = ("execute_grasp", "lift", "place", "move_home", "open_gripper", "verify_grasp")
+QUERY_KEYS = ("query", "expression", "text", "target", "instruction", "description")
+LOG_LEVELS = {"debug": fox.LogLevel.Debug, "info": fox.LogLevel.Info, "warning": fox.LogLevel.Warning, "error": fox.LogLevel.Error}
+_EPISODE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")  # also the middle of handles: obs-<id>-3
+
+
+class RecorderError(MapleAgentError):
+    """The episode log could not be written (disk full, closed recorder, bad path)."""
+
+    kind = "recorder"
+    default_hint = "Check that the log folder is writable and has space; the episode itself is unaffected."
+
+
+# -- episode ids -------------------------------------------------------------------------
+def new_episode_id() -> str:
+    """A sortable, collision-free id: UTC time to the second plus 6 random hex digits."""
+    return datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(3)
+
+
+def safe_episode_id(text: str) -> str:
+    """``text`` if it is a plain file-name-safe id, else ``ToolInputError``.
+
+    Letters, digits, ``_`` and ``-`` only, starting with a letter or digit, at most 64
+    characters: no separators, no dots, no absolute paths, no NUL, so
+    ``log_dir / f"{id}.mcap"`` can never leave the log folder. A trailing ``.mcap`` is
+    dropped.
+    """
+    if not isinstance(text, str):
+        raise ToolInputError(f"episode id must be a string, got {type(text).__name__}")
+    candidate = text[:-5] if text.endswith(".mcap") else text
+    if not _EPISODE_ID.match(candidate):
+        raise ToolInputError(
+            f"episode id {text!r} is not allowed: use 1-64 letters, digits, '_' or '-', "
+            "starting with a letter or digit",
+            hint="Pass a plain name such as 'pick-red-can-01', or leave it out for a generated one.",
+        )
+    return candidate
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages an episode depends on (for ``/episode/meta``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    names = ("maple-agent", "mujoco", "mink", "torch", "numpy", "pydantic", "jsonschema", "opencv-python-headless", "mcap", "foxglove-sdk")
+    out = {}
+    for name in names:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def episode_path(log_dir: str | Path, episode_id: str) -> Path:
+    """Where ``episode_id``'s log goes inside ``log_dir`` (checked to stay inside it)."""
+    folder = Path(log_dir).resolve()
+    path = (folder / f"{safe_episode_id(episode_id)}.mcap").resolve()
+    if path.parent != folder:  # belt and braces: the id check already rules this out
+        raise ToolInputError(f"episode id {episode_id!r} would leave the log folder {folder}")
+    return path
+
+
+# -- JSON ------------------------------------------------------------------------------
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, Pose):
+        return {"position": value.position.tolist(), "quat_wxyz": value.quat.tolist()}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    if isinstance(value, (set, frozenset, tuple)):
+        return list(value)
+    if hasattr(value, "model_dump"):  # a pydantic model
+        return value.model_dump(mode="json")
+    return repr(value)  # never let an odd value in a result crash the episode; the log shows what it was
+
+
+def _finite(value: Any) -> Any:
+    """Non-finite floats as strings ("NaN", "Infinity"): JSON has no NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def to_json(value: Any) -> bytes:
+    try:
+        return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default).encode()
+    except ValueError:
+        plain = json.loads(json.dumps(value, default=_json_default))
+        return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False).encode()
+
+
+def inline_refs(schema: Any, _root: Any = None, _depth: int = 0) -> Any:
+    """The JSON Schema with every local ``$ref`` replaced by what it points to.
+
+    Foxglove does not follow ``$ref``; pydantic writes nested models as ``$defs`` +
+    ``$ref``. A recursive model is cut at depth 16 (an empty schema accepts anything).
+    """
+    root = schema if _root is None else _root
+    if isinstance(schema, list):
+        return [inline_refs(item, root, _depth) for item in schema]
+    if not isinstance(schema, dict):
+        return schema
+    if "$ref" in schema and isinstance(schema["$ref"], str) and schema["$ref"].startswith("#/"):
+        if _depth >= 16:
+            return {}
+        target: Any = root
+        for part in schema["$ref"][2:].split("/"):
+            target = target[part.replace("~1", "/").replace("~0", "~")]
+        merged = {k: v for k, v in schema.items() if k != "$ref"}
+        resolved = inline_refs(target, root, _depth + 1)
+        return {**resolved, **inline_refs(merged, root, _depth)} if merged else resolved
+    return {k: inline_refs(v, root, _depth) for k, v in schema.items() if k not in ("$defs", "definitions")}
+
+
+# -- the JSON channels' schemas ($ref-free) --------------------------------------------------
+_NULLABLE_INT = {"type": ["integer", "null"]}
+_ERROR = {
+    "type": "object",
+    "properties": {"kind": {"type": "string"}, "message": {"type": "string"}, "hint": {"type": "string"}},
+    "required": ["kind", "message"],
+}
+_POSE = {
+    "type": "object",
+    "properties": {
+        "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+        "quat_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+    },
+    "required": ["position", "quat_wxyz"],
+}
+JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
+    "/episode/meta": (
+        "maple_agent.EpisodeMeta",
+        {
+            "title": "maple_agent.EpisodeMeta",
+            "description": "What is needed to rebuild and judge the episode: seed, scene, plan, model hash, versions.",
+            "type": "object",
+            "properties": {
+                "episode_id": {"type": "string"},
+                "seed": _NULLABLE_INT,
+                "scene": {"type": ["object", "null"]},
+                "plan": {"type": ["object", "null"]},
+                "checkpoint_sha256": {"type": ["string", "null"]},
+                "versions": {"type": "object"},
+                "started_at": {"type": "string"},
+                "recorder": {"type": "object"},
+            },
+            "required": ["episode_id", "started_at", "recorder"],
+        },
+    ),
+    "/tool/schema": (
+        "maple_agent.ToolSchema",
+        {
+            "title": "maple_agent.ToolSchema",
+            "description": "A tool's input (call) or output (result) JSON Schema, $ref-free, as first used.",
+            "type": "object",
+            "properties": {
+                "tool": {"type": "string"},
+                "direction": {"enum": ["call", "result"]},
+                "schema": {"type": "object"},
+            },
+            "required": ["tool", "direction", "schema"],
+        },
+    ),
+    "/tool/call": (
+        "maple_agent.ToolCall",
+        {
+            "title": "maple_agent.ToolCall",
+            "description": "One tool call: its step, attempt, the step it derives from and its arguments.",
+            "type": "object",
+            "properties": {
+                "step": {"type": "integer", "minimum": 0},
+                "tool": {"type": "string"},
+                "attempt": {"type": "integer", "minimum": 1},
+                "parent": _NULLABLE_INT,
+                "args": {"type": "object"},
+            },
+            "required": ["step", "tool", "attempt", "parent", "args"],
+        },
+    ),
+    "/tool/result": (
+        "maple_agent.ToolResult",
+        {
+            "title": "maple_agent.ToolResult",
+            "description": "One tool result: ok, the result or the typed error, and the call's duration.",
+            "type": "object",
+            "properties": {
+                "step": {"type": "integer", "minimum": 0},
+                "tool": {"type": "string"},
+                "ok": {"type": "boolean"},
+                "result": {"type": "object"},
+                "error": {"anyOf": [_ERROR, {"type": "null"}]},
+                "duration_s": {"type": "number", "minimum": 0},
+            },
+            "required": ["step", "tool", "ok", "result", "error", "duration_s"],
+        },
+    ),
+    "/episode/observation": (
+        "maple_agent.Observation",
+        {
+            "title": "maple_agent.Observation",
+            "description": "An observation's handle and what is needed to rebuild its camera views.",
+            "type": "object",
+            "properties": {
+                "observation_id": {"type": "string"},
+                "index": {"type": "integer", "minimum": 0},
+                "step": _NULLABLE_INT,
+                "time": {"type": "number"},
+                "cameras": {"type": "array", "items": {"type": "string"}},
+                "poses": {"type": "object", "additionalProperties": _POSE},
+                "intrinsics": {
+                    "type": "object",
+                    "additionalProperties": {
+                        "type": "object",
+                        "properties": {k: {"type": "number"} for k in ("width", "height", "fx", "fy", "cx", "cy")},
+                        "required": ["width", "height", "fx", "fy", "cx", "cy"],
+                    },
+                },
+                "joint_positions": {"type": "array", "items": {"type": "number"}},
+                "jaw_width": {"type": "number"},
+            },
+            "required": ["observation_id", "index", "step", "time", "cameras", "poses", "intrinsics", "joint_positions", "jaw_width"],
+        },
+    ),
+    "/perception/grasps": (
+        "maple_agent.Grasps",
+        {
+            "title": "maple_agent.Grasps",
+            "description": "A predicted mask's handle and its ranked grasps (2D [u, v, theta, width, height, quality] and 6D).",
+            "type": "object",
+            "properties": {
+                "mask_id": {"type": "string"},
+                "index": {"type": "integer", "minimum": 0},
+                "camera": {"type": "string"},
+                "step": _NULLABLE_INT,
+                "observation_id": {"type": ["string", "null"]},
+                "query": {"type": ["string", "null"]},
+                "has_quality": {"type": "boolean"},
+                "grasps": {"type": "object"},
+            },
+            "required": ["mask_id", "index", "camera", "step", "has_quality", "grasps"],
+        },
+    ),
+    "/robot/joints": (
+        "maple_agent.JointState",
+        {
+            "title": "maple_agent.JointState",
+            "description": "Joint positions at a sim time (rad for hinges, m for slides).",
+            "type": "object",
+            "properties": {
+                "sim_time": {"type": "number"},
+                "step": _NULLABLE_INT,
+                "joints": {"type": "object", "additionalProperties": {"type": "number"}},
+            },
+            "required": ["sim_time", "step", "joints"],
+        },
+    ),
+    "/sim/state": (
+        "maple_agent.SimState",
+        {
+            "title": "maple_agent.SimState",
+            "description": "The full MuJoCo state (mj_getState, mjSTATE_INTEGRATION) as little-endian float64, base64.",
+            "type": "object",
+            "properties": {
+                "sim_time": {"type": "number"},
+                "step": _NULLABLE_INT,
+                "spec": {"type": "string"},
+                "size": {"type": "integer", "minimum": 0},
+                "dtype": {"const": "<f8"},
+                "data": {"type": "string", "contentEncoding": "base64"},
+            },
+            "required": ["sim_time", "step", "spec", "size", "dtype", "data"],
+        },
+    ),
+}
+FOXGLOVE_TYPES = {
+    "image": fox.CompressedImage,
+    "depth": fox.RawImage,
+    "instances": fox.RawImage,
+    "calibration": fox.CameraCalibration,
+    "mask": fox.RawImage,
+    "quality": fox.RawImage,
+    "tf": fox.FrameTransforms,
+    "log": fox.Log,
+}
+
+
+def _stamp(log_time: int) -> fox.Timestamp:
+    return fox.Timestamp(log_time // 1_000_000_000, log_time % 1_000_000_000)
+
+
+def _raw_image(log_time: int, frame: str, array: np.ndarray, encoding: str) -> bytes:
+    array = np.ascontiguousarray(array)
+    height, width = array.shape[:2]
+    return fox.RawImage(
+        timestamp=_stamp(log_time),
+        frame_id=frame,
+        width=width,
+        height=height,
+        encoding=encoding,
+        step=width * array.dtype.itemsize * (array.shape[2] if array.ndim == 3 else 1),
+        data=array.tobytes(),
+    ).encode()
+
+
+def _pose_values(pose: Pose | tuple) -> list[float]:
+    """[x, y, z, qw, qx, qy, qz] of a ``Pose`` or a ``(position, quat_wxyz)`` pair (a copy)."""
+    position, quat = (pose.position, pose.quat) if isinstance(pose, Pose) else pose
+    values = position.tolist() if isinstance(position, np.ndarray) else [float(p) for p in position]
+    values += quat.tolist() if isinstance(quat, np.ndarray) else [float(q) for q in quat]
+    if len(values) != 7:
+        raise ToolInputError(f"a frame must be a Pose or (position[3], quat_wxyz[4]), got {len(values)} numbers")
+    return values
+
+
+def _transform_values(stamp: fox.Timestamp, child: str, values: list[float], parent: str = "world") -> fox.FrameTransform:
+    px, py, pz, w, x, y, z = values
+    return fox.FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=fox.Vector3(x=px, y=py, z=pz),
+        rotation=fox.Quaternion(x=x, y=y, z=z, w=w),
+    )
+
+
+def _transform(stamp: fox.Timestamp, child: str, pose: Pose | tuple, parent: str = "world") -> fox.FrameTransform:
+    return _transform_values(stamp, child, _pose_values(pose), parent)
+
+
+def mask_to_mono8(mask: np.ndarray) -> np.ndarray:
+    """A mask (bool, probability in [0, 1] or uint8 0/1 or 0-255) as mono8, probability x 255."""
+    mask = np.asarray(mask)
+    if mask.ndim != 2:
+        raise ToolInputError(f"a mask must be (H, W), got shape {mask.shape}")
+    if mask.dtype == bool:
+        return mask.astype(np.uint8) * 255
+    if mask.dtype == np.uint8:
+        return mask * 255 if mask.max(initial=0) <= 1 else mask
+    return np.round(np.clip(np.nan_to_num(mask.astype(np.float32)), 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def _view_dict(pose: Pose) -> dict:
+    return {"position": pose.position.tolist(), "quat_wxyz": pose.quat.tolist()}
+
+
+_OPEN: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    """An interpreter that exits normally still finishes its logs (a killed one cannot)."""
+    for recorder in list(_OPEN):
+        try:
+            recorder.close()
+        except Exception:  # noqa: BLE001 - exiting anyway; the log stays recoverable
+            pass
+
+
+class EpisodeRecorder:
+    """Writes one episode to ``path`` (MCAP, chunked, zstd), durable at every tool result.
+
+    Fed by the Toolbox. PNG encoding runs on a background thread as soon as an
+    observation arrives; everything else is serialised on the caller's thread (a few
+    µs to tens of µs a message) so no Python-level work competes for the GIL during the
+    control loop. ``tool_result`` waits for the step's images, closes the chunk and
+    writes it. Errors writing the file raise ``RecorderError``.
+    """
+
+    def __init__(self, path: str | Path, meta: dict) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._file = open(self.path, "xb")  # never overwrite another episode's log
+        except FileExistsError:
+            raise ToolInputError(f"an episode log already exists at {self.path}", hint="Use a new episode id.") from None
+        self._lock = threading.RLock()
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        self._writer.start(profile="", library=f"maple-agent recorder v{RECORDER_VERSION}")
+        self._encoder = ThreadPoolExecutor(max_workers=2, thread_name_prefix="episode-png")
+        self._backlog: deque = deque()  # messages waiting behind an observation still being encoded
+        self._channels: dict[str, int] = {}
+        self._sequences: dict[str, int] = {}
+        self._tool_schemas: dict[tuple[str, str], bytes] = {}
+        self._last_time = 0
+        self._closed = False
+        self._broken: BaseException | None = None
+        self._step: int | None = None
+        self._step_args: dict = {}
+        self._observations = 0
+        self._perceptions = 0
+        self._last_state: tuple | None = None  # (sim time, step) of the last sim state written
+        self._pending_state: tuple | None = None
+        self._robots: list = []  # robot states queued for serialisation
+        self._json_keys: dict[str, str] = {}
+        self.sim_state_period = SIM_STATE_PERIOD
+        self.caller_seconds = 0.0  # time spent inside recorder calls on the caller's thread
+        self.encoder_cpu_seconds = 0.0  # CPU time of the PNG thread
+        self.bytes_written = 0
+        self.meta = self._full_meta(meta)
+        with self._guard():
+            self._writer.add_metadata("episode", {k: str(self.meta.get(k)) for k in ("episode_id", "seed", "checkpoint_sha256", "started_at")})
+            self._emit("/episode/meta", self._now(), to_json(self.meta), 0)
+            self._writer.flush()
+        _OPEN.add(self)
+
+    # -- the contract ---------------------------------------------------------------------
+    def tool_call(self, step: int, name: str, args: dict, attempt: int, parent: int | None, schema: dict) -> None:
+        with self._guard():
+            now = self._now()
+            self._step, self._step_args = int(step), dict(args or {})
+            self._tool_schema(now, name, "call", schema)
+            body = {"step": int(step), "tool": name, "attempt": int(attempt), "parent": None if parent is None else int(parent), "args": args or {}}
+            self._emit("/tool/call", now, to_json(body), int(step))
+            if int(attempt) > 1:
+                self._log(now, "info", f"step {step}: {name} attempt {attempt} (retry of step {parent})", __file__, 0)
+
+    def tool_result(self, step: int, name: str, result: dict, duration_s: float, schema: dict) -> None:
+        """Log the result and return once the whole step is written to the file."""
+        with self._guard():
+            now = self._now()
+            result = dict(result or {})
+            error = result.get("error") if isinstance(result.get("error"), dict) else None
+            ok = bool(result.get("ok", error is None))
+            self._tool_schema(now, name, "result", schema)
+            body = {"step": int(step), "tool": name, "ok": ok, "result": result, "error": error, "duration_s": float(duration_s)}
+            self._emit("/tool/result", now, to_json(body), int(step))
+            if not ok and error is not None:
+                self._log(now, "warning", f"step {step}: {name} failed: {error.get('kind')}: {error.get('message')}", __file__, 0)
+            self._drain(block=True)
+            self._writer.flush()
+
+    def observation(self, observation_id: str, observation: Observation) -> None:
+        """Every camera view: RGB (PNG, encoded on the background thread), depth, instance
+        ids, calibration, and the cameras' poses on ``/tf``."""
+        with self._guard():
+            now = self._now()
+            index = self._observations
+            self._observations += 1
+            views, pngs = {}, {}
+            for name, view in observation.views.items():
+                # One copy each, made here so the caller may reuse its arrays: BGR for the PNG
+                # thread, the raw images already serialised.
+                bgr = cv2.cvtColor(np.ascontiguousarray(view.rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR)
+                pngs[name] = self._encoder.submit(self._png, bgr)
+                depth = _raw_image(now, name, np.asarray(view.depth, dtype="<f4"), "32FC1")
+                ids = np.asarray(view.instance_ids)
+                if ids.size == 0 or (ids.min() >= 0 and ids.max() < 256):
+                    instances = _raw_image(now, name, ids.astype(np.uint8), "mono8")
+                else:
+                    instances = _raw_image(now, name, ids.clip(0, 65535).astype("<u2"), "16UC1")
+                views[name] = (depth, instances, view.intrinsics, view.pose)
+            body = {
+                "observation_id": str(observation_id),
+                "index": index,
+                "step": self._step,
+                "time": float(observation.time),
+                "cameras": list(views),
+                "poses": {n: _view_dict(v.pose) for n, v in observation.views.items()},
+                "intrinsics": {n: dataclasses.asdict(v.intrinsics) for n, v in observation.views.items()},
+                "joint_positions": np.asarray(observation.joint_positions, float).tolist(),
+                "jaw_width": float(observation.jaw_width),
+            }
+            self._emit("/episode/observation", now, to_json(body), index)
+            self._backlog.append(("observation", now, index, views, pngs))
+            if sum(1 for item in self._backlog if item[0] == "observation") > MAX_PENDING_OBSERVATIONS:
+                self._drain(block=True)  # backpressure: never more than a few frames in memory
+
+    def perception(self, mask_id: str, camera: str, mask: np.ndarray, quality: np.ndarray | None, grasps: dict) -> None:
+        with self._guard():
+            now = self._now()
+            index = self._perceptions
+            self._perceptions += 1
+            args = self._step_args
+            query = next((args[k] for k in QUERY_KEYS if isinstance(args.get(k), str)), None)
+            observation_id = args.get("observation_id") if isinstance(args.get("observation_id"), str) else None
+            body = {
+                "mask_id": str(mask_id),
+                "index": index,
+                "camera": str(camera),
+                "step": self._step,
+                "observation_id": observation_id,
+                "query": query,
+                "has_quality": quality is not None,
+                "grasps": grasps or {},
+            }
+            self._emit("/perception/mask", now, _raw_image(now, str(camera), mask_to_mono8(mask), "mono8"), index)
+            if quality is not None:
+                self._emit("/perception/quality", now, _raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
+            self._emit("/perception/grasps", now, to_json(body), index)
+
+    def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
+        """Joint positions, frames (``Pose``, or ``(position, quat_wxyz)``, cheaper to build)
+        and the full sim state (``mj_getState``).
+
+        The hot path (20 calls per sim second inside the control loop): the values are
+        copied and queued, and serialised in one warm batch before the next other message
+        (at the latest the step's result). ``/robot/joints`` and ``/tf`` get every call;
+        ``/sim/state`` gets one every ``sim_state_period`` s of sim time, the first of each
+        step, and the last before any other message, so the end of every step and every
+        observation has its exact state in the log.
+        """
+        start = time.perf_counter()
+        with self._lock:
+            self._refuse_if_unusable()
+            try:
+                flat = [(name, _pose_values(pose)) for name, pose in frames.items()]
+                self._robots.append((self._now(), float(sim_time), self._step, list(joints.items()), flat, np.array(sim_state, dtype="<f8", copy=True)))
+                if len(self._robots) >= ROBOT_BATCH:
+                    self._serialize_robots()
+            except OSError as error:
+                self._broken = error
+                raise RecorderError(f"writing {self.path} failed: {error}") from error
+            finally:
+                self.caller_seconds += time.perf_counter() - start
+
+    def _serialize_robots(self) -> None:
+        batch, self._robots = self._robots, []
+        for now, sim_time, step, joints, frames, array in batch:
+            self._emit_robot("/robot/joints", now, self._joints_json(sim_time, step, joints))
+            if frames:
+                stamp = _stamp(now)
+                transforms = [_transform_values(stamp, name, values) for name, values in frames]
+                self._emit_robot("/tf", now, fox.FrameTransforms(transforms=transforms).encode())
+            state = (now, sim_time, step, array)
+            last = self._last_state
+            if last is None or last[1] != step or sim_time >= last[0] + self.sim_state_period or sim_time < last[0]:
+                self._pending_state = None
+                self._write_state(state)
+            else:
+                self._pending_state = state
+
+    def _joints_json(self, sim_time: float, step: int | None, joints: list[tuple[str, float]]) -> bytes:
+        """``{"sim_time", "step", "joints"}`` formatted by hand (3x faster than json.dumps)."""
+        values = [float(v) for _, v in joints]
+        if not (math.isfinite(sim_time) and all(map(math.isfinite, values))):
+            return to_json({"sim_time": sim_time, "step": step, "joints": {name: v for (name, _), v in zip(joints, values)}})
+        keys = self._json_keys
+        parts = []
+        for (name, _), value in zip(joints, values):
+            key = keys.get(name)
+            if key is None:
+                key = keys[name] = json.dumps(str(name))
+            parts.append(f"{key}:{value!r}")
+        number = "null" if step is None else str(step)
+        return f'{{"sim_time":{sim_time!r},"step":{number},"joints":{{{",".join(parts)}}}}}'.encode()
+
+    def log(self, level: str, message: str) -> None:
+        if level not in LOG_LEVELS:
+            raise ToolInputError(f"log level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
+        caller = sys._getframe(1)
+        with self._guard():
+            self._log(self._now(), level, str(message), caller.f_code.co_filename, caller.f_lineno)
+
+    def close(self) -> None:
+        """Write what is pending, the summary and the footer; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            _OPEN.discard(self)
+            try:
+                if self._broken is None:
+                    if self._robots:
+                        self._serialize_robots()
+                    if self._pending_state is not None:
+                        self._write_state(self._pending_state)
+                        self._pending_state = None
+                    self._drain(block=True)
+                    self._writer.finish()
+            except OSError as error:
+                raise RecorderError(f"finishing the episode log {self.path} failed: {error}") from error
+            finally:
+                self._encoder.shutdown(wait=True)
+                self._file.close()
+                self.bytes_written = self.path.stat().st_size
+
+    def __enter__(self) -> EpisodeRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals ------------------------------------------------------------------------
+    @contextmanager
+    def _guard(self):
+        """One call: serialised, timed, refused once closed or broken, errors typed."""
+        start = time.perf_counter()
+        with self._lock:
+            self._refuse_if_unusable()
+            try:
+                self._drain(block=False)
+                yield
+            except RecorderError as error:
+                self._broken = error
+                raise
+            except OSError as error:
+                self._broken = error
+                raise RecorderError(f"writing {self.path} failed: {error}") from error
+            finally:
+                self.caller_seconds += time.perf_counter() - start
+
+    def _refuse_if_unusable(self) -> None:
+        if self._closed:
+            raise RecorderError(f"the recorder of {self.path} is closed")
+        if self._broken is not None:
+            raise RecorderError(f"writing {self.path} failed earlier: {self._broken}") from self._broken
+
+    def _full_meta(self, meta: dict) -> dict:
+        meta = dict(meta or {})
+        meta.setdefault("episode_id", self.path.stem)
+        meta.setdefault("started_at", datetime.now(timezone.utc).isoformat())
+        meta["recorder"] = {
+            "version": RECORDER_VERSION,
+            "rgb": f"foxglove.CompressedImage png level {PNG_LEVEL}, no row filter",
+            "depth": "foxglove.RawImage 32FC1 metres",
+            "mask": "foxglove.RawImage mono8 probability x 255",
+            "quality": "foxglove.RawImage 32FC1",
+            "sim_state": SIM_STATE_SPEC,
+            "compression": "zstd",
+        }
+        return json.loads(to_json(meta))
+
+    def _now(self) -> int:
+        """Wall-clock ns, strictly increasing across all calls (one clock for all channels)."""
+        self._last_time = max(time.time_ns(), self._last_time + 1)
+        return self._last_time
+
+    def _png(self, bgr: np.ndarray) -> bytes:
+        cpu = time.thread_time()  # two workers may add at once; a lost update only skews a statistic
+        ok, png = cv2.imencode(".png", bgr, PNG_PARAMS)
+        self.encoder_cpu_seconds += time.thread_time() - cpu
+        if not ok:
+            raise RecorderError("PNG encoding failed")
+        return png.tobytes()
+
+    def _tool_schema(self, now: int, tool: str, direction: str, schema: dict | None) -> None:
+        inlined = inline_refs(schema or {})
+        encoded = to_json(inlined)
+        if self._tool_schemas.get((tool, direction)) != encoded:
+            self._tool_schemas[(tool, direction)] = encoded
+            self._emit("/tool/schema", now, to_json({"tool": tool, "direction": direction, "schema": inlined}), 0)
+
+    def _log(self, log_time: int, level: str, message: str, file: str, line: int) -> None:
+        data = fox.Log(
+            timestamp=_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent", file=os.path.basename(file), line=int(line)
+        ).encode()
+        self._emit("/log", log_time, data)
+
+    def _write_state(self, state: tuple) -> None:
+        log_time, sim_time, step, array = state
+        self._last_state = (sim_time, step)
+        body = {
+            "sim_time": sim_time,
+            "step": step,
+            "spec": SIM_STATE_SPEC,
+            "size": int(array.size),
+            "dtype": "<f8",
+            "data": base64.b64encode(array.tobytes()).decode(),
+        }
+        self._emit_robot("/sim/state", log_time, to_json(body))
+
+    def _emit(self, topic: str, log_time: int, data: bytes, sequence: int | None = None) -> None:
+        """Any message but the robot's: queued robot states and the latest sim state go first."""
+        if self._robots:
+            self._serialize_robots()
+        if self._pending_state is not None:
+            state, self._pending_state = self._pending_state, None
+            self._write_state(state)
+        self._emit_robot(topic, log_time, data, sequence)
+
+    def _emit_robot(self, topic: str, log_time: int, data: bytes, sequence: int | None = None) -> None:
+        """Into the chunk now, or behind an observation still being encoded (file order = log-time order)."""
+        if self._backlog:
+            self._backlog.append(("message", topic, log_time, data, sequence))
+        else:
+            self._add(topic, log_time, data, sequence)
+
+    def _drain(self, block: bool) -> None:
+        while self._backlog:
+            item = self._backlog[0]
+            if item[0] == "observation":
+                _, log_time, index, views, pngs = item
+                if not block and not all(f.done() for f in pngs.values()):
+                    return
+                self._write_observation(log_time, index, views, {name: f.result() for name, f in pngs.items()})
+            else:
+                self._add(*item[1:])
+            self._backlog.popleft()
+
+    def _channel(self, topic: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is not None:
+            return channel
+        if topic in JSON_SCHEMAS:
+            name, schema = JSON_SCHEMAS[topic]
+            schema_id = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            channel = self._writer.register_channel(topic, "json", schema_id)
+        else:
+            kind = topic.rsplit("/", 1)[-1]
+            schema = FOXGLOVE_TYPES[kind].get_schema()
+            schema_id = self._writer.register_schema(schema.name, schema.encoding, bytes(schema.data))
+            channel = self._writer.register_channel(topic, "protobuf", schema_id)
+        self._channels[topic] = channel
+        return channel
+
+    def _add(self, topic: str, log_time: int, data: bytes, sequence: int | None = None) -> None:
+        if sequence is None:
+            sequence = self._sequences.get(topic, 0)
+            self._sequences[topic] = sequence + 1
+        self._writer.add_message(self._channel(topic), log_time=log_time, data=data, publish_time=log_time, sequence=sequence)
+
+    def _write_observation(self, log_time: int, index: int, views: dict, pngs: dict[str, bytes]) -> None:
+        transforms = []
+        stamp = _stamp(log_time)
+        for name, (depth, instances, intrinsics, pose) in views.items():
+            image = fox.CompressedImage(timestamp=stamp, frame_id=name, data=pngs[name], format="png")
+            self._add(f"/camera/{name}/image", log_time, image.encode(), index)
+            self._add(f"/camera/{name}/depth", log_time, depth, index)
+            self._add(f"/camera/{name}/instances", log_time, instances, index)
+            i = intrinsics
+            calibration = fox.CameraCalibration(
+                timestamp=stamp,
+                frame_id=name,
+                width=int(i.width),
+                height=int(i.height),
+                distortion_model="plumb_bob",
+                D=[0.0] * 5,
+                K=[i.fx, 0.0, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0],
+                R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                P=[i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            )
+            self._add(f"/camera/{name}/calibration", log_time, calibration.encode(), index)
+            transforms.append(_transform(stamp, name, pose))
+        self._add("/tf", log_time, fox.FrameTransforms(transforms=transforms).encode())

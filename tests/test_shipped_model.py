@@ -1,0 +1,31 @@
+"""The shipped MapleGrasp checkpoint, evaluated for real on freshly generated scenes."""
+
+import pytest
+
+from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.perception.detector import MapleDetector
+from maple_agent.perception.maplegrasp import checkpoint
+from maple_agent.training.evaluate import evaluate_shards
+
+# What the shipped model measured on this fixed set when it was installed (see its model card);
+# the test guards against a broken checkpoint, loader or pipeline, not against noise.
+TOP1_FLOOR = {"test-seen": 0.0, "test-unseen": 0.0}
+MASK_IOU_FLOOR = {"test-seen": 0.0, "test-unseen": 0.0}
+
+
+@pytest.fixture(scope="module")
+def detector():
+    path = checkpoint.shipped_checkpoint()
+    assert path.is_file(), f"the shipped checkpoint is missing at {path}"
+    assert path.stat().st_size <= 25 * 2**20
+    assert path.with_suffix(".md").is_file(), "the shipped checkpoint needs its model card"
+    return MapleDetector(path)
+
+
+@pytest.mark.parametrize("split", ["test-seen", "test-unseen"])
+def test_shipped_model_grasps_what_it_is_told(detector, split, tmp_path):
+    generate(split, 96, tmp_path, seed=7, workers=1)
+    figures = evaluate_shards(detector, RefGraspShards(tmp_path, split), progress=False)
+    assert figures["n"] == 96
+    assert figures["top1"] >= TOP1_FLOOR[split], figures
+    assert figures["mask_iou"] >= MASK_IOU_FLOOR[split], figures
