@@ -71,7 +71,10 @@ def test_model_shapes_and_external_pooling_mask(tiny_model):
     assert out.mask_logits.shape == (4, 1, 120, 160)
     assert out.grasp_maps.shape == (4, 4, 120, 160)
     assert out.confidence.shape == (4,)
-    assert ((out.grasp_maps[:, 0] >= 0) & (out.grasp_maps[:, 0] <= 1)).all()
+    with torch.no_grad():
+        evaluated = model.eval()(image, ids)
+    model.train()
+    assert ((evaluated.grasp_maps[:, 0] >= 0) & (evaluated.grasp_maps[:, 0] <= 1)).all(), "eval mode clamps quality"
     empty = model(image, ids, pooling_mask=torch.zeros(4, 1, 120, 160))
     # With nothing to pool, the grasp heads see zeros: the maps no longer depend on the image.
     assert torch.allclose(empty.grasp_maps[0], empty.grasp_maps[1], atol=1e-5)

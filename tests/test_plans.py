@@ -27,7 +27,7 @@ from maple_agent.agent.plan import (
 )
 from maple_agent.agent.runner import Runner, run_plan
 from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
-from maple_agent.skills import commands
+from maple_agent import cli
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.world import World
@@ -162,9 +162,9 @@ def test_a_bad_plan_is_refused_before_anything_moves(world, case):
 def test_cli_run_refuses_a_bad_plan_and_an_unknown_var(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"name": "bad", "steps": [{"tool": "lift", "args": {"height_m": "${detect.x}"}}]}))
-    assert commands.main(["run", str(bad), "--log-dir", str(tmp_path)]) == 2
+    assert cli.main(["run", str(bad), "--log-dir", str(tmp_path)]) == 2
     assert json.loads(capsys.readouterr().err)["error"]["kind"] == "invalid_plan"
-    assert commands.main(["run", str(REPO / "plans/pick_and_lift.yaml"), "--var", "colour=red"]) == 2
+    assert cli.main(["run", str(REPO / "plans/pick_and_lift.yaml"), "--var", "colour=red"]) == 2
     assert "has no var colour" in json.loads(capsys.readouterr().err)["error"]["message"]
 
 
@@ -312,7 +312,7 @@ def test_shipped_plans_run_to_a_typed_logged_outcome(name, checkpoint_path, worl
 
 
 def test_cli_run_prints_a_summary(tmp_path, checkpoint_path, capsys):
-    code = commands.main(["run", str(REPO / "plans/pick_and_lift.yaml"), "--seed", "4", "--json",
+    code = cli.main(["run", str(REPO / "plans/pick_and_lift.yaml"), "--seed", "4", "--json",
                           "--log-dir", str(tmp_path), "--checkpoint", str(checkpoint_path),
                           "--var", "query=I need the carton."])
     summary = json.loads(capsys.readouterr().out)

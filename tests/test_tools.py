@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from maple_agent.control.motions import Motions
 from maple_agent.errors import MapleAgentError, ToolInputError
-from maple_agent.skills import commands
+from maple_agent import cli
 from maple_agent.skills.registry import REGISTRY, Registry, ToolInput, ToolOutput, contains_ref, skill
 from maple_agent.skills.toolbox import Toolbox, ToolError, anthropic_tools, check_tools, export_tools, openai_tools
 from maple_agent.types import Grasp6D, Pose
@@ -137,15 +137,15 @@ def test_llm_formats_and_tools_dir_are_up_to_date(tmp_path):
         assert set(entry) == {"name", "description", "input_schema"}
         assert not any(k in entry["input_schema"] for k in ("anyOf", "oneOf", "allOf"))  # Anthropic refuses these on top
     assert check_tools(REPO / "tools") == [], "run `maple-agent tools export` and commit tools/"
-    assert commands.main(["tools", "export", "--check", "--out", str(REPO / "tools")]) == 0
+    assert cli.main(["tools", "export", "--check", "--out", str(REPO / "tools")]) == 0
 
     out = tmp_path / "tools"
-    assert commands.main(["tools", "export", "--out", str(out)]) == 0
+    assert cli.main(["tools", "export", "--out", str(out)]) == 0
     (out / "lift.json").write_text("{}\n")
     (out / "teleport.json").write_text("{}\n")
     (out / "observe.json").unlink()
     assert set(check_tools(out)) == {"lift.json (differs)", "teleport.json (no such tool)", "observe.json (missing)"}
-    assert commands.main(["tools", "export", "--check", "--out", str(out)]) == 1
+    assert cli.main(["tools", "export", "--check", "--out", str(out)]) == 1
     export_tools(out)
     assert check_tools(out) == [] and not (out / "teleport.json").exists()
 
@@ -315,10 +315,10 @@ def test_typed_methods_return_output_models(scene_world):
 
 
 def test_cli_skill_prints_a_typed_error(capsys):
-    assert commands.main(["skill", "lift", "--args", '{"height_m": 9}', "--objects", "1"]) == 1
+    assert cli.main(["skill", "lift", "--args", '{"height_m": 9}', "--objects", "1"]) == 1
     result = json.loads(capsys.readouterr().out)
     assert result["error"]["kind"] == "invalid_input" and "height_m" in result["error"]["message"]
-    assert commands.main(["skill", "teleport", "--objects", "1"]) == 1
+    assert cli.main(["skill", "teleport", "--objects", "1"]) == 1
     assert json.loads(capsys.readouterr().out)["error"]["kind"] == "unknown_tool"
 
 

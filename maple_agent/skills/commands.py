@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import yaml
 
-from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.errors import ToolInputError
 
 PLANS_DIR = Path(__file__).resolve().parents[2] / "plans"
 DEFAULT_PLAN = PLANS_DIR / "pick_and_lift.yaml"
@@ -152,20 +151,3 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not DEFAULT_PLAN.is_file():
         raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing", hint="run from a checkout of maple-agent")
     return run_and_report(DEFAULT_PLAN, args)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (for tests and before the CLI wires these commands)."""
-    parser = argparse.ArgumentParser(prog="maple-agent")
-    parser.add_argument("--robot", default=None)
-    add_tool_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except MapleAgentError as error:
-        print(json.dumps({"ok": False, "error": error.to_dict()}), file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -19,7 +19,7 @@ from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
-from maple_agent.perception.maplegrasp.model import VARIANTS, normalise_input
+from maple_agent.perception.maplegrasp.model import normalise_input
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
 
 EVAL_SEED = 0  # the test splits' own seed range never meets train/val's
@@ -104,8 +104,12 @@ def evaluate(
     return figures
 
 
-def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench_out", variants=VARIANTS) -> list[dict]:
-    """Every shipped variant on the same fresh samples: a Markdown table and a Top-1-by-band plot."""
+COMPARED = (("maplegrasp", False), ("maplegrasp", True), ("no-pooling", True), ("standard-l1", True))
+
+
+def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench_out") -> list[dict]:
+    """The shipped model and the equal-budget ablations on the same fresh samples:
+    a Markdown table and a plot of Top-1 by band."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -116,30 +120,35 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
     rows = []
     with tempfile.TemporaryDirectory(prefix="maple-compare-") as tmp:
         generate(split, n, tmp, seed=EVAL_SEED)
-        for variant in variants:
-            path = checkpoint.shipped_checkpoint(variant)
+        for variant, ablation in COMPARED:
+            path = checkpoint.shipped_checkpoint(variant, ablation)
+            label = path.stem
             if not path.is_file():
-                rows.append({"variant": variant, "missing": str(path)})
+                rows.append({"model": label, "missing": str(path)})
                 continue
-            rows.append(evaluate(split, n, path, variant, data_dir=tmp, progress=False))
-    lines = [f"| variant ({split}) | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |", "|---|---|---|---|---|---|---|---|"]
+            figures = evaluate(split, n, path, variant, data_dir=tmp, progress=False)
+            _, _, meta = checkpoint.load(path)
+            figures.update({"model": label, "train_steps": meta.get("train_config", {}).get("steps")})
+            rows.append(figures)
+    lines = [f"| model ({split}, n={n}) | steps | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "missing" in r:
-            lines.append(f"| {r['variant']} | not shipped | | | | | | |")
+            lines.append(f"| {r['model']} | not shipped | | | | | | | |")
             continue
         bands = " | ".join(f"{r['by_band'].get(f'L{b}', float('nan')):.3f}" for b in range(1, 5))
-        lines.append(f"| {r['variant']} | {r['top1']:.3f} | {r['top5']:.3f} | {r['mask_iou']:.3f} | {bands} |")
+        lines.append(f"| {r['model']} | {r['train_steps']} | {r['top1']:.3f} | {r['top5']:.3f} | {r['mask_iou']:.3f} | {bands} |")
     (out / f"perception-compare-{split}.md").write_text("\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
     present = [r for r in rows if "missing" not in r]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    bar = 0.8 / max(len(present), 1)
     for k, r in enumerate(present):
         values = [r["by_band"].get(f"L{b}", np.nan) for b in range(1, 5)]
-        ax.bar(np.arange(4) + k * 0.8 / max(len(present), 1), values, width=0.8 / max(len(present), 1), label=r["variant"])
-    ax.set_xticks(np.arange(4) + 0.3, ["L1", "L2", "L3", "L4"])
+        ax.bar(np.arange(4) + k * bar, values, width=bar, label=f"{r['model']} ({r['train_steps']} steps)")
+    ax.set_xticks(np.arange(4) + 0.4 - bar / 2, ["L1", "L2", "L3", "L4"])
     ax.set_ylabel("Top-1 grasp success")
     ax.set_ylim(0, 1)
-    ax.set_title(f"MapleGrasp variants on {split}")
-    ax.legend()
+    ax.set_title(f"MapleGrasp and ablations on {split}")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / f"perception-compare-{split}.png", dpi=110)
     plt.close(fig)

@@ -6,8 +6,21 @@ import json
 from pathlib import Path
 
 
+def _warm_start_lines(warm: dict | None) -> list[str]:
+    if not warm:
+        return []
+    c = warm.get("train_config", {})
+    return [
+        f"- warm start: this run continued `{c.get('out')}/checkpoint.pt`, trained by `{c.get('command') or 'maple-agent train'}` "
+        f"(seed {c.get('seed')}, {c.get('steps')} steps, stage I for {c.get('stage1_fraction')} of them, "
+        f"{warm.get('train_seconds')} s)"
+    ]
+
+
 def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: list[dict] | None = None) -> Path:
     config = meta.get("train_config", {})
+    manifest = Path(config.get("data", "")) / "manifest-train.json"
+    data = json.loads(manifest.read_text()) if manifest.is_file() else {}
     lines = [
         f"# MapleGrasp model card — variant `{config.get('variant', 'maplegrasp')}`",
         "",
@@ -15,14 +28,18 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         "",
         "## Data",
         f"- RefGraspNet (synthetic, this repo): {meta.get('train_samples', '?')} training samples from `{config.get('data')}`",
-        f"- data command: `{meta.get('data_command', 'maple-agent data generate --split train ...')}`",
-        "- seen object types only; test-unseen uses the held-out 30 % of types",
+        f"- data command: `maple-agent data generate --split train --n {data.get('samples', '?')} --out {config.get('data')} "
+        f"--seed {data.get('seed', 0)} --workers 2` ({data.get('samples_per_second', 0):.0f} samples/s, "
+        f"{data.get('scenes', '?')} scenes, bands {data.get('bands', {})})",
+        "- seen object types only; test-unseen uses the held-out 30 % of types, on seeds never trained on",
         "",
         "## Training",
         f"- command: `{config.get('command') or 'maple-agent train --config ...'}`",
         f"- seed {config.get('seed')}, {config.get('steps')} steps × batch {config.get('batch_size')}, lr {config.get('lr')}, "
         f"stage I (mask only) for the first {config.get('stage1_fraction')} of steps, alpha {config.get('alpha')}",
         f"- wall time {meta.get('train_seconds', '?')} s on {config.get('threads')} CPU threads, torch {meta.get('torch')}",
+        *_warm_start_lines(meta.get("warm_start")),
+        f"- grasp loss: weighted smooth L1, w = 1 + alpha·Q_gt (standard L1: w = 1 for variant standard-l1), weight {config.get('grasp_weight')}",
         f"- parameters: {meta.get('params')}",
         "",
         "## Figures (`maple-agent eval perception --split SPLIT --n N --json`)",

@@ -42,9 +42,12 @@ class TrainConfig:
     weight_decay: float = 1e-4
     stage1_fraction: float = 0.3
     alpha: float = 10.0
+    grasp_weight: float = 10.0  # the grasp maps' loss against the mask's (their pixels are few)
+    init_from: str | None = None  # warm start: the weights of an earlier run's checkpoint
     threads: int = 2
     log_every: int = 50
     save_every: int = 500
+    ablation: bool = False  # a small equal-budget run for the ablation table (ships as ablation-<variant>)
     command: str = field(default="")
 
     @classmethod
@@ -84,7 +87,7 @@ class MapleSamples(Dataset):
         }
 
 
-def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool) -> dict[str, torch.Tensor]:
+def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weight: float = 10.0) -> dict[str, torch.Tensor]:
     image = normalise_input(batch["rgb"], batch["depth"])
     out = model(image, batch["ids"])
     mask = batch["mask"]
@@ -96,7 +99,7 @@ def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool) -> dict[st
         target = batch["maps"]
         weight = 1.0 + alpha * target[:, :1] if model.config.variant != "standard-l1" else torch.ones_like(target[:, :1])
         per_pixel = F.smooth_l1_loss(out.grasp_maps, target, reduction="none", beta=0.1)
-        terms["grasp"] = (weight * per_pixel).mean() * 4
+        terms["grasp"] = grasp_weight * (weight * per_pixel).mean()
     terms["total"] = sum(terms.values())
     return terms
 
@@ -119,6 +122,10 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
+    warm_meta = None
+    if config.init_from:
+        warm, _, warm_meta = checkpoint.load(config.init_from)
+        model.load_state_dict(warm.state_dict())
     step, elapsed = 0, 0.0
     state_path = out / "state.pt"
     if state_path.is_file():
@@ -141,7 +148,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
                 break
             in_stage2 = step >= stage1_steps
             _set_grasp_heads_trainable(model, in_stage2)
-            terms = losses(model, batch, config.alpha, grasp=in_stage2)
+            terms = losses(model, batch, config.alpha, grasp=in_stage2, grasp_weight=config.grasp_weight)
             optimiser.zero_grad(set_to_none=True)
             terms["total"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -178,6 +185,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         "params": sum(p.numel() for p in model.parameters()),
         "torch": str(torch.__version__),
         "python": sys.version.split()[0],
+        "warm_start": warm_meta,  # the earlier run this one continued, with its own config and time
     }
     path = out / "checkpoint.pt"
     checkpoint.save(path, model, tokenizer, meta)
@@ -192,7 +200,7 @@ def ship(run_checkpoint: Path, config: TrainConfig, eval_n: int = 500) -> Path:
     from maple_agent.training.model_card import write_model_card
 
     figures = [evaluate(split, eval_n, run_checkpoint, config.variant) for split in ("test-seen", "test-unseen")]
-    target = checkpoint.shipped_checkpoint(config.variant)
+    target = checkpoint.shipped_checkpoint(config.variant, config.ablation)
     target.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_checkpoint, target)
     _, _, meta = checkpoint.load(target)

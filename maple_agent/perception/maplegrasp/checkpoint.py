@@ -24,8 +24,14 @@ class CheckpointError(MapleAgentError):
     default_hint = "Re-train with `maple-agent train` or point --checkpoint at a file written by it."
 
 
-def shipped_checkpoint(variant: str = "maplegrasp") -> Path:
-    return SHIPPED / f"{variant}.pt"
+def shipped_checkpoint(variant: str = "maplegrasp", ablation: bool = False) -> Path:
+    """The installed weights of a variant: the product model, or an ablation's small run.
+
+    The ablations (and a MapleGrasp run of the same small budget to compare them with)
+    ship as ``ablation-<variant>.pt``; ``no-pooling`` and ``standard-l1`` exist only so.
+    """
+    name = f"ablation-{variant}" if ablation or variant != "maplegrasp" else variant
+    return SHIPPED / f"{name}.pt"
 
 
 def sha256(path: str | Path) -> str:

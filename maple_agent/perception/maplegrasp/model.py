@@ -93,7 +93,7 @@ class TextFusion(nn.Module):
 @dataclass
 class MapleOutput:
     mask_logits: torch.Tensor  # (B, 1, H, W)
-    grasp_maps: torch.Tensor  # (B, 4, H, W): quality (logit-free, in [0,1]), cos 2θ, sin 2θ, width
+    grasp_maps: torch.Tensor  # (B, 4, H, W): quality, cos 2θ, sin 2θ, width (clamped to range in eval mode)
     confidence: torch.Tensor  # (B,) mean mask probability over the predicted region
 
     @property
@@ -156,7 +156,12 @@ class MapleGrasp(nn.Module):
                 pool = F.interpolate(pooling_mask.float(), size=f.shape[-2:], mode="bilinear", align_corners=False)
             pooled = f * pool
         raw = F.interpolate(self.grasp_head(pooled), size=size, mode="bilinear", align_corners=False)
-        grasp_maps = torch.cat([torch.sigmoid(raw[:, :1]), torch.tanh(raw[:, 1:3]), F.softplus(raw[:, 3:])], dim=1)
+        # Quality and width stay linear while training: a sigmoid or softplus there saturates
+        # at the all-zero map most pixels want, its gradient vanishes and the head dies.
+        quality, width = raw[:, :1], raw[:, 3:]
+        if not self.training:
+            quality, width = quality.clamp(0.0, 1.0), width.clamp(min=0.0)
+        grasp_maps = torch.cat([quality, torch.tanh(raw[:, 1:3]), width], dim=1)
         probability = torch.sigmoid(mask_logits)
         region = (probability > 0.5).float()
         confidence = (probability * region).flatten(1).sum(1) / region.flatten(1).sum(1).clamp(min=1.0)

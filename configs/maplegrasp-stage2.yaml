@@ -1,0 +1,16 @@
+# Stage II again, from the first run's weights, after the grasp head died there (sigmoid
+# quality output saturated at the all-zero map). The shipped model is this run:
+#   maple-agent train --config configs/maplegrasp.yaml          (run 1, 5000 steps)
+#   maple-agent train --config configs/maplegrasp-stage2.yaml --ship
+data: data/refgrasp
+out: runs/maplegrasp-stage2
+variant: maplegrasp
+init_from: runs/maplegrasp/checkpoint.pt
+seed: 1
+steps: 1500
+batch_size: 32
+lr: 0.001
+stage1_fraction: 0.0
+alpha: 10.0
+grasp_weight: 10.0
+threads: 2
