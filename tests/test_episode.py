@@ -401,39 +401,30 @@ def test_audit_cli_on_a_folder_and_a_file(tmp_path, capsys):
 
 
 # -- a real episode in the simulator, audited and replayed --------------------------------------------
-def _checkpoint() -> Path | None:
-    from maple_agent.perception.maplegrasp.checkpoint import shipped_checkpoint
-
-    for candidate in (shipped_checkpoint(), Path("/tmp/run_probe/checkpoint.pt")):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def test_a_simulated_pick_is_logged_whole(world, tmp_path):
+def test_a_simulated_pick_is_logged_whole(world, tmp_path, checkpoint_path):
     from maple_agent.control.motions import Motions
     from maple_agent.episode.commands import simulate_episode
+    from maple_agent.perception.detector import MapleDetector
 
     path = tmp_path / "pick.mcap"
     make = lambda scene: EpisodeRecorder(path, {"episode_id": "pick", "seed": 2, "scene": scene.to_dict(), "plan": None, "checkpoint_sha256": None, "versions": {}})  # noqa: E731
-    figures, recorder = simulate_episode(world, Motions(world), 2, 3, make)
+    figures, recorder = simulate_episode(world, Motions(world), 2, 3, make, detector=MapleDetector(checkpoint_path))
     recorder.close()
     episode = read_episode(path)
     assert [s.tool for s in episode.steps][:4] == ["observe", "detect_grasp", "grasp_6dof", "execute_grasp"]
     assert all(c["ok"] is not False for c in run_checks(episode)), run_checks(episode)
     assert len(episode.joint_states) > 20 and len(episode.sim_states) >= len(episode.steps)
-    report = replay(episode, render=True)
+    report = replay(episode, checkpoint=checkpoint_path, render=True)
     assert report["match"] is True, report["notes"]
 
 
-@pytest.mark.skipif(_checkpoint() is None, reason="no MapleGrasp checkpoint installed yet")
-def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path):
+def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path, checkpoint_path):
     import torch
 
     from maple_agent.perception.detector import MapleDetector
 
     torch.set_num_threads(1)
-    checkpoint = _checkpoint()
+    checkpoint = checkpoint_path
     detector = MapleDetector(checkpoint)
     scene = world.reset(seed=4, n_objects=3)
     target = world.ground_truth()[0]

@@ -26,7 +26,7 @@ from maple_agent.agent.plan import (
     with_vars,
 )
 from maple_agent.agent.runner import Runner, run_plan
-from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
+from maple_agent.errors import PlanError, PlanReferenceError
 from maple_agent import cli
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.oracle import oracle_grasps
@@ -34,39 +34,6 @@ from maple_agent.world.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 PLANS = sorted((REPO / "plans").glob("*.yaml"))
-PROBE = Path("/tmp/run_probe/checkpoint.pt")
-
-
-def usable_checkpoint(tmp_dir: Path) -> Path | None:
-    """The shipped checkpoint, else the probe one (re-saved with plain metadata if needed)."""
-    from maple_agent.perception.maplegrasp import checkpoint
-
-    for path in (checkpoint.shipped_checkpoint(), PROBE):
-        if not path.is_file():
-            continue
-        try:
-            checkpoint.load(path)
-            return path
-        except MapleAgentError:
-            import torch
-            from torch.torch_version import TorchVersion
-
-            with torch.serialization.safe_globals([TorchVersion]):
-                payload = torch.load(path, map_location="cpu", weights_only=True)
-            payload["meta"] = json.loads(json.dumps(payload.get("meta", {}), default=str))
-            fixed = tmp_dir / f"plain-{path.parent.name}-{path.name}"
-            torch.save(payload, fixed)
-            checkpoint.load(fixed)
-            return fixed
-    return None
-
-
-@pytest.fixture(scope="module")
-def checkpoint_path(tmp_path_factory) -> Path:
-    path = usable_checkpoint(tmp_path_factory.mktemp("checkpoint"))
-    if path is None:
-        pytest.skip("no MapleGrasp checkpoint (shipped or /tmp/run_probe) to run perception with")
-    return path
 
 
 class FakeRecorder:

@@ -7,10 +7,12 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# What the shipped model measured on this fixed set when it was installed (see its model card);
-# the test guards against a broken checkpoint, loader or pipeline, not against noise.
-TOP1_FLOOR = {"test-seen": 0.0, "test-unseen": 0.0}
-MASK_IOU_FLOOR = {"test-seen": 0.0, "test-unseen": 0.0}
+# On this fixed set (96 samples, seed 7) the shipped model measured Top-1 0.354 / mask IoU
+# 0.720 on test-seen and 0.198 / 0.438 on test-unseen when it was installed. The floors sit a
+# little below, so the test catches a broken checkpoint, loader or pipeline, not noise. The
+# issue's goal for this test (Top-1 >= 0.7) is NOT reached by the model yet: see its card.
+TOP1_FLOOR = {"test-seen": 0.30, "test-unseen": 0.15}
+MASK_IOU_FLOOR = {"test-seen": 0.65, "test-unseen": 0.38}
 
 
 @pytest.fixture(scope="module")

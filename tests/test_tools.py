@@ -28,44 +28,10 @@ from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.world import World
 
 REPO = Path(__file__).resolve().parents[1]
-PROBE = Path("/tmp/run_probe/checkpoint.pt")
 HANDLE_PREFIXES = {"^obs-": "obs", "^mask-": "mask", "^grasp-": "grasp"}
 
 
 # -- fixtures ------------------------------------------------------------------------------------
-def usable_checkpoint(tmp_dir: Path) -> Path | None:
-    """The shipped checkpoint, else the probe one; re-saved with plain metadata if it holds a
-    ``TorchVersion`` (which ``torch.load(weights_only=True)`` refuses)."""
-    from maple_agent.perception.maplegrasp import checkpoint
-
-    for path in (checkpoint.shipped_checkpoint(), PROBE):
-        if not path.is_file():
-            continue
-        try:
-            checkpoint.load(path)
-            return path
-        except MapleAgentError:
-            import torch
-            from torch.torch_version import TorchVersion
-
-            with torch.serialization.safe_globals([TorchVersion]):
-                payload = torch.load(path, map_location="cpu", weights_only=True)
-            payload["meta"] = json.loads(json.dumps(payload.get("meta", {}), default=str))
-            fixed = tmp_dir / f"plain-{path.parent.name}-{path.name}"
-            torch.save(payload, fixed)
-            checkpoint.load(fixed)
-            return fixed
-    return None
-
-
-@pytest.fixture(scope="module")
-def checkpoint_path(tmp_path_factory) -> Path:
-    path = usable_checkpoint(tmp_path_factory.mktemp("checkpoint"))
-    if path is None:
-        pytest.skip("no MapleGrasp checkpoint (shipped or /tmp/run_probe) to run perception with")
-    return path
-
-
 class FakeRecorder:
     """List-backed stand-in for the episode recorder: every hook appends (name, args)."""
 
