@@ -99,8 +99,8 @@ def test_a_few_training_steps_lower_the_loss(tiny_model):
         optimiser.zero_grad()
         terms["total"].backward()
         optimiser.step()
-        first = first if first is not None else float(terms["total"])
-    assert float(terms["total"]) < 0.7 * first
+        first = first if first is not None else terms["total"].item()
+    assert terms["total"].item() < 0.7 * first
 
 
 def test_checkpoints_round_trip_and_refuse_bad_files(tiny_model, tmp_path):
