@@ -91,3 +91,17 @@ def test_oriented_grasp_tilted_30_degrees_picks_in_clutter(world):
     motions.hold(0.5)
     body = world.model.body(target.body).id
     assert world.data.xpos[body][2] - target.pose.position[2] > 0.15
+
+
+def test_oracle_ranks_grasps_that_keep_the_hand_off_neighbours_first(world):
+    from maple_agent.world.oracle import hand_hits
+
+    world.reset(seed=24, split="unseen", n_objects=8)
+    objects = world.ground_truth()
+    mixed = 0
+    for target in objects:
+        ranked = oracle_grasps(target, n_round=8, neighbours=objects)
+        hits = [any(hand_hits(g, o) for o in objects if o is not target) for g in ranked]
+        assert hits == sorted(hits), target.label  # every free grasp before every blocked one
+        mixed += True in hits and False in hits
+    assert mixed, "this clutter should block some grasps of some object and not others"

@@ -72,7 +72,7 @@ def run_trial(world: World, motions: Motions, seed: int, split: str, n_objects: 
     objects = world.ground_truth()
     target = objects[rng.integers(len(objects))]
     start_z = target.pose.position[2]
-    candidates = oracle_grasps(target, tilt=tilt)
+    candidates = oracle_grasps(target, tilt=tilt, n_round=8, neighbours=objects)
     best = next((g for g in candidates if motions.reachable(g)), candidates[0])
     grasp = perturb(best, rng, *noise)
     body = world.model.body(target.body).id

@@ -18,6 +18,13 @@ TOP_MARGIN = 0.025  # default depth of the pads below an object's top
 MAX_DEPTH = 0.037  # the Franka hand's palm is 0.045 m behind the TCP: keep it clear of the top
 DOWN = np.array([0.0, 0.0, -1.0])
 NEAR = 0.5  # m from the base: nearer objects are approached leaning back toward it
+# The Franka hand in the TCP frame (z approach, y closing): the palm's half extents and how far
+# behind the TCP it starts; each finger's breadth and thickness beside the opening.
+PALM_HALF = (0.03, 0.11)
+PALM_OFFSET = 0.045
+FINGER_HALF_BREADTH = 0.009
+FINGER_THICKNESS = 0.012
+OPEN_MARGIN = 0.02  # the executor opens this much wider than the grasp
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -45,10 +52,31 @@ def grasp_frame(center: np.ndarray, closing: np.ndarray, tilt: float = 0.0) -> P
     return Pose.from_matrix(center, rotation)
 
 
+def hand_hits(grasp: Grasp6D, other: ObjectState, margin: float = 0.008) -> bool:
+    """Whether the open hand at ``grasp`` would touch ``other`` (a footprint circle and a top)."""
+    radius = 0.5 * float(np.hypot(*other.dims[:2]))
+    top = other.pose.position[2] + other.dims[2]
+    local = (np.array([*other.pose.position[:2], 0.0]) - grasp.pose.position) @ grasp.pose.rotation
+    x, y = abs(local[0]), abs(local[1])
+    palm_z = grasp.pose.position[2] - PALM_OFFSET * grasp.approach[2]  # the palm sits behind the TCP
+    if x < PALM_HALF[0] + radius + margin and y < PALM_HALF[1] + radius + margin and top > palm_z - margin:
+        return True
+    opening = grasp.width / 2 + OPEN_MARGIN / 2
+    beside = x < FINGER_HALF_BREADTH + radius + margin
+    return bool(beside and y + radius > opening - margin and y - radius < opening + FINGER_THICKNESS + margin)
+
+
 def oracle_grasps(
-    obj: ObjectState, tilt: float = 0.0, preferred_closing: np.ndarray | None = None, n_round: int = 4
+    obj: ObjectState,
+    tilt: float = 0.0,
+    preferred_closing: np.ndarray | None = None,
+    n_round: int = 4,
+    neighbours: list[ObjectState] | None = None,
 ) -> list[Grasp6D]:
-    """Ranked top-down (or tilted) grasps of one object, best first."""
+    """Ranked top-down (or tilted) grasps of one object, best first.
+
+    With ``neighbours``, grasps whose open hand would touch one of them go last.
+    """
     kind = TYPES[obj.type_name]
     scale = obj.dims[0] / kind.size[0]
     rotation = obj.pose.rotation
@@ -84,4 +112,5 @@ def oracle_grasps(
         for signed_tilt in tilts[: 2 if tilt else 1]:
             score = 1.0 - 0.05 * len(grasps)
             grasps.append(Grasp6D(grasp_frame(center, closing, signed_tilt), width=float(width), score=score))
-    return grasps
+    others = [o for o in neighbours or () if o.instance_id != obj.instance_id]
+    return sorted(grasps, key=lambda g: any(hand_hits(g, o) for o in others))
