@@ -22,3 +22,21 @@ def checkpoint_path():
     path = shipped_checkpoint()
     assert path.is_file(), f"the shipped checkpoint is missing at {path}"
     return path
+
+
+class FakeRecorder:
+    """List-backed stand-in for the episode recorder: every hook appends (name, args)."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, tuple]] = []
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return lambda *args: self.events.append((name, args))
+
+    def of(self, name: str) -> list[tuple]:
+        return [args for event, args in self.events if event == name]
+
+    def logs(self, level: str | None = None) -> list[str]:
+        return [message for lvl, message in self.of("log") if level in (None, lvl)]

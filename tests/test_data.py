@@ -15,14 +15,14 @@ from maple_agent.data.expressions import (
     describe,
     identifies,
     nouns_for,
-    referents,
     refer,
+    referents,
     tokenize,
 )
 from maple_agent.data.refgrasp_sim import (
+    MAX_SEED,
     SPLIT_SEED_OFFSET,
     SPLITS,
-    MAX_SEED,
     RefGraspShards,
     add_data_commands,
     compose_scene,

@@ -20,9 +20,22 @@ import numpy as np
 import pytest
 
 from maple_agent.episode import mcap_scan
-from maple_agent.episode.audit import decode_protobuf, export_frames, grasps_2d, read_episode, replay, run_checks
+from maple_agent.episode.audit import (
+    decode_protobuf,
+    export_frames,
+    grasps_2d,
+    read_episode,
+    replay,
+    run_checks,
+)
 from maple_agent.episode.commands import add_audit_commands
-from maple_agent.episode.recorder import EpisodeRecorder, episode_path, inline_refs, new_episode_id, safe_episode_id
+from maple_agent.episode.recorder import (
+    EpisodeRecorder,
+    episode_path,
+    inline_refs,
+    new_episode_id,
+    safe_episode_id,
+)
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import CameraIntrinsics, CameraView, Observation, Pose
 

@@ -8,9 +8,18 @@ from maple_agent.errors import GraspFailed
 from maple_agent.perception.grasp_maps import extract_grasps, rects_to_maps
 from maple_agent.perception.lift6d import lift_to_6dof
 from maple_agent.perception.maplegrasp import checkpoint
-from maple_agent.perception.maplegrasp.model import MapleGrasp, ModelConfig, normalise_input
+from maple_agent.perception.maplegrasp.model import (
+    MapleGrasp,
+    ModelConfig,
+    normalise_input,
+)
 from maple_agent.perception.maplegrasp.text import Tokenizer
-from maple_agent.perception.metrics import angle_difference, grasp_success, mask_iou, rectangle_iou
+from maple_agent.perception.metrics import (
+    angle_difference,
+    grasp_success,
+    mask_iou,
+    rectangle_iou,
+)
 from maple_agent.types import Grasp2D
 from maple_agent.world.oracle import oracle_grasps
 

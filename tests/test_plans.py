@@ -27,6 +27,8 @@ from maple_agent.agent.plan import (
 )
 from maple_agent.agent.runner import Runner, run_plan
 from maple_agent.errors import PlanError, PlanReferenceError
+from conftest import FakeRecorder
+
 from maple_agent import cli
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.oracle import oracle_grasps
@@ -35,21 +37,6 @@ from maple_agent.world.world import World
 REPO = Path(__file__).resolve().parents[1]
 PLANS = sorted((REPO / "plans").glob("*.yaml"))
 
-
-class FakeRecorder:
-    def __init__(self) -> None:
-        self.events: list[tuple[str, tuple]] = []
-
-    def __getattr__(self, name: str):
-        if name.startswith("_"):
-            raise AttributeError(name)
-        return lambda *args: self.events.append((name, args))
-
-    def of(self, name: str) -> list[tuple]:
-        return [args for event, args in self.events if event == name]
-
-    def logs(self, level: str | None = None) -> list[str]:
-        return [message for lvl, message in self.of("log") if level in (None, lvl)]
 
 
 @pytest.fixture(scope="module")

@@ -15,14 +15,29 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from conftest import FakeRecorder
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from maple_agent import cli
 from maple_agent.control.motions import Motions
 from maple_agent.errors import MapleAgentError, ToolInputError
-from maple_agent import cli
-from maple_agent.skills.registry import REGISTRY, Registry, ToolInput, ToolOutput, contains_ref, skill
-from maple_agent.skills.toolbox import Toolbox, ToolError, anthropic_tools, check_tools, export_tools, openai_tools
+from maple_agent.skills.registry import (
+    REGISTRY,
+    Registry,
+    ToolInput,
+    ToolOutput,
+    contains_ref,
+    skill,
+)
+from maple_agent.skills.toolbox import (
+    Toolbox,
+    ToolError,
+    anthropic_tools,
+    check_tools,
+    export_tools,
+    openai_tools,
+)
 from maple_agent.types import Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.world import World
@@ -32,19 +47,6 @@ HANDLE_PREFIXES = {"^obs-": "obs", "^mask-": "mask", "^grasp-": "grasp"}
 
 
 # -- fixtures ------------------------------------------------------------------------------------
-class FakeRecorder:
-    """List-backed stand-in for the episode recorder: every hook appends (name, args)."""
-
-    def __init__(self) -> None:
-        self.events: list[tuple[str, tuple]] = []
-
-    def __getattr__(self, name: str):
-        if name.startswith("_"):
-            raise AttributeError(name)
-        return lambda *args: self.events.append((name, args))
-
-    def of(self, name: str) -> list[tuple]:
-        return [args for event, args in self.events if event == name]
 
 
 @pytest.fixture(scope="module")

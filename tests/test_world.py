@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from maple_agent.errors import ToolInputError
-from maple_agent.world.scene import CATALOG, COLOURS, UNSEEN_TYPES, sample_scene, types_in_split
+from maple_agent.world.scene import (
+    CATALOG,
+    COLOURS,
+    UNSEEN_TYPES,
+    sample_scene,
+    types_in_split,
+)
 
 
 def test_catalog_has_the_breadth_the_benchmark_needs():
