@@ -21,11 +21,15 @@ def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
     Quality peaks at each rectangle's centre and falls off towards its middle part's edges,
     so the best pixel of a predicted map is a rectangle's centre, not any plateau pixel.
+    Rectangles are ranked, best first, and a pixel belongs to the first one that covers it:
+    two grasps of one centre (a box across either side) would otherwise leave a patchwork
+    of angles there, whose regressed mean (cos 2θ, sin 2θ) is no valid angle at all.
     """
     quality = np.zeros(shape, np.float32)
     cos2 = np.zeros(shape, np.float32)
     sin2 = np.zeros(shape, np.float32)
     width = np.zeros(shape, np.float32)
+    claimed = np.zeros(shape, np.uint8)
     for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
         half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
         reach = int(np.ceil(np.hypot(half_along, half_across))) + 1
@@ -40,11 +44,12 @@ def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         inside = (np.abs(along) <= half_along) & (np.abs(across) <= half_across)
         peak = np.exp(-2.0 * ((along / half_along) ** 2 + (across / half_across) ** 2)).astype(np.float32)
         window = (slice(v0, v1), slice(u0, u1))
-        better = inside & (peak > quality[window])
+        better = inside & (claimed[window] == 0)
         quality[window][better] = peak[better]
         cos2[window][better] = np.cos(2 * theta)
         sin2[window][better] = np.sin(2 * theta)
         width[window][better] = w / WIDTH_SCALE
+        claimed[window][better] = 1
     return np.stack([quality, cos2, sin2, width])
 
 
