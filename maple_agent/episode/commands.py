@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from maple_agent.episode.recorder import ROBOT_STATE_PERIOD
 from maple_agent.errors import MapleAgentError, ToolInputError
 
 
@@ -93,7 +94,7 @@ def add_audit_commands(subparsers: argparse._SubParsersAction) -> argparse.Argum
 class _Probe:
     """Feeds a recorder (or nothing) the way the Toolbox will, and times it."""
 
-    def __init__(self, world, recorder, period: float = 0.05) -> None:
+    def __init__(self, world, recorder, period: float) -> None:
         self.world, self.recorder, self.period = world, recorder, period
         self.step = 0
         self.next_state = 0.0
@@ -139,7 +140,9 @@ def _grasp_2d(view, grasp) -> list[float]:
     return [float(u), float(v), theta, float(2 * np.hypot(u1 - u, v1 - v)), 12.0, float(grasp.score)]
 
 
-def simulate_episode(world, motions, seed: int, n_objects: int, make_recorder=None, detector=None) -> tuple[dict, object]:
+def simulate_episode(
+    world, motions, seed: int, n_objects: int, make_recorder=None, detector=None, state_period: float = ROBOT_STATE_PERIOD
+) -> tuple[dict, object]:
     """One realistic pick: observe, perceive, choose a reachable grasp, grasp, lift, verify,
     place, go home, observe.
 
@@ -156,7 +159,7 @@ def simulate_episode(world, motions, seed: int, n_objects: int, make_recorder=No
     wall0 = time.perf_counter()
     scene = world.reset(seed=seed, n_objects=n_objects)
     recorder = make_recorder(scene) if make_recorder is not None else None
-    probe = _Probe(world, recorder)
+    probe = _Probe(world, recorder, state_period)
     motions.on_tick = probe.on_tick
     if recorder is not None:
         probe.on_tick(world)  # the settled initial state, so replay can check the rebuild
@@ -290,6 +293,7 @@ def run_logging_bench(
     work_dir: str | Path | None = None,
     checkpoint: str | Path | None = None,
     oracle_perception: bool = False,
+    state_period: float = ROBOT_STATE_PERIOD,
 ) -> dict:
     """Logging overhead on realistic episodes, with and without the recorder in the same run.
 
@@ -342,7 +346,7 @@ def run_logging_bench(
                         meta = {"episode_id": path.stem, "seed": episode_seed, "scene": scene.to_dict(), "plan": {"task": "pick and place"}, "checkpoint_sha256": sha, "versions": versions}
                         return EpisodeRecorder(path, meta)
 
-                    figures, recorder = simulate_episode(world, motions, episode_seed, n_objects, make_recorder if recorded else None, detector)
+                    figures, recorder = simulate_episode(world, motions, episode_seed, n_objects, make_recorder if recorded else None, detector, state_period)
                     if recorder is not None:
                         close = time.perf_counter()
                         recorder.close()
@@ -389,6 +393,7 @@ def run_logging_bench(
             "image_size": list(image_size),
             "objects": n_objects,
             "perception": perception,
+            "state_period_s": state_period,
             "episode_wall_s": {
                 "with_recorder_best": round(float(np.mean(list(best_with.values()))), 3),
                 "without_best": round(float(np.mean(list(best_without.values()))), 3),
@@ -490,7 +495,7 @@ def _size(text: str) -> tuple[int, int]:
 def _cmd_bench_logging(args: argparse.Namespace) -> int:
     figures = run_logging_bench(
         checkpoint=args.checkpoint, oracle_perception=args.oracle_perception,
-        episodes=args.episodes, repeats=args.repeats, seed=args.seed, n_objects=args.objects, image_size=args.image_size, robot=getattr(args, "robot", None), out_dir=args.out
+        state_period=args.state_period, episodes=args.episodes, repeats=args.repeats, seed=args.seed, n_objects=args.objects, image_size=args.image_size, robot=getattr(args, "robot", None), out_dir=args.out
     )
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
@@ -505,6 +510,7 @@ def add_logging_bench(bench_subparsers: argparse._SubParsersAction) -> argparse.
     parser.add_argument("--objects", type=int, default=5, help="objects on the table")
     parser.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH", help="camera resolution")
     parser.add_argument("--checkpoint", metavar="PATH", help="MapleGrasp weights for the perception step (default: the installed model)")
+    parser.add_argument("--state-period", type=float, default=ROBOT_STATE_PERIOD, metavar="S", help="sim seconds between joint states (the Toolbox's rate by default)")
     parser.add_argument("--oracle-perception", action="store_true", help="ground truth instead of the network (shorter episodes)")
     parser.add_argument("--out", default="bench_out", help="folder for logging.json, logging.md and logging.png")
     parser.add_argument("--json", action="store_true", help="print the figures as one line of JSON")

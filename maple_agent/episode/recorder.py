@@ -23,7 +23,7 @@ them with ``maple-agent bench logging``):
 * **Off the control loop.** PNG encoding runs on two background threads from the moment
   an observation arrives (``cv2.imencode`` releases the GIL). Everything else is
   serialised on the caller's thread, because Python-level work on another thread only
-  competes for the GIL: robot states are copied into a list (~3 µs a call, 20 calls per
+  competes for the GIL: robot states are copied into a list (~3 µs a call, 10 calls per
   sim second) and serialised in one warm batch before the next other message, at the
   latest at the step's result. Messages that arrive while an observation is still being
   encoded queue behind it, so the file stays in log-time order; more than 4 observations
@@ -31,7 +31,7 @@ them with ``maple-agent bench logging``):
 * **The full sim state** goes to ``/sim/state`` at the first robot state of each step,
   every ``sim_state_period`` (0.25 s) of sim time, and, for the latest robot state,
   before any other message: so every step's end and every observation has its exact
-  state, at a quarter of the bytes and CPU of logging all 20 per sim second.
+  state, at less than half the bytes and CPU of logging all 10 per sim second.
 * **Durable per step.** ``mcap.Writer.flush()`` (read in mcap 1.6's source) finishes the chunk in
   progress, writes it and its message indexes and flushes the stream; chunks are sized
   (8 MiB) so that in practice each step is one chunk closed by ``tool_result``, which
@@ -108,6 +108,10 @@ CHUNK_SIZE = 8 * 1024 * 1024
 MAX_PENDING_OBSERVATIONS = 4
 ROBOT_BATCH = 256  # robot states serialised in one go at the latest
 SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
+# s of sim time between joint states and /tf during a motion: 10 Hz shows every motion
+# (the slowest lasts ~1 s) at half the recorder's cost of 20 Hz, the largest part of it
+# (`maple-agent bench logging --state-period 0.05` measures the other).
+ROBOT_STATE_PERIOD = 0.1
 DEFAULT_LOG_DIR = Path("logs")
 SIM_STATE_SPEC = "mjSTATE_INTEGRATION"
 PERCEPTION_TOOLS = ("observe", "segment_target", "detect_grasp", "grasp_6dof", "ensemble_masks")
@@ -614,7 +618,7 @@ class EpisodeRecorder:
         """Joint positions, frames (``Pose``, or ``(position, quat_wxyz)``, cheaper to build)
         and the full sim state (``mj_getState``).
 
-        The hot path (20 calls per sim second inside the control loop): the values are
+        The hot path (one call per ``ROBOT_STATE_PERIOD`` of sim time inside the control loop): the values are
         copied and queued, and serialised in one warm batch before the next other message
         (at the latest the step's result). ``/robot/joints`` and ``/tf`` get every call;
         ``/sim/state`` gets one every ``sim_state_period`` s of sim time, the first of each

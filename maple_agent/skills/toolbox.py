@@ -38,7 +38,7 @@ from maple_agent.skills.registry import (
     error_result,
     parse_raw_args,
 )
-from maple_agent.episode.recorder import EpisodeRecorder, episode_path, new_episode_id, package_versions, safe_episode_id
+from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, EpisodeRecorder, episode_path, new_episode_id, package_versions, safe_episode_id
 from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
 from maple_agent.types import Grasp6D
 from maple_agent.world.world import World
@@ -47,7 +47,6 @@ log = logging.getLogger("maple_agent")
 log.addHandler(logging.NullHandler())  # a library logs; the application decides where to
 
 CHECKPOINT_ENV = "MAPLE_AGENT_CHECKPOINT"  # overrides the shipped checkpoint when no checkpoint= is given
-ROBOT_STATE_PERIOD = 0.05  # s of sim time between joint-state records during motions
 UNKNOWN_TOOL_SCHEMA = {"type": "object", "description": "arguments of an unknown tool"}
 
 

@@ -267,7 +267,7 @@ class World:
     def snapshot(self) -> tuple[float, dict[str, float], dict[str, tuple[np.ndarray, np.ndarray]], np.ndarray]:
         """One episode-log record: sim time, joint positions, TCP and object frames, sim state.
 
-        Frames are ``(position, quat_wxyz)`` straight from MjData: this runs 20 times per sim
+        Frames are ``(position, quat_wxyz)`` straight from MjData: this runs 10 times per sim
         second while logging, where named accessors and validated ``Pose``s would cost more
         than the rest of the record.
         """
