@@ -38,7 +38,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from maple_agent.training.train import TrainConfig, ship, train
 
     config = TrainConfig.from_file(
-        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data, seed=args.seed
+        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data, seed=args.seed, threads=args.threads
     )
     config.command = "maple-agent " + " ".join(sys.argv[1:])
     path = train(config)
@@ -90,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--variant", choices=["maplegrasp", "no-pooling", "standard-l1"])
     train.add_argument("--data", help="folder of RefGraspNet shards")
     train.add_argument("--seed", type=int)
+    train.add_argument("--threads", type=int, help="torch CPU threads (1 keeps its pace when other work shares the cores)")
     train.add_argument("--ship", action="store_true", help="then evaluate on fresh test scenes and install into maple_agent/checkpoints/ with a model card")
     train.add_argument("--ship-eval-n", type=int, default=500, help="test samples per split for the model card")
     train.set_defaults(func=_cmd_train)
