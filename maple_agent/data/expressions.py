@@ -31,7 +31,7 @@ from itertools import combinations, product
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.world.scene import CATALOG, COLOURS, TYPES, ObjectType
+from maple_agent.world.scene import CATALOG, COLOURS, TYPES, ObjectType, noun_denotations
 from maple_agent.world.world import ObjectState
 
 SIZE_WORDS = ("small", "large")  # "medium" is never said
@@ -109,21 +109,7 @@ def nouns_for(type_name: str) -> tuple[str, ...]:
     return (kind.name, *_spoken_synonyms(kind))
 
 
-def _denotations() -> dict[str, frozenset[str]]:
-    """Every catalog noun, and the last word of each, mapped to the types it can mean.
-
-    Conservative on purpose: "ball" also means a golf ball, "sphere" also a golf ball
-    ("small sphere"), so "the ball" is not unique while a golf ball is on the table.
-    """
-    meaning: dict[str, set[str]] = {}
-    for kind in CATALOG:
-        for phrase in (kind.name, *kind.synonyms):
-            for noun in {phrase, phrase.split()[-1]}:
-                meaning.setdefault(noun, set()).add(kind.name)
-    return {noun: frozenset(types) for noun, types in meaning.items()}
-
-
-DENOTATIONS = _denotations()
+DENOTATIONS = noun_denotations()
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,22 @@ CATALOG: tuple[ObjectType, ...] = (
 )
 TYPES = {t.name: t for t in CATALOG}
 
+
+
+def noun_denotations() -> dict[str, frozenset[str]]:
+    """Every catalog noun, and the last word of each, mapped to the types it can mean.
+
+    Conservative on purpose: "ball" also means a golf ball, "sphere" also a golf ball
+    ("small sphere"), so "the ball" is not unique while a golf ball is on the table.
+    """
+    meaning: dict[str, set[str]] = {}
+    for kind in CATALOG:
+        for phrase in (kind.name, *kind.synonyms):
+            for noun in {phrase, phrase.split()[-1]}:
+                meaning.setdefault(noun, set()).add(kind.name)
+    return {noun: frozenset(types) for noun, types in meaning.items()}
+
+
 # About 30 % of the graspable types are held out: never trained on, used by test-unseen.
 UNSEEN_TYPES = frozenset({"brick", "jar", "golf ball", "cup", "flask", "hexagon", "dumbbell"})
 

@@ -1,0 +1,194 @@
+"""The second mask source: zero-shot object regions of an RGB-D view, ranked for a query.
+
+No training and no instance ids: the table plane is fitted to the depth image's points,
+everything standing above it is cut into connected regions, and regions are split where
+depth or colour jumps (two objects overlapping in the image) and re-joined where one
+object shows two faces (a bowl's rim and floor, a can's lit top and shaded side). Each
+region gets attributes — colour, footprint, height, fill, position on the table — and
+``grounding`` ranks the regions for a query. This plays the role Molmo + SAM play in the
+paper; ``MaskSource`` is the slot, so SAM, Molmo or an HTTP service can be plugged in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.colour_names import LIGHTNESS_WEIGHT, rgb8_to_lab
+from maple_agent.types import CameraView
+
+ABOVE_TABLE = 0.006  # m: a point this far above the fitted plane belongs to an object
+DEPTH_JUMP = 0.015  # m between neighbouring pixels: a boundary
+COLOUR_JUMP = 30.0  # ΔE (lightness at half weight) between neighbouring pixels: a boundary
+SAME_COLOUR = 16.0  # ΔE between two touching pieces' median colours: one object
+ENCLOSED = 0.7  # fraction of a piece's outline on another piece: it is inside it (a bowl's floor)
+MIN_REGION_FRACTION = 3e-4  # of the image; smaller pieces are noise or slivers
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate mask for a query, best first in a source's list."""
+
+    mask: np.ndarray  # (H, W) bool
+    score: float  # the source's belief that this is the referred object, in [0, 1]
+    label: str = ""  # what the source calls it, for logs
+
+
+@runtime_checkable
+class MaskSource(Protocol):
+    """Anything that proposes ranked masks for a query on a view (this module, SAM, Molmo, HTTP)."""
+
+    name: str
+
+    def propose(self, view: CameraView, query: str) -> list[Candidate]:
+        """Candidates best first; an empty list when nothing fits."""
+        ...
+
+
+@dataclass(frozen=True)
+class Region:
+    """One object-like region and what can be measured of it without knowing what it is."""
+
+    mask: np.ndarray  # (H, W) bool
+    rgb: np.ndarray  # (N, 3) uint8 pixels of its upper half (its lit top, mostly)
+    centre: np.ndarray  # (3,) world, median of its points (m)
+    height: float  # m above the table (95th percentile)
+    long_side: float  # m, footprint's minimum-area rectangle
+    short_side: float
+    fill: float  # region pixels / their minimum-area rectangle in the image (circle ≈ 0.79, box ≈ 1)
+
+    @property
+    def area_px(self) -> int:
+        return int(self.mask.sum())
+
+
+def table_heights(view: CameraView) -> np.ndarray:
+    """Height (m) of every pixel's point above the table plane fitted to the depth image
+    (least squares on points near the median height, refined twice; NaN where depth is invalid)."""
+    points = view.point_cloud()
+    valid = np.isfinite(points).all(axis=-1) & (view.depth > 0)
+    if valid.sum() < 100:
+        raise ToolInputError("the depth image has too few valid pixels to find the table")
+    xyz = points[valid]
+    near = np.abs(xyz[:, 2] - np.median(xyz[:, 2])) < 0.01
+    for _ in range(3):
+        design = np.column_stack([xyz[near, 0], xyz[near, 1], np.ones(near.sum())])
+        plane, *_ = np.linalg.lstsq(design, xyz[near, 2], rcond=None)
+        residual = xyz[:, 2] - np.column_stack([xyz[:, 0], xyz[:, 1], np.ones(len(xyz))]) @ plane
+        near = np.abs(residual) < 0.004
+    heights = np.full(view.depth.shape, np.nan)
+    heights[valid] = residual
+    return heights
+
+
+def _jumps(values: np.ndarray, threshold: float, distance=lambda d: np.abs(d)) -> np.ndarray:
+    """Pixels that differ from a 4-neighbour by more than ``threshold``."""
+    edge = np.zeros(values.shape[:2], bool)
+    for axis in (0, 1):
+        step = distance(np.diff(values, axis=axis)) > threshold
+        if axis == 0:
+            edge[1:] |= step
+            edge[:-1] |= step
+        else:
+            edge[:, 1:] |= step
+            edge[:, :-1] |= step
+    return edge
+
+
+def _colour_step(d: np.ndarray) -> np.ndarray:
+    return np.sqrt((LIGHTNESS_WEIGHT * d[..., 0]) ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2)
+
+
+class _Pieces:
+    """Union-find over the pieces left after cutting at the jumps."""
+
+    def __init__(self, n: int) -> None:
+        self.parent = list(range(n))
+
+    def find(self, i: int) -> int:
+        while self.parent[i] != i:
+            self.parent[i] = self.parent[self.parent[i]]
+            i = self.parent[i]
+        return i
+
+    def join(self, i: int, j: int) -> None:
+        self.parent[self.find(i)] = self.find(j)
+
+
+def segment(view: CameraView, heights: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) int32 labels of object regions (0 = table or background)."""
+    heights = table_heights(view) if heights is None else heights
+    foreground = np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE
+    lab = rgb8_to_lab(view.rgb)
+    cut = _jumps(np.nan_to_num(view.depth), DEPTH_JUMP) | _jumps(lab, COLOUR_JUMP, _colour_step)
+    n, pieces = cv2.connectedComponents((foreground & ~cut).astype(np.uint8), connectivity=4)
+    min_px = max(4, int(MIN_REGION_FRACTION * foreground.size))
+    sizes = np.bincount(pieces.ravel(), minlength=n)
+    kept = [i for i in range(1, n) if sizes[i] >= min_px]
+    union = _Pieces(n)
+    kernel = np.ones((5, 5), np.uint8)
+    colours = {i: np.median(lab[pieces == i], axis=0) for i in kept}
+    for i in kept:
+        own = pieces == i
+        ring = (cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own & foreground
+        neighbours = np.bincount(pieces[ring], minlength=n)
+        outline = max(int(((cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own).sum()), 1)
+        for j in kept:
+            if j == i or neighbours[j] == 0:
+                continue
+            enclosed = (neighbours[j] + (ring & cut).sum()) / outline > ENCLOSED and sizes[j] > sizes[i]
+            if enclosed or _colour_step(colours[i] - colours[j]) < SAME_COLOUR:
+                union.join(i, j)
+    labels = np.zeros_like(pieces)
+    roots = {}
+    for i in kept:
+        labels[pieces == i] = roots.setdefault(union.find(i), len(roots) + 1)
+    for _ in range(3):  # the cut pixels go to the region beside them
+        grown = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(labels.dtype)
+        fill = (labels == 0) & foreground & (grown > 0)
+        labels[fill] = grown[fill]
+    return labels.astype(np.int32)
+
+
+def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
+    """Measure one region: colour of its upper half, footprint and height, fill in the image."""
+    h = heights[mask]
+    upper = mask & (heights >= np.median(h))
+    xy = points[mask][:, :2].astype(np.float32)
+    (_, _), (a, b), _ = cv2.minAreaRect(xy * 1000.0)
+    vs, us = np.nonzero(mask)
+    (_, _), (ia, ib), _ = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
+    return Region(
+        mask=mask,
+        rgb=view.rgb[upper] if upper.sum() >= 3 else view.rgb[mask],
+        centre=np.median(points[mask], axis=0),
+        height=float(np.percentile(h, 95)),
+        long_side=float(max(a, b)) / 1000.0,
+        short_side=float(min(a, b)) / 1000.0,
+        fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
+    )
+
+
+def regions(view: CameraView) -> list[Region]:
+    """Every object region of the view with its attributes."""
+    heights = table_heights(view)
+    labels = segment(view, heights)
+    points = view.point_cloud()
+    return [describe_region(view, labels == k, heights, points) for k in range(1, int(labels.max()) + 1) if (labels == k).any()]
+
+
+class ProposalSource:
+    """The built-in ``MaskSource``: segment the view, measure the regions, ground the query."""
+
+    name = "proposals"
+
+    def propose(self, view: CameraView, query: str) -> list[Candidate]:
+        from maple_agent.perception.grounding import ground
+
+        found = regions(view)
+        ranked = ground(query, found)
+        return [Candidate(found[i].mask, score, label) for i, score, label in ranked]
