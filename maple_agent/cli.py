@@ -50,13 +50,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_perception(args: argparse.Namespace) -> int:
-    from maple_agent.training.evaluate import compare, evaluate
+    from maple_agent.training.evaluate import compare, compare_methods, evaluate
 
-    if args.compare:
+    if args.compare == "ablations":
         table = compare(split=args.split, n=args.n, out_dir=args.out)
-        print(json.dumps(table, indent=None if args.json else 2))
-        return 0
-    figures = evaluate(split=args.split, n=args.n, checkpoint_path=args.checkpoint, variant=args.variant, data_dir=args.data)
+    elif args.compare == "methods":
+        table = compare_methods(n=args.n, out_dir=args.out, checkpoint_path=args.checkpoint)
+    else:
+        table = evaluate(split=args.split, n=args.n, checkpoint_path=args.checkpoint, variant=args.variant, data_dir=args.data)
+    print(json.dumps(table, indent=None if args.json else 2))
+    return 0
+
+
+def _cmd_eval_sweep(args: argparse.Namespace) -> int:
+    from maple_agent.training.ensemble_sweep import run
+
+    figures = run(split=args.split, n=args.n, checkpoint_path=args.checkpoint, out=args.out, data_dir=args.data,
+                  seed=args.seed, command="maple-agent " + " ".join(sys.argv[1:]))
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
@@ -94,18 +104,34 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--ship-eval-n", type=int, default=500, help="test samples per split for the model card")
     train.set_defaults(func=_cmd_train)
 
+    from maple_agent.training.evaluate import VARIANTS
+
     evaluation = commands.add_parser("eval", help="evaluate perception with the paper's metrics")
     evaluations = evaluation.add_subparsers(dest="eval", metavar="WHAT", required=True)
     perception = evaluations.add_parser("perception", help="Top-1/Top-5, mask IoU, by band, latency on fresh test scenes")
     perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-unseen", "val"])
     perception.add_argument("--n", type=int, default=500, help="samples to generate and evaluate")
-    perception.add_argument("--variant", default="maplegrasp", choices=["maplegrasp", "no-pooling", "standard-l1"])
+    perception.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS),
+                            help="a method (maplegrasp, maplegrasp+ensemble, zero-shot) or an ablation's checkpoint")
     perception.add_argument("--checkpoint", help="a checkpoint file (default: the shipped one of --variant)")
     perception.add_argument("--data", help="evaluate these shards instead of generating fresh ones")
-    perception.add_argument("--compare", action="store_true", help="all variants side by side: Markdown table and plot")
+    perception.add_argument("--compare", nargs="?", const="methods", choices=["methods", "ablations"],
+                            help="side by side, as a Markdown table and plot: the three methods on test-seen and "
+                                 "test-unseen (default), or the equal-budget ablations on --split")
     perception.add_argument("--out", default="bench_out", help="where --compare writes its table and plot")
     perception.add_argument("--json", action="store_true")
     perception.set_defaults(func=_cmd_eval_perception)
+    from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
+
+    sweep = evaluations.add_parser("ensemble-sweep", help="set the ensembling threshold τ on the val split and record it")
+    sweep.add_argument("--split", default="val", choices=["val"])
+    sweep.add_argument("--n", type=int, default=400, help="val samples to generate and sweep on")
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
+    sweep.add_argument("--data", help="sweep on these val shards instead of generating fresh ones")
+    sweep.add_argument("--out", default=str(ENSEMBLE_FILE), help="where the setting goes (default: the shipped file)")
+    sweep.add_argument("--json", action="store_true")
+    sweep.set_defaults(func=_cmd_eval_sweep)
 
     bench = commands.add_parser("bench", help="benchmarks: figures as JSON, a table and a plot")
     benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)

@@ -36,7 +36,7 @@ EXTREMES = {"leftmost": (1, 1.0), "rightmost": (1, -1.0), "nearest": (0, -1.0), 
 
 LOG_SIGMA = 0.22  # spread of log footprint and height around a type's prototype
 FILL_SIGMA = 0.12
-ROUND_FILL, SQUARE_FILL = 0.79, 0.87  # measured on rendered val scenes
+ROUND_FILL, SQUARE_FILL = 0.80, 0.95
 COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e of its score
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region

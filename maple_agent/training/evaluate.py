@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,61 +17,139 @@ import torch
 from tqdm import tqdm
 
 from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.errors import TargetNotFound, ToolInputError
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
+from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
+from maple_agent.perception.proposals import MaskSource, ProposalSource
+from maple_agent.perception.zero_shot import zero_shot_detect
+from maple_agent.types import CameraIntrinsics, CameraView, Pose
 
 EVAL_SEED = 0  # the test splits' own seed range never meets train/val's
 
 
-def evaluate_shards(detector: MapleDetector, shards: RefGraspShards, batch_size: int = 32, progress: bool = True) -> dict:
-    model, tokenizer = detector.model, detector.tokenizer
-    top1, top5, ious, bands = [], [], [], []
-    indices = range(0, len(shards), batch_size)
-    for start in tqdm(indices, desc="eval", unit="batch", disable=not progress):
+METHODS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot")
+CLUTTER = {"few": (1, 4), "cluttered": (5, 10)}  # objects in the scene
+
+
+def sample_view(sample: dict) -> CameraView:
+    """A stored sample as the camera view it was rendered from; no instance ids, so a mask
+    source cannot read the answer from the segmentation."""
+    fx, fy, cx, cy = (float(v) for v in sample["intrinsics"])
+    height, width = sample["depth"].shape
+    pose = sample["camera_pose"].astype(float)
+    return CameraView("overhead", sample["rgb"], sample["depth"].astype(np.float32), np.zeros((height, width), np.int32),
+                      CameraIntrinsics(width, height, fx, fy, cx, cy), Pose(pose[:3], pose[3:]))
+
+
+@dataclass
+class Scored:
+    """Per-sample outcomes of one method on a set of samples."""
+
+    top1: list[bool] = field(default_factory=list)
+    top5: list[bool] = field(default_factory=list)
+    ious: list[float] = field(default_factory=list)
+    bands: list[int] = field(default_factory=list)
+    objects: list[int] = field(default_factory=list)
+    swapped: list[bool] = field(default_factory=list)
+
+    def add(self, sample: dict, mask: np.ndarray, ranked: list, swapped: bool = False) -> None:
+        truths = rects_to_grasps(sample["rects"])
+        hits = [grasp_success(g, truths) for g in ranked]
+        self.top1.append(bool(hits[:1] and hits[0]))
+        self.top5.append(any(hits))
+        self.ious.append(mask_iou(mask, sample["mask"] > 0))
+        self.bands.append(int(sample["band"]))
+        self.objects.append(int(sample["n_objects"]))
+        self.swapped.append(swapped)
+
+    def figures(self) -> dict:
+        bands, top1, objects = np.array(self.bands), np.array(self.top1), np.array(self.objects)
+        return {
+            "n": len(self.top1),
+            "top1": float(np.mean(self.top1)),
+            "top5": float(np.mean(self.top5)),
+            "mask_iou": float(np.mean(self.ious)),
+            "by_band": {f"L{b}": float(top1[bands == b].mean()) for b in sorted(set(self.bands))},
+            "by_clutter": {
+                name: {"n": int(inside.sum()), "top1": float(top1[inside].mean()) if inside.any() else None}
+                for name, (low, high) in CLUTTER.items()
+                for inside in [(objects >= low) & (objects <= high)]
+            },
+            "ensembled_fraction": float(np.mean(self.swapped)),
+        }
+
+
+def network_outputs(detector: MapleDetector, samples: list[dict]):
+    """The network's masks, grasp maps and confidences for a batch of samples."""
+    rgb = torch.from_numpy(np.stack([s["rgb"] for s in samples]))
+    depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
+    ids = detector.tokenizer.encode([str(s["text"]) for s in samples])
+    with torch.inference_mode():
+        out = detector.model(normalise_input(rgb, depth), ids)
+    return out.mask[:, 0].numpy(), out.grasp_maps.numpy(), out.confidence.numpy()
+
+
+def pooled_grasps(detector: MapleDetector, sample: dict, pooling_mask: np.ndarray) -> list:
+    """Ranked grasps when the network pools its features with ``pooling_mask``."""
+    _, maps, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]), pooling_mask.astype(np.float32))
+    return extract_grasps(maps, pooling_mask.astype(np.float32), k=5)
+
+
+def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards, batch_size: int = 32, progress: bool = True,
+                    method: str = "maplegrasp", config: EnsembleConfig | None = None, source: MaskSource | None = None) -> dict:
+    """Figures of one method: the network alone, the network with mask ensembling, or the
+    zero-shot baseline (``source``'s best mask and a geometric grasp; no network)."""
+    if method not in METHODS:
+        raise ToolInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if detector is None and method != "zero-shot":
+        raise ToolInputError(f"method {method!r} needs a MapleGrasp detector")
+    source = source or ProposalSource()
+    config = config or EnsembleConfig.load()
+    scored = Scored()
+    for start in tqdm(range(0, len(shards), batch_size), desc=f"eval {method}", unit="batch", disable=not progress):
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
-        rgb = torch.from_numpy(np.stack([s["rgb"] for s in samples]))
-        depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
-        ids = tokenizer.encode([str(s["text"]) for s in samples])
-        with torch.inference_mode():
-            out = model(normalise_input(rgb, depth), ids)
-        masks, maps = out.mask[:, 0].numpy(), out.grasp_maps.numpy()
-        for sample, mask, grasp_maps in zip(samples, masks, maps):
-            region = mask if (mask > 0.5).any() else None
-            ranked = extract_grasps(grasp_maps, region, k=5)
-            truths = rects_to_grasps(sample["rects"])
-            hits = [grasp_success(g, truths) for g in ranked]
-            top1.append(bool(hits[:1] and hits[0]))
-            top5.append(any(hits))
-            ious.append(mask_iou(mask, sample["mask"] > 0))
-            bands.append(int(sample["band"]))
-    bands_arr, top1_arr = np.array(bands), np.array(top1)
-    return {
-        "n": len(top1),
-        "top1": float(np.mean(top1)),
-        "top5": float(np.mean(top5)),
-        "mask_iou": float(np.mean(ious)),
-        "by_band": {f"L{b}": float(top1_arr[bands_arr == b].mean()) for b in sorted(set(bands)) if (bands_arr == b).any()},
-    }
+        if method == "zero-shot":
+            for sample in samples:
+                try:
+                    found = zero_shot_detect(source, sample_view(sample), str(sample["text"]))
+                    scored.add(sample, found.mask, found.grasps)
+                except TargetNotFound:
+                    scored.add(sample, np.zeros_like(sample["mask"]), [])
+            continue
+        for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
+            choice = None
+            if method == "maplegrasp+ensemble" and confidence < config.threshold:
+                choice = choose(mask, float(confidence), source.propose(sample_view(sample), str(sample["text"])), config)
+            if choice is not None and choice.mask is not None:
+                scored.add(sample, choice.mask, pooled_grasps(detector, sample, choice.mask), swapped=True)
+            else:
+                scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
+    return scored.figures()
 
 
-def latency_ms(detector: MapleDetector, split: str, frames: int = 20, seed: int = 0) -> float:
-    """Median wall time from an Observation to ranked grasps, batch 1."""
+def latency_ms(detect, split: str, frames: int = 20, seed: int = 0) -> float:
+    """Median wall time of ``detect(view, query)`` from an Observation to ranked grasps, batch 1."""
     from maple_agent.world.world import World
 
     world = World()
     world.reset(seed=seed, split="unseen" if split == "test-unseen" else "seen", n_objects=6)
     view = world.observe(("overhead",)).view("overhead")
-    detector.detect(view, "the red object")  # warm-up
+    detect(view, "the red object")  # warm-up
     times = []
     for k in range(frames):
         start = time.perf_counter()
-        detector.detect(view, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
+        detect(view, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
         times.append(time.perf_counter() - start)
     world.close()
     return float(np.median(times) * 1000)
+
+
+MODEL_VARIANTS = ("maplegrasp", "no-pooling", "standard-l1")
+VARIANTS = (*METHODS, *MODEL_VARIANTS[1:])
 
 
 def evaluate(
@@ -82,25 +161,43 @@ def evaluate(
     seed: int = EVAL_SEED,
     workers: int = 2,
     progress: bool = True,
+    config: EnsembleConfig | None = None,
 ) -> dict:
-    """Figures of one checkpoint on ``n`` fresh samples of ``split`` (or shards in ``data_dir``)."""
-    path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(variant)
-    detector = MapleDetector(path)
+    """Figures of one variant on ``n`` fresh samples of ``split`` (or shards in ``data_dir``).
+
+    ``variant``: a method (``maplegrasp``, ``maplegrasp+ensemble``, ``zero-shot``) or an
+    ablation's checkpoint (``no-pooling``, ``standard-l1``)."""
+    if variant not in VARIANTS:
+        raise ToolInputError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    method = variant if variant in METHODS else "maplegrasp"
+    detector, path, source = None, None, ProposalSource()
+    config = config or EnsembleConfig.load()
+    if method != "zero-shot":
+        path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(variant if variant in MODEL_VARIANTS else "maplegrasp")
+        detector = MapleDetector(path)
     with tempfile.TemporaryDirectory(prefix="maple-eval-") as tmp:
         if data_dir is None:
             generate(split, n, tmp, seed=seed, workers=workers)
             data_dir = tmp
-        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress)
+        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress, method=method, config=config, source=source)
+    if method == "zero-shot":
+        detect = lambda view, query: zero_shot_detect(source, view, query)  # noqa: E731
+    elif method == "maplegrasp+ensemble":
+        detect = lambda view, query: ensemble_detect(detector, source, view, query, config)  # noqa: E731
+    else:
+        detect = detector.detect
     figures.update(
         {
             "split": split,
             "variant": variant,
-            "latency_ms_median": latency_ms(detector, split),
-            "params": detector.params,
-            "checkpoint": str(path),
-            "checkpoint_sha256": detector.sha256,
+            "latency_ms_median": latency_ms(detect, split),
+            "params": detector.params if detector else 0,
+            "checkpoint": str(path) if path else None,
+            "checkpoint_sha256": detector.sha256 if detector else None,
         }
     )
+    if method == "maplegrasp+ensemble":
+        figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
     return figures
 
 

@@ -1,0 +1,87 @@
+"""Mask ensembling, the paper's rule: trust MapleGrasp's mask unless it is unsure.
+
+When the network's mask confidence is below τ, the second source's candidate with the
+highest IoU with the network's mask (or, when none overlaps, the source's best) becomes
+the pooling mask: the network's features are pooled with it before the grasp heads, so
+grasps come from the network and the object's extent from the second source. τ and how
+many of the source's ranked candidates take part are set by ``maple-agent eval
+ensemble-sweep`` on the val split and shipped in ``checkpoints/ensemble.json``, with the
+checkpoint they were swept for.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.detector import Detection, MapleDetector
+from maple_agent.perception.metrics import mask_iou
+from maple_agent.perception.proposals import Candidate, MaskSource
+from maple_agent.types import CameraView
+
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
+
+
+@dataclass(frozen=True)
+class EnsembleConfig:
+    threshold: float = 0.9  # τ: below this mask confidence the second source's mask is pooled
+    top_k: int = 3  # how many of the source's ranked candidates may be chosen
+    checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.threshold <= 1.01:
+            raise ToolInputError(f"ensemble threshold must lie in [0, 1.01], got {self.threshold}")
+        if self.top_k < 1:
+            raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
+
+    @classmethod
+    def load(cls, path: str | Path = SHIPPED) -> EnsembleConfig:
+        """The swept setting (the defaults when no sweep has been shipped)."""
+        path = Path(path)
+        if not path.is_file():
+            return cls()
+        data = json.loads(path.read_text(encoding="utf-8"))
+        return cls(float(data["threshold"]), int(data["top_k"]), data.get("checkpoint_sha256"))
+
+
+@dataclass(frozen=True)
+class Choice:
+    """What the rule decided for one detection."""
+
+    mask: np.ndarray | None  # the pooling mask, or None: keep the network's
+    reason: str
+    candidate: Candidate | None = None
+    iou: float = 0.0
+
+
+def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candidate], config: EnsembleConfig,
+           force: bool = False) -> Choice:
+    """The paper's rule on one network mask and the source's ranked candidates."""
+    if confidence >= config.threshold and not force:
+        return Choice(None, f"confidence {confidence:.2f} >= τ {config.threshold:.2f}: the network's mask")
+    pool = candidates[: config.top_k]
+    if not pool:
+        return Choice(None, "the second source proposed nothing: the network's mask")
+    ious = [mask_iou(network_mask, c.mask) for c in pool]
+    best = int(np.argmax(ious))
+    if ious[best] > 0.0:
+        return Choice(pool[best].mask, f"candidate {best} overlaps the network's mask most (IoU {ious[best]:.2f})", pool[best], ious[best])
+    return Choice(pool[0].mask, "no candidate overlaps the network's mask: the source's best", pool[0], 0.0)
+
+
+def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
+                    k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
+    """Detect with the network, apply the rule, and when it swaps masks detect again pooled
+    with the chosen mask; the returned detection's mask is the one its grasps came from."""
+    network = network or detector.detect(view, query, k=k)
+    if network.confidence >= config.threshold and not force:
+        return network, choose(network.mask, network.confidence, [], config)
+    choice = choose(network.mask, network.confidence, source.propose(view, query), config, force)
+    if choice.mask is None:
+        return network, choice
+    pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k)
+    return replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence), choice
