@@ -1,7 +1,7 @@
 # Pick the object a referring expression names, lift it and check the hold.
 # The closed loop: a failed grasp (the jaw shut on nothing, the object slipped, the
 # target still standing where it was) is retried with the next-ranked grasp, then with a
-# fresh observation, then with mask ensembling (skipped while it is not available).
+# fresh observation, then with mask ensembling (the second mask source's mask, pooled).
 #   maple-agent run plans/pick_and_lift.yaml --seed 10
 #   maple-agent run plans/pick_and_lift.yaml --seed 4 --var query="Get the orange carton."
 name: pick_and_lift

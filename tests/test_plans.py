@@ -233,12 +233,12 @@ def test_retries_skip_unavailable_rungs_and_give_up_after_max_attempts(world):
     air = toolbox.add_grasp(Grasp6D(Pose(good.pose.position + [0, 0, 0.12], good.pose.quat), good.width), observed["observation_id"])
     plan = {"name": "give_up", "steps": [{"do": [{"tool": "execute_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}],
                                           "retry": {"max_attempts": 2, "ladder": ["ensemble", "next_grasp"]}}]}
-    summary = Runner(toolbox).run(plan, given={"detect": {"query": "the can", "grasps": [{"grasp_id": air}]}})
+    summary = Runner(toolbox).run(plan, given={"detect": {"grasps": [{"grasp_id": air}]}})
 
     assert not summary.success and summary.error["kind"] == "grasp_failed" and summary.attempts == 2
     assert [r.rung for r in summary.retries] == ["repeat", None]
     infos = recorder.logs("info")
-    assert any("skipping rung ensemble: mask ensembling is not available" in m for m in infos)
+    assert any("skipping rung ensemble: 'detect' has no query to ensemble" in m for m in infos)
     assert any("skipping rung next_grasp: no more ranked grasps" in m for m in infos)
     assert any("giving up" in m for m in recorder.logs("error"))
     not_retried = Runner(toolbox).run({"name": "once", "vars": {"h": 0.05}, "steps": [

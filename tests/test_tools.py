@@ -94,7 +94,7 @@ def test_annotations_say_what_a_tool_may_do():
     assert moving == {"execute_grasp", "lift", "place", "open_gripper", "move_home"}
     for tool in REGISTRY:
         assert not (tool.annotations.reads_only and tool.annotations.moves_robot)
-    assert REGISTRY.get("ensemble_masks").available is False
+    assert REGISTRY.get("ensemble_masks").available and REGISTRY.get("zero_shot_grasp").available
 
 
 def test_llm_formats_and_tools_dir_are_up_to_date(tmp_path):

@@ -70,7 +70,7 @@ class RetryPolicy(_Closed):
     then takes the next rung of the ``ladder`` (wrapping around): ``next_grasp`` tries the
     next-ranked candidate of ``grasps_from``, ``reobserve`` takes a fresh observation and
     detects again, ``ensemble`` pools mask ensembling's mask. A rung that cannot apply now
-    is skipped with a log line (``ensemble`` while it is not available).
+    is skipped with a log line (``ensemble`` when the toolbox lacks it or the detection has no query).
     """
 
     max_attempts: int = Field(default=3, ge=1, le=20)

@@ -285,7 +285,7 @@ class Runner:
             return None if source in self.producers else f"{source!r} was not detected by a step of this plan"
         if rung == "ensemble":
             if not self.toolbox.available(ENSEMBLE_TOOL):
-                return "mask ensembling is not available yet (it lands with issue 7)"
+                return f"{ENSEMBLE_TOOL} is not available in this toolbox"
             return None if "query" in self.scope[source] else f"{source!r} has no query to ensemble"
         return f"unknown rung {rung!r}"
 
@@ -333,8 +333,8 @@ class Runner:
 
     def _rung_ensemble(self, source: str, attempt: _Attempt) -> None:
         previous = self.scope[source]
-        args = {"query": previous["query"]}
-        self.toolbox.log("info", f"attempt {attempt.number}: mask ensembling for {previous['query']!r}")
+        args = {"query": previous["query"], "force": True}  # the network's own mask has already failed
+        self.toolbox.log("info", f"attempt {attempt.number}: mask ensembling for {previous['query']!r} (the second source's mask)")
         self._redetect(source, ENSEMBLE_TOOL, args, attempt)
 
 

@@ -911,6 +911,11 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
                 entry["note"] = "no query or observation recorded for this mask: skipped"
                 report["perception"].append(entry)
                 continue
+            source = perception.grasps.get("source", "maplegrasp") if isinstance(perception.grasps, dict) else "maplegrasp"
+            if source != "maplegrasp":
+                entry["note"] = f"mask from the {source} source: replay re-runs MapleGrasp alone; skipped"
+                report["perception"].append(entry)
+                continue
             view = episode.view(record.observation_id, perception.camera)
             logged_grasps = grasps_2d(perception.grasps)
             detection = detector.detect(view, perception.query, k=max(1, len(logged_grasps) or 5))

@@ -13,8 +13,11 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from maple_agent.errors import MapleAgentError, NoGraspFound, NotAvailable, TargetNotFound, ToolInputError
+from maple_agent.errors import MapleAgentError, NoGraspFound, TargetNotFound, ToolInputError
+from maple_agent.perception.detector import Detection
+from maple_agent.perception.ensemble import ensemble_detect
 from maple_agent.perception.lift6d import lift_to_6dof
+from maple_agent.perception.zero_shot import zero_shot_detect
 from maple_agent.skills.registry import SkillContext, ToolInput, ToolOutput, skill
 from maple_agent.skills.store import GraspRecord, MaskId, MaskRecord, ObservationId
 from maple_agent.types import CameraView, Grasp2D, Grasp6D
@@ -233,11 +236,11 @@ class DetectGraspOutput(ToolOutput):
     unlifted: list[Unlifted] = Field(description="2D grasps no collision-free 6-DoF grasp was found for")
 
 
-def detect_and_lift(ctx: SkillContext, view: CameraView, observation_id: str, camera: str, query: str, k: int,
-                    pooling_mask: np.ndarray | None = None, source: str = "maplegrasp") -> DetectGraspOutput:
-    """Detect, store the mask, lift every ranked rectangle, store the lifts; the shared core of
-    ``detect_grasp`` (and of ``ensemble_masks`` once it lands, with a pooling mask)."""
-    detection = ctx.detector.detect(view, query, pooling_mask=pooling_mask, k=k)
+def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, camera: str, detection: Detection,
+                   source: str = "maplegrasp") -> DetectGraspOutput:
+    """Store a detection's mask, lift every ranked rectangle, store the lifts; the shared core
+    of ``detect_grasp``, ``ensemble_masks`` and ``zero_shot_grasp`` (``source`` says whose mask)."""
+    query = detection.query
     binary = _require_found(query, detection.mask, detection.confidence)
     lifted: list[tuple[int, Grasp2D, Grasp6D]] = []
     unlifted: list[Unlifted] = []
@@ -252,10 +255,10 @@ def detect_and_lift(ctx: SkillContext, view: CameraView, observation_id: str, ca
     mask_id = ctx.store.reserve("mask")
     candidates = []
     for rank, g2, g6 in lifted:
-        record = GraspRecord(g6, observation_id, mask_id, camera, g2, rank, "detect_grasp")
+        record = GraspRecord(g6, observation_id, mask_id, camera, g2, rank, source)
         candidates.append(candidate(ctx, ctx.store.put_grasp(record), record))
     candidates.sort(key=lambda c: (not c.reachable, c.rank))
-    json_grasps = grasps_json(query, confidence, detection.grasps, candidates)
+    json_grasps = {**grasps_json(query, confidence, detection.grasps, candidates), "source": source}
     ctx.store.fill(mask_id, MaskRecord(observation_id, camera, detection.mask, confidence, query, detection.quality, json_grasps, source))
     if not candidates:
         reasons = "; ".join(f"#{u.rank}: {u.reason}" for u in unlifted[:3]) or "the network proposed no rectangle on the mask"
@@ -280,7 +283,7 @@ def detect_and_lift(ctx: SkillContext, view: CameraView, observation_id: str, ca
 )
 def detect_grasp(ctx: SkillContext, args: DetectGraspInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
-    return detect_and_lift(ctx, view, observation_id, args.camera, args.query, args.k)
+    return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k))
 
 
 # -- grasp_6dof ----------------------------------------------------------------------------------
@@ -333,7 +336,7 @@ def grasp_6dof(ctx: SkillContext, args: Grasp6DofInput) -> Grasp6DofOutput:
 
 # -- ensemble_masks ------------------------------------------------------------------------------
 class EnsembleInput(ToolInput):
-    """Ensemble MapleGrasp's mask with a second mask source when its confidence is low (issue 7)."""
+    """Ensemble MapleGrasp's mask with a second mask source when its confidence is low."""
 
     model_config = ToolInput.model_config | {
         "json_schema_extra": {
@@ -348,21 +351,74 @@ class EnsembleInput(ToolInput):
     mask_id: MaskId | None = Field(default=None, description="MapleGrasp's mask to compare against; omitted: computed")
     camera: Camera = "overhead"
     k: int = Field(default=5, ge=1, le=20, description="how many ranked 2D grasps to lift")
+    force: bool = Field(default=False, description="pool the second source's mask even when MapleGrasp is confident "
+                                                   "(the retry ladder's fallback does, after MapleGrasp's grasps failed)")
+
+
+class EnsembleOutput(DetectGraspOutput):
+    ensembled: bool = Field(description="whether the second source's mask was pooled (else the network's own)")
+    reason: str = Field(description="why, by the rule: the confidence against τ, the chosen candidate's overlap")
+    threshold: float = Field(description="τ: below this network confidence the second source's mask is pooled")
+    mask_source: str = Field(description="the second mask source's name")
+    candidate_score: float | None = Field(default=None, description="the source's score of the pooled candidate")
 
 
 @skill(
     EnsembleInput,
-    DetectGraspOutput,
-    "Ensemble MapleGrasp's mask with a second mask source and propose grasps on the pooled mask (not available yet).",
+    EnsembleOutput,
+    "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the best-overlapping "
+    "mask of a second, open-vocabulary source; propose ranked grasps on it, each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
-    available=False,
 )
-def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> DetectGraspOutput:
-    if args.observation_id is not None:  # a bad handle is reported as such, available or not
-        ctx.store.view(args.observation_id, args.camera)
+def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
+    observation_id, view = observation_for(ctx, args.observation_id, args.camera)
+    network = None
     if args.mask_id is not None:
-        ctx.store.mask(args.mask_id)
-    raise NotAvailable(
-        "mask ensembling lands with its own issue (issue 7: a second, open-vocabulary mask source)",
-        hint="Use detect_grasp for now; retry policies skip the ensemble rung while it is not available.",
+        record = ctx.store.mask(args.mask_id)
+        if record.observation_id != observation_id or record.camera != args.camera:
+            raise ToolInputError(f"field 'mask_id': {args.mask_id} was made from {record.observation_id}/{record.camera}, "
+                                 f"not from {observation_id}/{args.camera}")
+        network = Detection(args.query, record.mask, record.confidence, record.quality if record.quality is not None
+                            else np.zeros_like(record.mask), [])
+    config = ctx.ensemble
+    detection, choice = ensemble_detect(ctx.detector, ctx.mask_source, view, args.query, config, k=args.k,
+                                        force=args.force, network=network)
+    ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}")
+    if network is not None and choice.mask is None:  # the given mask stands: detect for its grasps
+        detection = ctx.detector.detect(view, args.query, k=args.k)
+    found = lift_and_store(ctx, view, observation_id, args.camera, detection,
+                           ctx.mask_source.name if choice.mask is not None else "maplegrasp")
+    return EnsembleOutput(
+        **found.model_dump(),
+        ensembled=choice.mask is not None,
+        reason=choice.reason,
+        threshold=config.threshold,
+        mask_source=ctx.mask_source.name,
+        candidate_score=choice.candidate.score if choice.candidate is not None else None,
     )
+
+
+# -- zero_shot_grasp ---------------------------------------------------------------------------
+class ZeroShotInput(ToolInput):
+    """The zero-shot baseline: the second mask source's best region and a grasp from its geometry."""
+
+    model_config = ToolInput.model_config | {
+        "json_schema_extra": {"examples": [{"query": "the navy cup"}, {"query": "the leftmost box", "observation_id": "obs-demo-1", "k": 2}]}
+    }
+    query: Query
+    observation_id: ObservationId | None = Field(default=None, description="observation to use; omitted: a fresh one is taken")
+    camera: Camera = "overhead"
+    k: int = Field(default=4, ge=1, le=4, description="how many geometric 2D grasps to lift")
+
+
+@skill(
+    ZeroShotInput,
+    DetectGraspOutput,
+    "Zero-shot baseline, nothing learned: the second mask source's best region for the query and grasps across its "
+    "narrow axis, each lifted to 6-DoF as a grasp handle.",
+    reads_only=True,
+)
+def zero_shot_grasp(ctx: SkillContext, args: ZeroShotInput) -> DetectGraspOutput:
+    observation_id, view = observation_for(ctx, args.observation_id, args.camera)
+    detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k)
+    return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name)

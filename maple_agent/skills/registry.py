@@ -35,6 +35,8 @@ from maple_agent.errors import MapleAgentError, ToolInputError, UnknownTool
 if TYPE_CHECKING:
     from maple_agent.control.motions import Motions
     from maple_agent.perception.detector import MapleDetector
+    from maple_agent.perception.ensemble import EnsembleConfig
+    from maple_agent.perception.proposals import MaskSource
     from maple_agent.skills.store import HandleStore
     from maple_agent.world.world import World
 
@@ -73,7 +75,8 @@ class SkillContext:
     """What a skill function gets besides its arguments: the episode's world, motions and store.
 
     ``detector`` is created on first use (loading weights costs time), ``log`` writes a
-    line to the episode log.
+    line to the episode log. ``mask_source`` is the second mask source of ensembling and
+    the zero-shot baseline (default: ``ProposalSource``), ``ensemble`` the swept setting.
     """
 
     world: World
@@ -82,6 +85,15 @@ class SkillContext:
     detector_factory: Callable[[], MapleDetector]
     log: Callable[[str, str], None] = lambda level, message: None
     _detector: MapleDetector | None = field(default=None, repr=False)
+    mask_source: MaskSource | None = None
+    ensemble: EnsembleConfig | None = None
+
+    def __post_init__(self) -> None:
+        from maple_agent.perception.ensemble import EnsembleConfig
+        from maple_agent.perception.proposals import ProposalSource
+
+        self.mask_source = self.mask_source or ProposalSource()
+        self.ensemble = self.ensemble or EnsembleConfig.load()
 
     @property
     def detector(self) -> MapleDetector:

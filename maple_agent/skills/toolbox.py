@@ -132,7 +132,9 @@ class Toolbox:
     ``maple_agent.episode.recorder.EpisodeRecorder``). ``checkpoint``: the MapleGrasp
     weights (default ``$MAPLE_AGENT_CHECKPOINT`` or the shipped file), loaded on the first
     perception call (``detector``: an already loaded ``MapleDetector`` to share between
-    episodes). ``plan``: recorded in the episode's meta.
+    episodes). ``mask_source``: the second mask source (a ``MaskSource``: SAM, Molmo, an
+    HTTP service; default the built-in zero-shot ``ProposalSource``). ``plan``: recorded
+    in the episode's meta.
     """
 
     def __init__(
@@ -146,6 +148,7 @@ class Toolbox:
         plan: dict | None = None,
         motions: Motions | None = None,
         detector: Any = None,
+        mask_source: Any = None,
         registry: Registry = REGISTRY,
     ) -> None:
         if world.model is None:
@@ -162,7 +165,9 @@ class Toolbox:
         self._recorder_failed = False
         self.log_path: Path | None = None
         self.recorder = recorder if recorder is not None else self._make_recorder(log_dir, plan)
-        self.context = SkillContext(world, self.motions, self.store, self._load_detector, self.log, _detector=detector)
+        self.context = SkillContext(world, self.motions, self.store, self._load_detector, self.log, _detector=detector,
+                                    mask_source=mask_source)
+        self._warn_unswept()
         self.store.listeners.append(self._on_store)
         self._previous_tick = self.motions.on_tick
         self.motions.on_tick = self._on_tick
@@ -234,6 +239,13 @@ class Toolbox:
         detector = MapleDetector(self.checkpoint_path)
         self.log("info", f"loaded MapleGrasp from {self.checkpoint_path} (sha256 {detector.sha256[:12]})")
         return detector
+
+    def _warn_unswept(self) -> None:
+        """τ belongs to the checkpoint it was swept for; say so when they differ."""
+        swept = self.context.ensemble.checkpoint_sha256
+        if swept and swept != _file_sha256(self.checkpoint_path):
+            self.log("warning", f"ensembling's τ = {self.context.ensemble.threshold} was swept for another checkpoint "
+                                f"({swept[:12]}…); re-run `maple-agent eval ensemble-sweep` for {self.checkpoint_path.name}")
 
     # -- the one door ---------------------------------------------------------------------------
     def call(self, name: str, args: Any = None, *, attempt: int = 1, parent: int | None = None) -> dict:
