@@ -6,7 +6,13 @@ perception (MapleGrasp), 6-DoF lifting, execution and the closed loop of retries
 oracle anywhere in the agent's path. Only the judge reads ground truth: the named object
 at least 10 cm above where it stood and touching both fingers when the plan ends.
 
-``maple-agent bench episodes --split seen --clutter cluttered --trials 20 --json``
+Variants swap the plan's detection step: ``maplegrasp`` (``detect_grasp``; its retry
+ladder without the ensemble rung), ``maplegrasp+ensemble`` (``ensemble_masks``, and the
+ensemble rung as the ladder's fallback) and ``zero-shot`` (``zero_shot_grasp``: the
+second mask source and geometric grasps, nothing learned; no ensemble rung).
+
+``maple-agent bench episodes --split seen --clutter cluttered --trials 20 --variant maplegrasp+ensemble --json``
+``maple-agent bench episodes --compare --trials 10`` (every variant, split and clutter: the paper's table)
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maple_agent.agent.plan import load_plan, with_vars
+from maple_agent.agent.plan import Plan, load_plan, with_vars
+from maple_agent.errors import ToolInputError
 from maple_agent.agent.runner import Runner
 from maple_agent.data.expressions import refer
 from maple_agent.skills.commands import DEFAULT_PLAN
@@ -26,6 +33,10 @@ from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.world import World
 
 LIFT_SUCCESS = 0.10  # m the named object must rise
+VARIANTS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot")
+DETECT_TOOLS = {"maplegrasp": "detect_grasp", "maplegrasp+ensemble": "ensemble_masks", "zero-shot": "zero_shot_grasp"}
+LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline"}
+ZERO_SHOT_MAX_K = 4
 GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70}
 CLUTTER_OBJECTS = (5, 10)
 
@@ -37,6 +48,30 @@ def _judge(world: World, target_index: int, start_z: float) -> tuple[bool, float
     rise = float(state.pose.position[2] - start_z)
     left, right = world.finger_contacts()
     return bool(rise >= LIFT_SUCCESS and body in left and body in right), rise
+
+
+def plan_for(plan: Plan, variant: str) -> Plan:
+    """The plan with its ``detect_grasp`` steps done by the variant's tool, and the ensemble
+    rung kept only where the variant ensembles."""
+    if variant not in VARIANTS:
+        raise ToolInputError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+
+    def walk(node):
+        if isinstance(node, list):
+            return [walk(item) for item in node]
+        if not isinstance(node, dict):
+            return node
+        node = {key: walk(value) for key, value in node.items()}
+        if node.get("tool") == "detect_grasp":
+            node["tool"] = DETECT_TOOLS[variant]
+            if variant == "zero-shot" and isinstance(node.get("args", {}).get("k"), int):
+                node["args"] = {**node["args"], "k": min(node["args"]["k"], ZERO_SHOT_MAX_K)}
+        ladder = node.get("retry", {}).get("ladder") if isinstance(node.get("retry"), dict) else None
+        if ladder is not None and variant != "maplegrasp+ensemble":
+            node["retry"] = {**node["retry"], "ladder": [r for r in ladder if r != "ensemble"] or ["next_grasp"]}
+        return node
+
+    return load_plan(walk(plan.model_dump(mode="json", exclude_unset=True)))
 
 
 def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int) -> dict:
@@ -86,9 +121,10 @@ def run(
     log_dir: str | Path | None = None,
     robot: str | None = None,
     plan_path: str | Path = DEFAULT_PLAN,
+    variant: str = "maplegrasp",
 ) -> dict:
     """Run ``trials`` episodes; returns the figures and writes JSON and a Markdown table to ``out_dir``."""
-    plan = load_plan(plan_path)
+    plan = plan_for(load_plan(plan_path), variant)
     world = World(robot)
     rng = np.random.default_rng(seed)
     shared: dict = {}
@@ -115,6 +151,7 @@ def run(
     run_ = [e for e in episodes if "skipped" not in e]
     figures = {
         "benchmark": "episodes",
+        "variant": variant,
         "split": split,
         "clutter": clutter,
         "trials": len(run_),
@@ -153,21 +190,25 @@ COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("un
 
 
 def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
-    """``episodes_<split>_<clutter>.json`` for this run and ``episodes.md`` over every run in ``out``."""
+    """``episodes_<variant>_<split>_<clutter>.json`` for this run, and ``episodes.md`` and
+    ``episodes.png`` over every run in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    name = f"episodes_{figures['split']}_{figures['clutter']}.json"
+    name = f"episodes_{figures['variant']}_{figures['split']}_{figures['clutter']}.json"
     (out / name).write_text(json.dumps({"figures": figures, "episodes": episodes}, indent=2) + "\n", encoding="utf-8")
     cells = {}
-    for path in sorted(out.glob("episodes_*_*.json")):
+    for path in sorted(out.glob("episodes_*.json")):
         try:
             data = json.loads(path.read_text(encoding="utf-8"))["figures"]
         except (OSError, ValueError, KeyError):
             continue
-        cells[(data["split"], data["clutter"])] = data
+        cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"])] = data
     (out / "episodes.md").write_text(markdown_table(cells), encoding="utf-8")
+    plot(cells, out / "episodes.png")
 
 
 def markdown_table(cells: dict) -> str:
+    """Rows per variant (first attempt, with retries), columns seen / unseen × single / cluttered."""
+
     def cell(key, field, percent=True):
         data = cells.get(key)
         if not data or data.get(field) is None:
@@ -175,37 +216,52 @@ def markdown_table(cells: dict) -> str:
         value = data[field]
         return f"{100 * value:.0f} %" if percent else f"{value:.2f}"
 
+    variants = [v for v in VARIANTS if any(k[0] == v for k in cells)]
     header = "| Method | " + " | ".join(f"{s.capitalize()} {c}" for s, c in COLUMNS) + " |"
-    lines = [
-        "# Robot trials: language picks end to end (simulated Franka Panda)",
-        "",
-        header,
-        "|---|" + "---|" * len(COLUMNS),
-        "| MapleGrasp, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in COLUMNS) + " |",
-        "| MapleGrasp + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in COLUMNS) + " |",
-        "| Mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in COLUMNS) + " |",
-        "| Seconds per episode (median) | " + " | ".join(cell(k, "sec_per_episode_median", False) for k in COLUMNS) + " |",
-        "| Trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in COLUMNS) + " |",
-        "| Goal (with retries) | " + " | ".join(f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS else "–" for k in COLUMNS) + " |",
-        "",
-    ]
+    lines = ["# Robot trials: language picks end to end (simulated Franka Panda)", "", header, "|---|" + "---|" * len(COLUMNS)]
+    for v in variants:
+        keys = [(v, s, c) for s, c in COLUMNS]
+        lines += [
+            f"| {LABELS[v]}, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in keys) + " |",
+            f"| {LABELS[v]} + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in keys) + " |",
+            f"| {LABELS[v]}: mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in keys) + " |",
+            f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
+        ]
+    lines += ["| Goal (with retries) | " + " | ".join(f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS else "–" for k in COLUMNS) + " |", ""]
     shas = sorted({(d.get("checkpoint_sha256") or "?")[:12] for d in cells.values()})
     lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
                  f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")
     return "\n".join(lines) + "\n"
 
 
+def plot(cells: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants = [v for v in VARIANTS if any(k[0] == v for k in cells)]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    bar = 0.8 / max(len(variants), 1)
+    for i, v in enumerate(variants):
+        values = [cells.get((v, s, c), {}).get("success_rate") or 0.0 for s, c in COLUMNS]
+        ax.bar(np.arange(len(COLUMNS)) + i * bar, values, width=bar, label=LABELS[v])
+    ax.set_xticks(np.arange(len(COLUMNS)) + 0.4 - bar / 2, [f"{s} {c}" for s, c in COLUMNS])
+    ax.set_ylabel("episode success (with retries)")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _cmd(args: argparse.Namespace) -> int:
-    figures = run(
-        split=args.split,
-        clutter=args.clutter,
-        trials=args.trials,
-        seed=args.seed,
-        checkpoint=args.checkpoint,
-        out_dir=args.out,
-        log_dir=args.log_dir,
-        robot=getattr(args, "robot", None),
-    )
+    common = dict(trials=args.trials, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, log_dir=args.log_dir,
+                  robot=getattr(args, "robot", None))
+    if args.compare:
+        figures = [run(split=s, clutter=c, variant=v, **common) for v in VARIANTS for s, c in COLUMNS]
+    else:
+        figures = run(split=args.split, clutter=args.clutter, variant=args.variant, **common)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
@@ -217,8 +273,11 @@ def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     episodes.add_argument("--clutter", default="single", choices=["single", "cluttered"])
     episodes.add_argument("--trials", type=int, default=20)
     episodes.add_argument("--seed", type=int, default=0)
+    episodes.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS), help="how the target is found and grasped")
+    episodes.add_argument("--compare", action="store_true", help="every variant on seen/unseen x single/cluttered (--trials each): "
+                          "the paper's robot-trials table as episodes.md and episodes.png")
     episodes.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    episodes.add_argument("--out", default="bench_out", help="folder for episodes_<split>_<clutter>.json and episodes.md")
+    episodes.add_argument("--out", default="bench_out", help="folder for episodes_<variant>_<split>_<clutter>.json, episodes.md and .png")
     episodes.add_argument("--log-dir", default=None, help="write each episode's log here (default: none)")
     episodes.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
     episodes.set_defaults(func=_cmd)

@@ -7,6 +7,7 @@ end-to-end latency at batch 1 from an ``Observation`` to ranked grasps.
 
 from __future__ import annotations
 
+import re
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -249,5 +250,88 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / f"perception-compare-{split}.png", dpi=110)
+    plt.close(fig)
+    return rows
+
+
+# Colour words the network never read, one per scene colour: what a person might say instead.
+UNSEEN_COLOUR_WORDS = {"red": "crimson", "blue": "navy", "cyan": "teal", "green": "emerald", "purple": "violet",
+                       "yellow": "lemon", "orange": "amber", "pink": "rose", "brown": "chocolate", "black": "charcoal",
+                       "grey": "silver", "white": "ivory"}
+
+
+def with_unseen_colours(samples: list[dict]) -> list[dict]:
+    """The samples whose query names a colour, with every colour word swapped for an unseen one."""
+    pattern = re.compile(r"\b(" + "|".join(UNSEEN_COLOUR_WORDS) + r")\b")
+    return [{**s, "text": pattern.sub(lambda m: UNSEEN_COLOUR_WORDS[m[1]], str(s["text"]))}
+            for s in samples if pattern.search(str(s["text"]))]
+
+
+METHOD_LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot (proposals + geometric grasp)"}
+
+
+def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_path: str | Path | None = None,
+                    methods: tuple[str, ...] = METHODS, seed: int = EVAL_SEED, workers: int = 2) -> list[dict]:
+    """The three methods on the same fresh test-seen and test-unseen samples, in the shape of
+    the paper's robot-trials table (seen / unseen × few / cluttered), plus queries whose
+    colour words the network never read; Markdown and a plot in ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
+    detector, config, source = MapleDetector(path), EnsembleConfig.load(), ProposalSource()
+    rows = [{"method": m} for m in methods]
+    with tempfile.TemporaryDirectory(prefix="maple-methods-") as tmp:
+        for split in ("test-seen", "test-unseen"):
+            generate(split, n, Path(tmp) / split, seed=seed, workers=workers)
+            shards = RefGraspShards(Path(tmp) / split, split)
+            samples = [shards[i] for i in range(len(shards))]
+            recoloured = with_unseen_colours(samples)
+            for row in rows:
+                use = None if row["method"] == "zero-shot" else detector
+                row[split] = evaluate_shards(use, samples, progress=False, method=row["method"], config=config, source=source)
+                row[f"{split}/unseen-colours"] = evaluate_shards(use, recoloured, progress=False, method=row["method"], config=config, source=source)
+    columns = [("test-seen", "few"), ("test-seen", "cluttered"), ("test-unseen", "few"), ("test-unseen", "cluttered")]
+
+    def pct(value) -> str:
+        return "–" if value is None else f"{100 * value:.1f}"
+
+    lines = [
+        f"# Perception: Top-1 grasp success (%) on fresh RefGraspNet samples (n={n} per split)",
+        "",
+        "| Method | Seen few (1–4) | Seen cluttered (5–10) | Unseen few | Unseen cluttered | Seen all | Unseen all | Unseen colour words | mask IoU seen / unseen |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        cells = [pct(row[s]["by_clutter"][c]["top1"]) for s, c in columns]
+        colour_hits = sum(row[f"{s}/unseen-colours"]["top1"] * row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
+        colour_n = sum(row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
+        row["unseen_colours_top1"] = colour_hits / colour_n if colour_n else None
+        lines.append(f"| {METHOD_LABELS[row['method']]} | " + " | ".join(cells)
+                     + f" | {pct(row['test-seen']['top1'])} | {pct(row['test-unseen']['top1'])} | {pct(row['unseen_colours_top1'])}"
+                     + f" | {row['test-seen']['mask_iou']:.3f} / {row['test-unseen']['mask_iou']:.3f} |")
+    counts = " · ".join(f"{s} {c}: {rows[0][s]['by_clutter'][c]['n']}" for s, c in columns)
+    lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
+              f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
+              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}"
+              + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
+    (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    labels = [f"{s.removeprefix('test-')} {c}" for s, c in columns] + ["unseen colour words"]
+    bar = 0.8 / len(rows)
+    for k, row in enumerate(rows):
+        values = [row[s]["by_clutter"][c]["top1"] or 0.0 for s, c in columns] + [row["unseen_colours_top1"] or 0.0]
+        ax.bar(np.arange(len(labels)) + k * bar, values, width=bar, label=METHOD_LABELS[row["method"]])
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - bar / 2, labels)
+    ax.set_ylabel("Top-1 grasp success")
+    ax.set_ylim(0, 1)
+    ax.set_title("MapleGrasp, with ensembling, and the zero-shot baseline")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "perception-methods.png", dpi=110)
     plt.close(fig)
     return rows
