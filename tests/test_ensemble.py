@@ -1,0 +1,159 @@
+"""The second mask source, mask ensembling and the zero-shot baseline, on real renders."""
+
+import json
+
+import numpy as np
+import pytest
+
+from maple_agent.agent.plan import load_plan, with_vars
+from maple_agent.agent.runner import Runner
+from maple_agent.bench.episodes import plan_for
+from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
+from maple_agent.perception.detector import MapleDetector
+from maple_agent.perception.ensemble import EnsembleConfig, choose
+from maple_agent.perception.grounding import parse
+from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, regions, table_heights
+from maple_agent.skills.commands import DEFAULT_PLAN
+from maple_agent.skills.toolbox import Toolbox
+from maple_agent.training import ensemble_sweep
+from maple_agent.world.scene import ObjectSpec, SceneSpec
+
+
+def build(world, *objects: tuple[str, str, float, float]):
+    """A hand-built scene: (type, colour, x, y) at scale 1, no yaw; returns the overhead view and ground truth."""
+    spec = SceneSpec("all", 0, tuple(ObjectSpec(t, c, "medium", 1.0, x, y, 0.0) for t, c, x, y in objects))
+    world.reset(seed=0, scene=spec)
+    return world.observe(("overhead",)).view("overhead"), world.ground_truth()
+
+
+def picked(view, query: str) -> int:
+    """The instance id under the built-in source's best mask (ids are read only to judge)."""
+    best = ProposalSource().propose(view, query)[0].mask
+    ids, counts = np.unique(view.instance_ids[best], return_counts=True)
+    return int(ids[np.argmax(counts)])
+
+
+def ids_of(truth, label: str) -> int:
+    return next(o.instance_id for o in truth if o.label == label)
+
+
+# -- the colour lexicon -----------------------------------------------------------------------
+def test_lexicon_reads_multi_word_and_unusual_colour_names():
+    assert [w.name for *_, w in find_colour_words("the burnt orange and navy blue mug".split())] == ["burnt orange", "navy blue"]
+    assert nearest_name(np.full((5, 3), (220, 20, 60)), ("red", "blue", "green")) == "red"  # crimson's sRGB
+    with pytest.raises(ToolInputError):
+        colour("not a colour")
+
+
+COLOURED = (("block", "red", 0.45, 0.18), ("block", "blue", 0.45, 0.0), ("block", "cyan", 0.45, -0.18),
+            ("block", "black", 0.62, 0.1), ("block", "green", 0.62, -0.1))
+
+
+@pytest.mark.parametrize("word, meant", [("crimson", "red"), ("navy", "blue"), ("teal", "cyan"), ("emerald", "green"),
+                                         ("charcoal", "black"), ("red", "red"), ("blue", "blue")])
+def test_named_colours_pick_the_right_region_on_a_rendered_scene(world, word, meant):
+    view, truth = build(world, *COLOURED)
+    assert picked(view, f"Pick up the {word} block.") == ids_of(truth, f"{meant} block")
+
+
+def test_regions_cover_each_object_once_without_instance_ids(world):
+    view, truth = build(world, *COLOURED)
+    found = regions(view)
+    assert len(found) == len(truth)
+    for obj in truth:
+        truth_mask = view.instance_ids == obj.instance_id
+        best = max(found, key=lambda r: (r.mask & truth_mask).sum())
+        assert (best.mask & truth_mask).sum() / (best.mask | truth_mask).sum() > 0.8
+        assert abs(best.height - obj.dims[2]) < 0.01
+    assert np.nanmedian(np.abs(table_heights(view)[view.instance_ids == 0])) < 0.002
+
+
+# -- relations on hand-built scenes ---------------------------------------------------------------------
+def test_parser_splits_target_relation_and_anchors():
+    q = parse("Get the small crimson cylindrical object between the blue box and the teal mug.")
+    assert (q.target.size, q.target.colour.name, q.target.shape, q.relation) == ("small", "crimson", "cylindrical", "between")
+    assert [(a.noun, a.colour.name) for a in q.anchors] == [("box", "blue"), ("mug", "teal")]
+    assert parse("Grasp the golf ball on the far left.").target.noun == "golf ball"
+    assert parse("Can you grab the can behind the red block?").relation == "behind"
+
+
+ROW = (("block", "yellow", 0.50, 0.16), ("block", "yellow", 0.50, 0.0), ("block", "yellow", 0.50, -0.16),
+       ("can", "red", 0.64, 0.0), ("ball", "green", 0.40, 0.0))
+
+
+@pytest.mark.parametrize("query, meant", [
+    ("the leftmost block", 0), ("the block on the far right", 2), ("the block behind the green ball", 1),
+    ("the block in front of the red can", 1), ("the nearest object", 4), ("the furthest thing", 3),
+    ("the block to the left of the red can", 0), ("the object between the red can and the green ball", 1),
+])
+def test_relations_pick_the_right_region(world, query, meant):
+    view, truth = build(world, *ROW)
+    assert picked(view, query) == truth[meant].instance_id
+
+
+# -- the rule ----------------------------------------------------------------------------------------
+def square(u0, v0, size=10, shape=(60, 80)):
+    mask = np.zeros(shape, bool)
+    mask[v0 : v0 + size, u0 : u0 + size] = True
+    return mask
+
+
+def test_ensemble_rule_on_constructed_masks():
+    network = square(20, 20).astype(np.float32)
+    a, b = Candidate(square(50, 30), 1.0, "a"), Candidate(square(24, 22), 0.6, "b")
+    config = EnsembleConfig(threshold=0.8, top_k=2)
+    low = choose(network, 0.5, [a, b], config)
+    assert low.candidate is b and low.mask is b.mask and low.iou > 0.3  # the highest overlap, not the source's best
+    assert choose(network, 0.9, [a, b], config).mask is None  # confident: the network's own
+    assert choose(network, 0.9, [a, b], config, force=True).candidate is b
+    assert choose(network, 0.5, [a, b], EnsembleConfig(threshold=0.8, top_k=1)).candidate is a  # b not among the top 1
+    apart = Candidate(square(60, 45), 0.9, "far")
+    assert choose(network, 0.5, [apart, a], config).candidate is apart  # none overlaps: the source's best
+    assert choose(network, 0.5, [], config).mask is None
+    with pytest.raises(ToolInputError):
+        EnsembleConfig(threshold=2.0)
+
+
+def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoint_path):
+    generate("val", 12, tmp_path / "val", seed=1, workers=1)
+    summary = ensemble_sweep.run(data_dir=tmp_path / "val", checkpoint_path=checkpoint_path, out=tmp_path / "e.json", progress=False)
+    written = json.loads((tmp_path / "e.json").read_text())
+    assert {(r["top_k"], r["threshold"]) for r in written["table"]} == {(k, t) for k in ensemble_sweep.TOP_KS for t in ensemble_sweep.THRESHOLDS}
+    assert all(r["ensembled_fraction"] == 0.0 for r in written["table"] if r["threshold"] == 0.0)
+    assert summary["val_top1"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
+    assert EnsembleConfig.load(tmp_path / "e.json").threshold == summary["threshold"]
+    assert summary["checkpoint_sha256"] == MapleDetector(checkpoint_path).sha256 and len(RefGraspShards(tmp_path / "val", "val")) == 12
+
+
+# -- a plugged-in source, end to end ---------------------------------------------------------------------
+class TallestSource:
+    """Another MaskSource: whatever stands tallest, by depth alone (no colour, no words)."""
+
+    name = "tallest"
+
+    def propose(self, view, query):
+        heights = np.nan_to_num(table_heights(view), nan=0.0)
+        import cv2
+
+        n, labels = cv2.connectedComponents((heights > 0.01).astype(np.uint8))
+        found = [labels == k for k in range(1, n) if (labels == k).sum() > 20]
+        found.sort(key=lambda m: -np.percentile(heights[m], 95))
+        return [Candidate(m, 1.0 / (1 + i), "tall") for i, m in enumerate(found)]
+
+
+def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
+    assert isinstance(TallestSource(), MaskSource)
+    build(world, ("carton", "green", 0.52, 0.12), ("puck", "orange", 0.52, -0.12))
+    carton = ids_of(world.ground_truth(), "green carton")
+    with Toolbox(world, log_dir=None, checkpoint=checkpoint_path, mask_source=TallestSource()) as toolbox:
+        result = toolbox.call("ensemble_masks", {"query": "the orange puck", "force": True})
+        assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest"
+        record = toolbox.store.mask(result["mask_id"])
+        view = toolbox.store.view(result["observation_id"], "overhead")
+        assert record.source == "tallest" and np.median(view.instance_ids[record.binary]) == carton
+        summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))
+    lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
+    assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said
+    assert any(s.tool == "zero_shot_grasp" for s in summary.steps)
