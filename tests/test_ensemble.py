@@ -12,7 +12,7 @@ from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
 from maple_agent.perception.detector import MapleDetector
-from maple_agent.perception.ensemble import EnsembleConfig, choose
+from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
 from maple_agent.perception.grounding import parse
 from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, regions, table_heights
 from maple_agent.skills.commands import DEFAULT_PLAN
@@ -153,6 +153,8 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         record = toolbox.store.mask(result["mask_id"])
         view = toolbox.store.view(result["observation_id"], "overhead")
         assert record.source == "tallest" and np.median(view.instance_ids[record.binary]) == carton
+        _, unread = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
+        assert unread.mask is not None and "vermilion" in unread.reason  # a word MapleGrasp never read: unsure
         summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
     assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said

@@ -7,6 +7,11 @@ grasps come from the network and the object's extent from the second source. τ 
 many of the source's ranked candidates take part are set by ``maple-agent eval
 ensemble-sweep`` on the val split and shipped in ``checkpoints/ensemble.json``, with the
 checkpoint they were swept for.
+
+One addition to the paper's rule: a query with words the network never read (they reach
+it as <unk>: "the crimson mug") counts as unsure whatever its confidence, because the
+network's confidence says how sure it is of *some* object, not that it understood which.
+The val split has no such words, so the sweep is not affected by it.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ class EnsembleConfig:
     threshold: float = 0.9  # τ: below this mask confidence the second source's mask is pooled
     top_k: int = 3  # how many of the source's ranked candidates may be chosen
     checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
+    unknown_words_unsure: bool = True  # a query with words the network never read counts as unsure
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.threshold <= 1.01:
@@ -78,9 +84,15 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     """Detect with the network, apply the rule, and when it swaps masks detect again pooled
     with the chosen mask; the returned detection's mask is the one its grasps came from."""
     network = network or detector.detect(view, query, k=k)
+    unknown = detector.tokenizer.unknown(query) if config.unknown_words_unsure else []
+    if unknown and not force:
+        force, note = True, f"words the network never read ({', '.join(unknown)}); "
+    else:
+        note = ""
     if network.confidence >= config.threshold and not force:
         return network, choose(network.mask, network.confidence, [], config)
     choice = choose(network.mask, network.confidence, source.propose(view, query), config, force)
+    choice = replace(choice, reason=note + choice.reason)
     if choice.mask is None:
         return network, choice
     pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k)

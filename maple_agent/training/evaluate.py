@@ -123,8 +123,10 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards, batc
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
             choice = None
-            if method == "maplegrasp+ensemble" and confidence < config.threshold:
-                choice = choose(mask, float(confidence), source.propose(sample_view(sample), str(sample["text"])), config)
+            unsure = config.unknown_words_unsure and bool(detector.tokenizer.unknown(str(sample["text"])))
+            if method == "maplegrasp+ensemble" and (confidence < config.threshold or unsure):
+                candidates = source.propose(sample_view(sample), str(sample["text"]))
+                choice = choose(mask, float(confidence), candidates, config, force=unsure)
             if choice is not None and choice.mask is not None:
                 scored.add(sample, choice.mask, pooled_grasps(detector, sample, choice.mask), swapped=True)
             else:

@@ -28,6 +28,10 @@ class Tokenizer:
     def __len__(self) -> int:
         return len(self.vocabulary)
 
+    def unknown(self, text: str) -> list[str]:
+        """The words of ``text`` this vocabulary never saw (they read as <unk>)."""
+        return [w for w in words(text) if w not in self.index]
+
     def encode(self, texts: list[str], max_tokens: int = MAX_TOKENS) -> torch.Tensor:
         """(B, max_tokens) int64 ids, 0-padded."""
         ids = torch.zeros(len(texts), max_tokens, dtype=torch.long)
