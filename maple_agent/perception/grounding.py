@@ -14,13 +14,16 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import ColourWord, find_colour_words, nearest_name, patch_distances
-from maple_agent.perception.proposals import Region
 from maple_agent.world.scene import CATALOG, SIZES, fit_scale, noun_denotations
+
+if TYPE_CHECKING:
+    from maple_agent.perception.proposals import Region
 
 GENERIC = ("object", "thing", "item", "one")
 SIZE_WORDS = {"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}

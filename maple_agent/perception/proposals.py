@@ -19,6 +19,7 @@ import numpy as np
 
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import LIGHTNESS_WEIGHT, rgb8_to_lab
+from maple_agent.perception.grounding import ground
 from maple_agent.types import CameraView
 
 ABOVE_TABLE = 0.006  # m: a point this far above the fitted plane belongs to an object
@@ -60,10 +61,6 @@ class Region:
     long_side: float  # m, footprint's minimum-area rectangle
     short_side: float
     fill: float  # region pixels / their minimum-area rectangle in the image (circle ≈ 0.79, box ≈ 1)
-
-    @property
-    def area_px(self) -> int:
-        return int(self.mask.sum())
 
 
 def table_heights(view: CameraView) -> np.ndarray:
@@ -187,8 +184,6 @@ class ProposalSource:
     name = "proposals"
 
     def propose(self, view: CameraView, query: str) -> list[Candidate]:
-        from maple_agent.perception.grounding import ground
-
         found = regions(view)
         ranked = ground(query, found)
         return [Candidate(found[i].mask, score, label) for i, score, label in ranked]

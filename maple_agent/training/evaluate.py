@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -100,7 +101,7 @@ def pooled_grasps(detector: MapleDetector, sample: dict, pooling_mask: np.ndarra
     return extract_grasps(maps, pooling_mask.astype(np.float32), k=5)
 
 
-def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards, batch_size: int = 32, progress: bool = True,
+def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Sequence[dict], batch_size: int = 32, progress: bool = True,
                     method: str = "maplegrasp", config: EnsembleConfig | None = None, source: MaskSource | None = None) -> dict:
     """Figures of one method: the network alone, the network with mask ensembling, or the
     zero-shot baseline (``source``'s best mask and a geometric grasp; no network)."""
