@@ -228,7 +228,7 @@ def markdown_table(cells: dict) -> str:
             f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
         ]
     lines += ["| Goal (with retries) | " + " | ".join(f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS else "–" for k in COLUMNS) + " |", ""]
-    shas = sorted({(d.get("checkpoint_sha256") or "?")[:12] for d in cells.values()})
+    shas = sorted({d["checkpoint_sha256"][:12] for d in cells.values() if d.get("checkpoint_sha256")})
     lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
                  f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")
     return "\n".join(lines) + "\n"
