@@ -153,6 +153,16 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         record = toolbox.store.mask(result["mask_id"])
         view = toolbox.store.view(result["observation_id"], "overhead")
         assert record.source == "tallest" and np.median(view.instance_ids[record.binary]) == carton
+        detected = toolbox.call("detect_grasp", {"query": "the orange puck", "observation_id": result["observation_id"]})
+        given = toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": detected["observation_id"],
+                                                "mask_id": detected["mask_id"], "force": True})  # against MapleGrasp's stored mask
+        assert given["ok"] and given["mask_source"] == "tallest" and given["mask_id"] != detected["mask_id"]
+        assert toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": given["observation_id"],
+                                               "mask_id": given["mask_id"]})["error"]["kind"] == "invalid_input"  # not MapleGrasp's
+        other = toolbox.call("observe", {})
+        wrong = toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": other["observation_id"],
+                                                "mask_id": result["mask_id"]})
+        assert wrong["error"]["kind"] == "invalid_input" and "was made from" in wrong["error"]["message"]
         _, unread = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
         assert unread.mask is not None and "vermilion" in unread.reason  # a word MapleGrasp never read: unsure
         summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))

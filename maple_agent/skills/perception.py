@@ -378,6 +378,9 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         if record.observation_id != observation_id or record.camera != args.camera:
             raise ToolInputError(f"field 'mask_id': {args.mask_id} was made from {record.observation_id}/{record.camera}, "
                                  f"not from {observation_id}/{args.camera}")
+        if record.source != "maplegrasp":
+            raise ToolInputError(f"field 'mask_id': {args.mask_id} came from the {record.source} source, not from MapleGrasp",
+                                 hint="give the mask_id of a detect_grasp or segment_target result")
         network = Detection(args.query, record.mask, record.confidence, record.quality if record.quality is not None
                             else np.zeros_like(record.mask), [])
     config = ctx.ensemble
