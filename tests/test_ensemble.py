@@ -68,6 +68,7 @@ def test_regions_cover_each_object_once_without_instance_ids(world):
         assert (best.mask & truth_mask).sum() / (best.mask | truth_mask).sum() > 0.8
         assert abs(best.height - obj.dims[2]) < 0.01
     assert np.nanmedian(np.abs(table_heights(view)[view.instance_ids == 0])) < 0.002
+    assert len(ProposalSource().propose(view, "the small round block")) == len(truth)  # no type is both: all still ranked
 
 
 # -- relations on hand-built scenes ---------------------------------------------------------------------

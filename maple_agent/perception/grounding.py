@@ -43,6 +43,7 @@ ROUND_FILL, SQUARE_FILL = 0.80, 0.95
 COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e of its score
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
+SIZE_SCALE = 0.08  # scale above (below) 1 at which "large" ("small") holds to 1/(1+e^-1)
 
 
 @dataclass(frozen=True)
@@ -185,11 +186,10 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
     if not all(wanted):
         fit = posterior[:, wanted].sum(1)
         score *= NOUN_FLOOR + (1 - NOUN_FLOOR) * fit / max(fit.max(), 1e-9)
-    if phrase.size is not None:
-        cols = [i for i, w in enumerate(wanted) if w]
-        best = np.argmax(posterior[:, cols], axis=1)
-        s = scale[np.arange(len(regions)), np.array(cols)[best]]
-        score *= 1.0 / (1.0 + np.exp((-1 if phrase.size == "large" else 1) * (s - 1.0) / 0.08))
+    cols = np.flatnonzero(wanted)
+    if phrase.size is not None and len(cols):  # the region's scale under the wanted type it fits best
+        s = scale[np.arange(len(regions)), cols[np.argmax(posterior[:, cols], axis=1)]]
+        score *= _sigmoid((s - 1.0) / SIZE_SCALE if phrase.size == "large" else (1.0 - s) / SIZE_SCALE)
     if phrase.colour is not None:
         d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
