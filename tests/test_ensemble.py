@@ -78,6 +78,8 @@ def test_parser_splits_target_relation_and_anchors():
     assert [(a.noun, a.colour.name) for a in q.anchors] == [("box", "blue"), ("mug", "teal")]
     assert parse("Grasp the golf ball on the far left.").target.noun == "golf ball"
     assert parse("Can you grab the can behind the red block?").relation == "behind"
+    with pytest.raises(ToolInputError):
+        parse("?!")
 
 
 ROW = (("block", "yellow", 0.50, 0.16), ("block", "yellow", 0.50, 0.0), ("block", "yellow", 0.50, -0.16),
