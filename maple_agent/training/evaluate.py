@@ -7,8 +7,11 @@ end-to-end latency at batch 1 from an ``Observation`` to ranked grasps.
 
 from __future__ import annotations
 
+import re
 import tempfile
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,61 +19,141 @@ import torch
 from tqdm import tqdm
 
 from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.errors import TargetNotFound, ToolInputError
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
+from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
+from maple_agent.perception.proposals import MaskSource, ProposalSource
+from maple_agent.perception.zero_shot import zero_shot_detect
+from maple_agent.types import CameraIntrinsics, CameraView, Pose
 
 EVAL_SEED = 0  # the test splits' own seed range never meets train/val's
 
 
-def evaluate_shards(detector: MapleDetector, shards: RefGraspShards, batch_size: int = 32, progress: bool = True) -> dict:
-    model, tokenizer = detector.model, detector.tokenizer
-    top1, top5, ious, bands = [], [], [], []
-    indices = range(0, len(shards), batch_size)
-    for start in tqdm(indices, desc="eval", unit="batch", disable=not progress):
+METHODS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot")
+CLUTTER = {"few": (1, 4), "cluttered": (5, 10)}  # objects in the scene
+
+
+def sample_view(sample: dict) -> CameraView:
+    """A stored sample as the camera view it was rendered from; no instance ids, so a mask
+    source cannot read the answer from the segmentation."""
+    fx, fy, cx, cy = (float(v) for v in sample["intrinsics"])
+    height, width = sample["depth"].shape
+    pose = sample["camera_pose"].astype(float)
+    return CameraView("overhead", sample["rgb"], sample["depth"].astype(np.float32), np.zeros((height, width), np.int32),
+                      CameraIntrinsics(width, height, fx, fy, cx, cy), Pose(pose[:3], pose[3:]))
+
+
+@dataclass
+class Scored:
+    """Per-sample outcomes of one method on a set of samples."""
+
+    top1: list[bool] = field(default_factory=list)
+    top5: list[bool] = field(default_factory=list)
+    ious: list[float] = field(default_factory=list)
+    bands: list[int] = field(default_factory=list)
+    objects: list[int] = field(default_factory=list)
+    swapped: list[bool] = field(default_factory=list)
+
+    def add(self, sample: dict, mask: np.ndarray, ranked: list, swapped: bool = False) -> None:
+        truths = rects_to_grasps(sample["rects"])
+        hits = [grasp_success(g, truths) for g in ranked]
+        self.top1.append(bool(hits[:1] and hits[0]))
+        self.top5.append(any(hits))
+        self.ious.append(mask_iou(mask, sample["mask"] > 0))
+        self.bands.append(int(sample["band"]))
+        self.objects.append(int(sample["n_objects"]))
+        self.swapped.append(swapped)
+
+    def figures(self) -> dict:
+        bands, top1, objects = np.array(self.bands), np.array(self.top1), np.array(self.objects)
+        return {
+            "n": len(self.top1),
+            "top1": float(np.mean(self.top1)),
+            "top5": float(np.mean(self.top5)),
+            "mask_iou": float(np.mean(self.ious)),
+            "by_band": {f"L{b}": float(top1[bands == b].mean()) for b in sorted(set(self.bands))},
+            "by_clutter": {
+                name: {"n": int(inside.sum()), "top1": float(top1[inside].mean()) if inside.any() else None}
+                for name, (low, high) in CLUTTER.items()
+                for inside in [(objects >= low) & (objects <= high)]
+            },
+            "ensembled_fraction": float(np.mean(self.swapped)),
+        }
+
+
+def network_outputs(detector: MapleDetector, samples: list[dict]):
+    """The network's masks, grasp maps and confidences for a batch of samples."""
+    rgb = torch.from_numpy(np.stack([s["rgb"] for s in samples]))
+    depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
+    ids = detector.tokenizer.encode([str(s["text"]) for s in samples])
+    with torch.inference_mode():
+        out = detector.model(normalise_input(rgb, depth), ids)
+    return out.mask[:, 0].numpy(), out.grasp_maps.numpy(), out.confidence.numpy()
+
+
+def pooled_grasps(detector: MapleDetector, sample: dict, pooling_mask: np.ndarray) -> list:
+    """Ranked grasps when the network pools its features with ``pooling_mask``."""
+    _, maps, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]), pooling_mask.astype(np.float32))
+    return extract_grasps(maps, pooling_mask.astype(np.float32), k=5)
+
+
+def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Sequence[dict], batch_size: int = 32, progress: bool = True,
+                    method: str = "maplegrasp", config: EnsembleConfig | None = None, source: MaskSource | None = None) -> dict:
+    """Figures of one method: the network alone, the network with mask ensembling, or the
+    zero-shot baseline (``source``'s best mask and a geometric grasp; no network)."""
+    if method not in METHODS:
+        raise ToolInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if detector is None and method != "zero-shot":
+        raise ToolInputError(f"method {method!r} needs a MapleGrasp detector")
+    source = source or ProposalSource()
+    config = config or EnsembleConfig.load()
+    scored = Scored()
+    for start in tqdm(range(0, len(shards), batch_size), desc=f"eval {method}", unit="batch", disable=not progress):
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
-        rgb = torch.from_numpy(np.stack([s["rgb"] for s in samples]))
-        depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
-        ids = tokenizer.encode([str(s["text"]) for s in samples])
-        with torch.inference_mode():
-            out = model(normalise_input(rgb, depth), ids)
-        masks, maps = out.mask[:, 0].numpy(), out.grasp_maps.numpy()
-        for sample, mask, grasp_maps in zip(samples, masks, maps):
-            region = mask if (mask > 0.5).any() else None
-            ranked = extract_grasps(grasp_maps, region, k=5)
-            truths = rects_to_grasps(sample["rects"])
-            hits = [grasp_success(g, truths) for g in ranked]
-            top1.append(bool(hits[:1] and hits[0]))
-            top5.append(any(hits))
-            ious.append(mask_iou(mask, sample["mask"] > 0))
-            bands.append(int(sample["band"]))
-    bands_arr, top1_arr = np.array(bands), np.array(top1)
-    return {
-        "n": len(top1),
-        "top1": float(np.mean(top1)),
-        "top5": float(np.mean(top5)),
-        "mask_iou": float(np.mean(ious)),
-        "by_band": {f"L{b}": float(top1_arr[bands_arr == b].mean()) for b in sorted(set(bands)) if (bands_arr == b).any()},
-    }
+        if method == "zero-shot":
+            for sample in samples:
+                try:
+                    found = zero_shot_detect(source, sample_view(sample), str(sample["text"]))
+                    scored.add(sample, found.mask, found.grasps)
+                except TargetNotFound:
+                    scored.add(sample, np.zeros_like(sample["mask"]), [])
+            continue
+        for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
+            choice = None
+            unsure = config.unknown_words_unsure and bool(detector.tokenizer.unknown(str(sample["text"])))
+            if method == "maplegrasp+ensemble" and (confidence < config.threshold or unsure):
+                candidates = source.propose(sample_view(sample), str(sample["text"]))
+                choice = choose(mask, float(confidence), candidates, config, force=unsure)
+            if choice is not None and choice.mask is not None:
+                scored.add(sample, choice.mask, pooled_grasps(detector, sample, choice.mask), swapped=True)
+            else:
+                scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
+    return scored.figures()
 
 
-def latency_ms(detector: MapleDetector, split: str, frames: int = 20, seed: int = 0) -> float:
-    """Median wall time from an Observation to ranked grasps, batch 1."""
+def latency_ms(detect, split: str, frames: int = 20, seed: int = 0) -> float:
+    """Median wall time of ``detect(view, query)`` from an Observation to ranked grasps, batch 1."""
     from maple_agent.world.world import World
 
     world = World()
     world.reset(seed=seed, split="unseen" if split == "test-unseen" else "seen", n_objects=6)
     view = world.observe(("overhead",)).view("overhead")
-    detector.detect(view, "the red object")  # warm-up
+    detect(view, "the red object")  # warm-up
     times = []
     for k in range(frames):
         start = time.perf_counter()
-        detector.detect(view, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
+        detect(view, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
         times.append(time.perf_counter() - start)
     world.close()
     return float(np.median(times) * 1000)
+
+
+MODEL_VARIANTS = ("maplegrasp", "no-pooling", "standard-l1")
+VARIANTS = (*METHODS, *MODEL_VARIANTS[1:])
 
 
 def evaluate(
@@ -82,25 +165,43 @@ def evaluate(
     seed: int = EVAL_SEED,
     workers: int = 2,
     progress: bool = True,
+    config: EnsembleConfig | None = None,
 ) -> dict:
-    """Figures of one checkpoint on ``n`` fresh samples of ``split`` (or shards in ``data_dir``)."""
-    path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(variant)
-    detector = MapleDetector(path)
+    """Figures of one variant on ``n`` fresh samples of ``split`` (or shards in ``data_dir``).
+
+    ``variant``: a method (``maplegrasp``, ``maplegrasp+ensemble``, ``zero-shot``) or an
+    ablation's checkpoint (``no-pooling``, ``standard-l1``)."""
+    if variant not in VARIANTS:
+        raise ToolInputError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    method = variant if variant in METHODS else "maplegrasp"
+    detector, path, source = None, None, ProposalSource()
+    config = config or EnsembleConfig.load()
+    if method != "zero-shot":
+        path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(variant if variant in MODEL_VARIANTS else "maplegrasp")
+        detector = MapleDetector(path)
     with tempfile.TemporaryDirectory(prefix="maple-eval-") as tmp:
         if data_dir is None:
             generate(split, n, tmp, seed=seed, workers=workers)
             data_dir = tmp
-        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress)
+        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress, method=method, config=config, source=source)
+    if method == "zero-shot":
+        detect = lambda view, query: zero_shot_detect(source, view, query)  # noqa: E731
+    elif method == "maplegrasp+ensemble":
+        detect = lambda view, query: ensemble_detect(detector, source, view, query, config)  # noqa: E731
+    else:
+        detect = detector.detect
     figures.update(
         {
             "split": split,
             "variant": variant,
-            "latency_ms_median": latency_ms(detector, split),
-            "params": detector.params,
-            "checkpoint": str(path),
-            "checkpoint_sha256": detector.sha256,
+            "latency_ms_median": latency_ms(detect, split),
+            "params": detector.params if detector else 0,
+            "checkpoint": str(path) if path else None,
+            "checkpoint_sha256": detector.sha256 if detector else None,
         }
     )
+    if method == "maplegrasp+ensemble":
+        figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
     return figures
 
 
@@ -152,5 +253,88 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / f"perception-compare-{split}.png", dpi=110)
+    plt.close(fig)
+    return rows
+
+
+# Colour words the network never read, one per scene colour: what a person might say instead.
+UNSEEN_COLOUR_WORDS = {"red": "crimson", "blue": "navy", "cyan": "teal", "green": "emerald", "purple": "violet",
+                       "yellow": "lemon", "orange": "amber", "pink": "rose", "brown": "chocolate", "black": "charcoal",
+                       "grey": "silver", "white": "ivory"}
+
+
+def with_unseen_colours(samples: list[dict]) -> list[dict]:
+    """The samples whose query names a colour, with every colour word swapped for an unseen one."""
+    pattern = re.compile(r"\b(" + "|".join(UNSEEN_COLOUR_WORDS) + r")\b")
+    return [{**s, "text": pattern.sub(lambda m: UNSEEN_COLOUR_WORDS[m[1]], str(s["text"]))}
+            for s in samples if pattern.search(str(s["text"]))]
+
+
+METHOD_LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot (proposals + geometric grasp)"}
+
+
+def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_path: str | Path | None = None,
+                    methods: tuple[str, ...] = METHODS, seed: int = EVAL_SEED, workers: int = 2) -> list[dict]:
+    """The three methods on the same fresh test-seen and test-unseen samples, in the shape of
+    the paper's robot-trials table (seen / unseen × few / cluttered), plus queries whose
+    colour words the network never read; Markdown and a plot in ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
+    detector, config, source = MapleDetector(path), EnsembleConfig.load(), ProposalSource()
+    rows = [{"method": m} for m in methods]
+    with tempfile.TemporaryDirectory(prefix="maple-methods-") as tmp:
+        for split in ("test-seen", "test-unseen"):
+            generate(split, n, Path(tmp) / split, seed=seed, workers=workers)
+            shards = RefGraspShards(Path(tmp) / split, split)
+            samples = [shards[i] for i in range(len(shards))]
+            recoloured = with_unseen_colours(samples)
+            for row in rows:
+                use = None if row["method"] == "zero-shot" else detector
+                row[split] = evaluate_shards(use, samples, progress=False, method=row["method"], config=config, source=source)
+                row[f"{split}/unseen-colours"] = evaluate_shards(use, recoloured, progress=False, method=row["method"], config=config, source=source)
+    columns = [("test-seen", "few"), ("test-seen", "cluttered"), ("test-unseen", "few"), ("test-unseen", "cluttered")]
+
+    def pct(value) -> str:
+        return "–" if value is None else f"{100 * value:.1f}"
+
+    lines = [
+        f"# Perception: Top-1 grasp success (%) on fresh RefGraspNet samples (n={n} per split)",
+        "",
+        "| Method | Seen few (1–4) | Seen cluttered (5–10) | Unseen few | Unseen cluttered | Seen all | Unseen all | Unseen colour words | mask IoU seen / unseen |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        cells = [pct(row[s]["by_clutter"][c]["top1"]) for s, c in columns]
+        colour_hits = sum(row[f"{s}/unseen-colours"]["top1"] * row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
+        colour_n = sum(row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
+        row["unseen_colours_top1"] = colour_hits / colour_n if colour_n else None
+        lines.append(f"| {METHOD_LABELS[row['method']]} | " + " | ".join(cells)
+                     + f" | {pct(row['test-seen']['top1'])} | {pct(row['test-unseen']['top1'])} | {pct(row['unseen_colours_top1'])}"
+                     + f" | {row['test-seen']['mask_iou']:.3f} / {row['test-unseen']['mask_iou']:.3f} |")
+    counts = " · ".join(f"{s} {c}: {rows[0][s]['by_clutter'][c]['n']}" for s, c in columns)
+    lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
+              f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
+              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}"
+              + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
+    (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    labels = [f"{s.removeprefix('test-')} {c}" for s, c in columns] + ["unseen colour words"]
+    bar = 0.8 / len(rows)
+    for k, row in enumerate(rows):
+        values = [row[s]["by_clutter"][c]["top1"] or 0.0 for s, c in columns] + [row["unseen_colours_top1"] or 0.0]
+        ax.bar(np.arange(len(labels)) + k * bar, values, width=bar, label=METHOD_LABELS[row["method"]])
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - bar / 2, labels)
+    ax.set_ylabel("Top-1 grasp success")
+    ax.set_ylim(0, 1)
+    ax.set_title("MapleGrasp, with ensembling, and the zero-shot baseline")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "perception-methods.png", dpi=110)
     plt.close(fig)
     return rows
