@@ -126,3 +126,52 @@ class PlanReferenceError(MapleAgentError):
 
     kind = "bad_reference"
     default_hint = "Check that the step saving that name succeeded and returned the field referred to."
+
+
+# -- planners and safety gates (the planners issue) ----------------------------------------------
+class InstructionError(MapleAgentError):
+    """The rule-based planner could not read an instruction; the message says what it understood."""
+
+    kind = "unparsed_instruction"
+    default_hint = (
+        "Say it as: 'pick up the red can', 'put the red can on the blue plate', "
+        "'pick up the ball, then the mug' or 'clear all the green blocks'."
+    )
+
+
+class NotAllowed(MapleAgentError):
+    """The tool exists but is not on this caller's allowlist."""
+
+    kind = "not_allowed"
+    default_hint = "Use one of the allowed tools; the allowlist is set by whoever started the planner."
+
+
+class OutsideWorkspace(Unreachable):
+    """A target pose lies outside the workspace box or the hand's limits; nothing moved.
+
+    A kind of ``Unreachable`` (the arm may not go there), with its own kind for gates and logs.
+    """
+
+    kind = "outside_workspace"
+    default_hint = "Choose a target on the table inside the workspace box, approached from above."
+
+
+class StepBudgetExceeded(MapleAgentError):
+    """An LLM planner used its whole step budget without finishing."""
+
+    kind = "step_budget"
+    default_hint = "Give the planner a larger --max-steps, or a simpler instruction."
+
+
+class PlannerError(MapleAgentError):
+    """The LLM planner could not be reached or configured, or answered with something unusable."""
+
+    kind = "planner"
+    default_hint = "Check MAPLE_LLM_BASE_URL, MAPLE_LLM_MODEL and the API key in the environment."
+
+
+class Cancelled(MapleAgentError):
+    """A long motion was cancelled by its caller; the arm stopped where it was."""
+
+    kind = "cancelled"
+    default_hint = "Observe again before the next motion; the hand may hold the object."

@@ -44,7 +44,7 @@ PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\.[A-Za-z_][A-Za-z0-9_]*|\[-?[0
 PART = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(-?[0-9]+)\]")
 RUNGS = ("next_grasp", "reobserve", "ensemble")
 # Failures worth another attempt: the world or the grasp was the problem, not the call.
-DEFAULT_RETRY_ON = ("grasp_failed", "collision", "timeout", "unreachable", "no_grasp", "not_found")
+DEFAULT_RETRY_ON = ("grasp_failed", "collision", "timeout", "unreachable", "outside_workspace", "no_grasp", "not_found")
 STEP_KINDS = ("tool", "do", "repeat", "for_each", "stop_if")
 
 Name = Annotated[str, Field(pattern=NAME_PATTERN, description="a name for later references")]
@@ -464,6 +464,28 @@ def validate_plan_document(document: Any) -> None:
         jsonschema.validate(document, plan_json_schema())
     except jsonschema.ValidationError as error:
         raise PlanError(f"plan: {'.'.join(map(str, error.absolute_path)) or 'document'}: {error.message}") from None
+
+
+def tools_of(plan: Plan) -> set[str]:
+    """Every tool running ``plan`` may call: its steps' tools, retry recoveries and re-observations."""
+    found: set[str] = set()
+
+    def walk(steps: list) -> None:
+        for step in steps:
+            retry = getattr(step, "retry", None)
+            if retry is not None:
+                found.update(retry.recover)
+                if "reobserve" in retry.ladder:
+                    found.add("observe")
+            if isinstance(step, ToolStep):
+                found.add(step.tool)
+            elif isinstance(step, DoStep):
+                walk(step.do)
+            elif isinstance(step, (RepeatStep, ForEachStep)):
+                walk(step.steps)
+
+    walk(plan.steps)
+    return found
 
 
 def grasps_source(steps: list, known: set[str] | None = None) -> str | None:

@@ -9,10 +9,12 @@ before each retry the episode log says why the last attempt failed and what chan
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel, Field
 
 from maple_agent.agent.plan import (
@@ -26,6 +28,7 @@ from maple_agent.agent.plan import (
     ToolStep,
     check_plan,
     evaluate,
+    tools_of,
     grasps_source,
     load_plan,
     resolve,
@@ -80,6 +83,7 @@ class RunSummary(BaseModel):
     duration_s: float
     log_path: str | None
     saved: dict[str, Any] = Field(description="results saved by save_as, as they ended up")
+    dry_run: dict | None = Field(default=None, description="for a dry run (in a copy of the world): the objects it moved")
 
     def to_dict(self) -> dict:
         return self.model_dump(mode="json")
@@ -123,6 +127,11 @@ class Runner:
         if reserved:
             raise PlanError(f"given results may not be named {', '.join(reserved)} (reserved)")
         check_plan(plan, self.toolbox.registry, set(given))
+        refused = sorted(t for t in tools_of(plan) if not self.toolbox.allows(t))
+        if refused:
+            self.toolbox.log("error", f"plan {plan.name!r} refused: it needs {', '.join(refused)}, not on the allowlist")
+            raise PlanError(f"plan {plan.name!r} needs tools that are not on the allowlist: {', '.join(refused)}",
+                            hint="allow them, or give a plan that uses only the allowed tools")
         self.scope: dict[str, Any] = {"vars": plan.vars, **given}
         self.producers: dict[str, ToolStep] = {}
         self.blocks: list[BlockSummary] = []
@@ -348,12 +357,16 @@ def run_plan(
     recorder: Any = None,
     episode_id: str | None = None,
     robot: str | None = None,
+    allow: Iterable[str] | None = None,
+    dry_run: bool = False,
 ) -> RunSummary:
     """Load, check, and run a plan in its scene; the convenience behind ``maple-agent run``.
 
     The plan is checked before the world is touched. Without ``world`` a new one is built
     (``robot``) and reset to the plan's scene (``seed`` overrides the plan's); a given
-    world is reset only when ``seed`` is given or it has no scene yet.
+    world is reset only when ``seed`` is given or it has no scene yet. ``allow``: the
+    tools the plan may use. ``dry_run``: run it in a copy of the world (``World.fork``)
+    and report what it would do; the world itself does not move.
     """
     from maple_agent.world.world import World
 
@@ -366,12 +379,29 @@ def run_plan(
         if own_world or seed is not None or world.model is None:
             scene = with_scene(plan, seed=seed).scene
             world.reset(seed=scene.seed, split=scene.split, n_objects=scene.n_objects)
-        toolbox = Toolbox(world, log_dir=log_dir, checkpoint=checkpoint, recorder=recorder, episode_id=episode_id,
-                          plan=plan.model_dump(mode="json"))
+        target = world.fork() if dry_run else world
+        toolbox = Toolbox(target, log_dir=log_dir, checkpoint=checkpoint, recorder=recorder, episode_id=episode_id,
+                          allow=allow, plan=plan.model_dump(mode="json"))
         try:
-            return Runner(toolbox).run(plan)
+            summary = Runner(toolbox).run(plan)
+            if dry_run:
+                summary.dry_run = {"moved": moved_objects(world, target)}
+            return summary
         finally:
             toolbox.close()
+            if dry_run:
+                target.close()
     finally:
         if own_world:
             world.close()
+
+
+def moved_objects(before, after, tolerance: float = 0.01) -> list[dict]:
+    """Objects whose position differs by more than ``tolerance`` m between two worlds of one scene."""
+    moved = []
+    for a, b in zip(before.ground_truth(), after.ground_truth()):
+        shift = float(np.linalg.norm(b.pose.position - a.pose.position))
+        if shift > tolerance:
+            moved.append({"object": a.label, "from": np.round(a.pose.position, 3).tolist(),
+                          "to": np.round(b.pose.position, 3).tolist(), "shift_m": round(shift, 3)})
+    return moved

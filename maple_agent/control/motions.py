@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maple_agent.control.ik import DifferentialIK, PoseError, pose_error
+from maple_agent.control.workspace import Workspace
 from maple_agent.errors import Collision, GraspFailed, Timeout, ToolInputError, Unreachable
 from maple_agent.types import Grasp6D, Pose, matrix_to_quat, quat_to_matrix
 from maple_agent.world.world import CONTROL_DT, TIMESTEP, World
@@ -72,8 +73,8 @@ def slerp_matrix(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
 class Motions:
     """The motion skills of one arm in one ``World``."""
 
-    def __init__(self, world: World, settings: MotionSettings = MotionSettings()) -> None:
-        self.world, self.settings = world, settings
+    def __init__(self, world: World, settings: MotionSettings = MotionSettings(), workspace: Workspace = Workspace()) -> None:
+        self.world, self.settings, self.workspace = world, settings, workspace
         self.ik = DifferentialIK(world.robot, dt=CONTROL_DT)
         self.on_tick = None  # optional callback(world) after each control tick (joint-state logging)
 
@@ -99,7 +100,12 @@ class Motions:
         return {self.world.model.body(b).name for b in self.world.robot_bodies}
 
     def check_reachable(self, target: Pose) -> np.ndarray:
-        """Joint configuration for ``target`` or ``Unreachable``; nothing moves."""
+        """Joint configuration for ``target``, or ``OutsideWorkspace`` / ``Unreachable``; nothing moves.
+
+        Every motion calls this for each of its targets before its first tick, so the
+        workspace gate sees every target pose before the arm moves.
+        """
+        self.workspace.check(target)
         return self.ik.solve(target, self.world.arm_q())
 
     def move_to(
@@ -154,6 +160,7 @@ class Motions:
 
     def set_jaw(self, width: float, settle: float = 0.3) -> float:
         """Open or close the jaw to ``width`` without caring for contact; returns the width reached."""
+        self.workspace.check_width(width, self.world.robot.max_width)
         self.world.set_jaw(width)
         for _ in range(int(settle / CONTROL_DT)):
             self._tick()
@@ -209,7 +216,7 @@ class Motions:
         try:
             self.check_reachable(self.pregrasp_pose(grasp))
             self.check_reachable(grasp.pose)
-        except Unreachable:
+        except Unreachable:  # OutsideWorkspace too
             return False
         return True
 
@@ -220,6 +227,7 @@ class Motions:
         """Open the jaw wide enough and hover ``standoff`` back along the approach axis."""
         self.validate_grasp(grasp)
         self.check_reachable(grasp.pose)
+        self.check_reachable(self.pregrasp_pose(grasp))  # both gated before the jaw is commanded
         self.world.set_jaw(min(self.world.robot.max_width, grasp.width + self.settings.jaw_open_margin))
         return self.move_to(self.pregrasp_pose(grasp), name="pregrasp", allowed=frozenset())
 

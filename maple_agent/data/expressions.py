@@ -402,15 +402,21 @@ def describe(objects: Sequence[ObjectState], target: int) -> list[Description]:
     return [f for f in unique if _is_minimal(f, found)]
 
 
-def phrase(form: Description, rng: np.random.Generator) -> str:
-    """Say a description inside one of the instruction templates."""
+def noun_phrase(form: Description, rng: np.random.Generator) -> str:
+    """Say a description as a noun phrase without its article ("red can left of the blue box")."""
     head = form.noun if form.noun is not None else GENERIC_HEADS[rng.integers(len(GENERIC_HEADS))]
-    noun_phrase = " ".join(w for w in (form.size, form.colour, form.shape, head) if w is not None)
+    said = " ".join(w for w in (form.size, form.colour, form.shape, head) if w is not None)
     if form.relation is not None:
         options = RELATION_PHRASES[form.relation]
         anchors = {key: a.phrase for key, a in zip("ab", form.anchors)}
-        noun_phrase = options[rng.integers(len(options))].format(np=noun_phrase, **anchors)
-    return TEMPLATES[rng.integers(len(TEMPLATES))].format(np=noun_phrase)
+        said = options[rng.integers(len(options))].format(np=said, **anchors)
+    return said
+
+
+def phrase(form: Description, rng: np.random.Generator) -> str:
+    """Say a description inside one of the instruction templates."""
+    said = noun_phrase(form, rng)
+    return TEMPLATES[rng.integers(len(TEMPLATES))].format(np=said)
 
 
 def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator, k: int = 2) -> list[Expression]:

@@ -41,7 +41,8 @@ if TYPE_CHECKING:
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 TOOL_NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 # Names a tool may not take: they are the Toolbox's own methods.
-RESERVED_NAMES = frozenset({"call", "tools", "close", "log", "skill", "available", "add_grasp", "add_mask", "history"})
+RESERVED_NAMES = frozenset({"call", "tools", "close", "log", "skill", "available", "add_grasp", "add_mask", "history",
+                            "allow", "allows", "skills"})
 
 
 class ToolInput(BaseModel):
@@ -208,10 +209,13 @@ def error_result(error: BaseException) -> dict:
 
 
 def parse_raw_args(raw: Any) -> dict:
-    """Arguments as a dict: ``None`` is ``{}``, a JSON string is parsed, anything else must be an object."""
+    """Arguments as a dict: ``None`` is ``{}``, a JSON string is parsed (twice when it was
+    encoded twice, as some LLMs send it), anything else must be an object."""
     if raw is None:
         return {}
-    if isinstance(raw, (str, bytes, bytearray)):
+    for _ in range(2):
+        if not isinstance(raw, (str, bytes, bytearray)):
+            break
         try:
             raw = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -219,6 +223,32 @@ def parse_raw_args(raw: Any) -> dict:
     if not isinstance(raw, dict):
         raise ToolInputError(f"arguments must be a JSON object, got {type(raw).__name__}")
     return raw
+
+
+def _accepts_string(schema: dict) -> bool:
+    """Whether a value of ``schema`` may be a string (an untyped schema accepts anything)."""
+    kinds = schema.get("type")
+    if kinds is None and not any(k in schema for k in ("enum", "const", "anyOf", "oneOf")):
+        return True
+    if kinds == "string" or (isinstance(kinds, list) and "string" in kinds):
+        return True
+    if any(isinstance(v, str) for v in [*schema.get("enum", []), schema.get("const")]):
+        return True
+    return any(_accepts_string(s) for s in [*schema.get("anyOf", []), *schema.get("oneOf", [])])
+
+
+def decode_json_fields(args: dict, schema: dict) -> dict:
+    """``args`` with fields an LLM sent as JSON text (``"position": "[0.4, 0.2, 0]"``) decoded,
+    where the field's schema takes no string; any other value is left for validation to judge."""
+    properties = schema.get("properties", {})
+    decoded = dict(args)
+    for key, value in args.items():
+        if isinstance(value, str) and key in properties and not _accepts_string(properties[key]):
+            try:
+                decoded[key] = json.loads(value)
+            except json.JSONDecodeError:
+                pass
+    return decoded
 
 
 def _non_finite(node: Any, trail: tuple[Any, ...] = ()) -> tuple[Any, ...] | None:
@@ -275,7 +305,7 @@ class Skill:
 
     def parse(self, raw: Any) -> ToolInput:
         """Raw arguments to the input model, or ``ToolInputError`` naming the offending field."""
-        args = parse_raw_args(raw)
+        args = decode_json_fields(parse_raw_args(raw), self.input_schema)
         error = jsonschema.exceptions.best_match(self.validator.iter_errors(args))
         if error is not None:
             raise jsonschema_error(error)

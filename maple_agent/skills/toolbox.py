@@ -19,6 +19,7 @@ import logging
 import os
 import time
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ import numpy as np
 import maple_agent.skills.manipulation  # noqa: F401  (registers the manipulation tools)
 import maple_agent.skills.perception  # noqa: F401  (registers the perception tools)
 from maple_agent.control.motions import Motions
-from maple_agent.errors import MapleAgentError
+from maple_agent.errors import MapleAgentError, NotAllowed, ToolInputError
 from maple_agent.skills.registry import (
     ERROR_RESULT_SCHEMA,
     REGISTRY,
@@ -132,7 +133,8 @@ class Toolbox:
     ``maple_agent.episode.recorder.EpisodeRecorder``). ``checkpoint``: the MapleGrasp
     weights (default ``$MAPLE_AGENT_CHECKPOINT`` or the shipped file), loaded on the first
     perception call (``detector``: an already loaded ``MapleDetector`` to share between
-    episodes). ``plan``: recorded in the episode's meta.
+    episodes). ``plan``: recorded in the episode's meta. ``allow``: the only tools this caller may call (None:
+    all); a call to any other is refused as ``not_allowed`` and logged like every call.
     """
 
     def __init__(
@@ -143,6 +145,7 @@ class Toolbox:
         recorder: Any = None,
         episode_id: str | None = None,
         *,
+        allow: Iterable[str] | None = None,
         plan: dict | None = None,
         motions: Motions | None = None,
         detector: Any = None,
@@ -152,6 +155,10 @@ class Toolbox:
             raise MapleAgentError("the world has no scene yet", hint="call world.reset(seed=...) before making a Toolbox")
         self.world = world
         self.registry = registry
+        self.allow = None if allow is None else frozenset(allow)
+        unknown = sorted((self.allow or set()) - set(registry.names()))
+        if unknown:
+            raise ToolInputError(f"the allowlist names unknown tools {', '.join(unknown)}; tools: {', '.join(registry.names())}")
         self.episode_id = safe_episode_id(episode_id) if episode_id is not None else new_episode_id()
         self.checkpoint_path = resolve_checkpoint(checkpoint)
         self.motions = motions or Motions(world)
@@ -242,6 +249,8 @@ class Toolbox:
         step = self._step
         try:
             skill = self.registry.get(name)
+            if self.allow is not None and name not in self.allow:
+                raise NotAllowed(f"tool {name!r} is not on this caller's allowlist ({', '.join(sorted(self.allow))})")
         except MapleAgentError as error:
             skill = None
             result = error_result(error)
@@ -270,11 +279,19 @@ class Toolbox:
         return self.registry.get(name)
 
     def available(self, name: str) -> bool:
-        return name in self.registry and self.registry.get(name).available
+        return name in self.registry and self.registry.get(name).available and self.allows(name)
+
+    def allows(self, name: str) -> bool:
+        """Whether this caller may call ``name`` (the allowlist; every tool when there is none)."""
+        return self.allow is None or name in self.allow
+
+    def skills(self) -> list[Skill]:
+        """The tools this caller may call, in registration order."""
+        return [s for s in self.registry if self.allows(s.name)]
 
     def tools(self) -> list[dict]:
-        """Every tool's manifest: name, description, availability, annotations, input and output schema."""
-        return [s.to_manifest() for s in self.registry]
+        """Every allowed tool's manifest: name, description, availability, annotations, input and output schema."""
+        return [s.to_manifest() for s in self.skills()]
 
     # -- grasps and masks from elsewhere (other grasp sources, tests) -------------------------------
     def add_grasp(self, grasp: Grasp6D, observation_id: str | None = None, mask_id: str | None = None,

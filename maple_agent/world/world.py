@@ -151,6 +151,14 @@ class World:
             body = self.model.body_parentid[body]
         return root == 0
 
+    def fork(self) -> World:
+        """A second world in exactly this state (same scene, same physics state): dry runs move it, not this one."""
+        self._require_scene()
+        copy = World(self.robot, self.image_size)
+        copy.reset(seed=self.scene.seed, scene=self.scene)
+        copy.restore_state(self.sim_state())
+        return copy
+
     def close(self) -> None:
         if self._rig is not None:
             self._rig.close()
