@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.episode.commands import add_audit_commands, add_logging_bench
 
     add_audit_commands(commands)
+    from maple_agent.agent.commands import add_planner_commands
+
+    add_planner_commands(commands)
 
     train = commands.add_parser("train", help="train MapleGrasp (two stages) from a config file; resumable")
     train.add_argument("--config", required=True, help="YAML file, e.g. configs/maplegrasp.yaml")
@@ -123,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_episode_bench(benches)
     add_logging_bench(benches)
+    from maple_agent.bench.planners import add_planner_bench
+
+    add_planner_bench(benches)
     return parser
 
 

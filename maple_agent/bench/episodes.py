@@ -21,6 +21,7 @@ import numpy as np
 from maple_agent.agent.plan import load_plan, with_vars
 from maple_agent.agent.runner import Runner
 from maple_agent.data.expressions import refer
+from maple_agent.errors import MapleAgentError
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.world import World
@@ -39,7 +40,8 @@ def _judge(world: World, target_index: int, start_z: float) -> tuple[bool, float
     return bool(rise >= LIFT_SUCCESS and body in left and body in right), rise
 
 
-def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int) -> dict:
+def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, plan_for=None) -> dict:
+    """One episode; ``plan_for(instruction) -> Plan`` replaces ``plan`` (a planner instead of the plan file)."""
     rng = np.random.default_rng(seed + 104_729)
     world.reset(seed=seed, split=split, n_objects=n_objects)
     objects = world.ground_truth()
@@ -54,7 +56,13 @@ def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_obj
         return {"seed": seed, "skipped": "no unique referring expression in this scene"}
     start_z = float(objects[target_index].pose.position[2])
     started = time.perf_counter()
-    summary = runner_factory().run(with_vars(plan, {"query": expression.text}))
+    try:
+        chosen = with_vars(plan, {"query": expression.text}) if plan_for is None else plan_for(expression.text)
+    except MapleAgentError as error:  # the planner refused the instruction: a failed episode
+        return {"seed": seed, "target": objects[target_index].label, "query": expression.text, "band": expression.band,
+                "n_objects": n_objects, "success": False, "first_attempt_success": False, "agent_says_success": False,
+                "attempts": 0, "rise_m": 0.0, "error_kind": error.kind, "seconds": time.perf_counter() - started}
+    summary = runner_factory().run(chosen)
     seconds = time.perf_counter() - started
     success, rise = _judge(world, target_index, start_z)
     pick = summary.blocks[-1] if summary.blocks else None
@@ -86,6 +94,7 @@ def run(
     log_dir: str | Path | None = None,
     robot: str | None = None,
     plan_path: str | Path = DEFAULT_PLAN,
+    plan_for=None,
 ) -> dict:
     """Run ``trials`` episodes; returns the figures and writes JSON and a Markdown table to ``out_dir``."""
     plan = load_plan(plan_path)
@@ -102,7 +111,7 @@ def run(
     try:
         for k in range(trials):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
-            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects)
+            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, plan_for)
             toolbox = shared.pop("toolbox", None)
             if toolbox is not None:
                 toolbox.close()

@@ -76,6 +76,8 @@ def run_and_report(plan: str | Path, args: argparse.Namespace) -> int:
         checkpoint=getattr(args, "checkpoint", None),
         vars=dict(getattr(args, "var", None) or []),
         robot=_robot(args),
+        allow=getattr(args, "allow", None),
+        dry_run=getattr(args, "dry_run", False),
     )
     data = summary.to_dict()
     if args.json:
@@ -105,6 +107,10 @@ def format_summary(data: dict) -> str:
         lines.append(f"retry after attempt {retry['attempt']} ({retry['tool']}: {retry['kind']}): {retry['rung'] or 'gave up'}")
     if data["error"]:
         lines.append(f"error: {data['error']['kind']}: {data['error']['message']}")
+    if data.get("dry_run") is not None:
+        moved = data["dry_run"]["moved"]
+        lines.append("dry run in a copy of the world; the world itself did not move. It would move: "
+                     + ("; ".join(f"{m['object']} {m['from']} -> {m['to']}" for m in moved) or "nothing"))
     return "\n".join(lines)
 
 
@@ -137,13 +143,35 @@ def add_tool_commands(subparsers: argparse._SubParsersAction) -> None:
     run.set_defaults(func=cmd_run)
 
 
-def add_run_options(parser: argparse.ArgumentParser) -> None:
-    """The options of ``run`` (``demo`` shares them)."""
-    parser.add_argument("--seed", type=int, default=None, help="scene seed (default: the plan's scene.seed)")
+def allowlist(text: str) -> frozenset[str]:
+    """``--allow observe,detect_grasp``: tool names; ``reads_only`` stands for every tool that only reads."""
+    from maple_agent.skills.registry import REGISTRY
+
+    names: set[str] = set()
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        if item in ("reads_only", "read-only"):
+            names |= {s.name for s in REGISTRY if s.annotations.reads_only}
+        elif item in REGISTRY:
+            names.add(item)
+        else:
+            raise argparse.ArgumentTypeError(f"no tool named {item!r}; tools: {', '.join(REGISTRY.names())}, or reads_only")
+    return frozenset(names)
+
+
+def add_episode_options(parser: argparse.ArgumentParser, seed_help: str = "scene seed (default: the plan's scene.seed)") -> None:
+    """The options of every command that runs an episode: scene seed, log, weights, output, gates."""
+    parser.add_argument("--seed", type=int, default=None, help=seed_help)
     parser.add_argument("--log-dir", default="logs", help="where the episode log goes (default: logs)")
     parser.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    parser.add_argument("--var", type=_var, action="append", metavar="NAME=VALUE", help="override one of the plan's vars")
     parser.add_argument("--json", action="store_true", help="print the summary as one line of JSON")
+    parser.add_argument("--allow", type=allowlist, metavar="TOOLS", help="only these tools (comma-separated; reads_only: every tool that only reads)")
+    parser.add_argument("--dry-run", action="store_true", help="run in a copy of the world and report what would happen; nothing moves")
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options of ``run`` (``demo`` shares them)."""
+    add_episode_options(parser)
+    parser.add_argument("--var", type=_var, action="append", metavar="NAME=VALUE", help="override one of the plan's vars")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

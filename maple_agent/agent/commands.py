@@ -1,0 +1,113 @@
+"""``maple-agent pick "…"``, ``maple-agent do "…"`` and ``maple-agent serve-mcp``: planners from the shell.
+
+Exit codes as ``run``: 0 done, 1 the robot failed (typed error in the summary), 2 the
+instruction or plan was refused before anything moved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import yaml
+
+from maple_agent.errors import PlannerError
+from maple_agent.skills.commands import add_episode_options, allowlist, format_summary, run_and_report
+from maple_agent.world.scene import SPLITS
+
+
+def _scene_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--split", default="seen", choices=SPLITS)
+    parser.add_argument("--objects", type=int, default=4, help="objects on the table (1-12)")
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """``pick`` / ``do``: plan the instruction (rules or an LLM) and run it, or show the plan."""
+    if args.planner == "llm":
+        if args.print_plan:
+            raise PlannerError("the LLM planner has no plan before it runs", hint="use --planner rules with --print-plan")
+        return _run_llm(args)
+    from maple_agent.agent.rules import plan_instruction, plan_pick
+
+    make = plan_pick if args.command == "pick" else plan_instruction
+    plan = make(args.instruction, split=args.split, seed=args.seed or 0, n_objects=args.objects)
+    if args.print_plan:
+        print(yaml.safe_dump(plan.model_dump(mode="json", exclude_unset=True), sort_keys=False, width=120), end="")
+        return 0
+    return run_and_report(plan, args)
+
+
+def _run_llm(args: argparse.Namespace) -> int:
+    from maple_agent.agent.llm import LLMConfig, LLMPlanner
+    from maple_agent.agent.runner import moved_objects
+    from maple_agent.skills.toolbox import Toolbox
+    from maple_agent.world.world import World
+
+    config = LLMConfig.from_env(provider=args.provider, model=args.model, base_url=args.base_url, max_steps=args.max_steps)
+    instruction = args.instruction if args.command == "do" else f"Pick up and lift this, then verify the hold: {args.instruction}"
+    world = World(getattr(args, "robot", None))
+    try:
+        world.reset(seed=args.seed or 0, split=args.split, n_objects=args.objects)
+        target = world.fork() if args.dry_run else world
+        try:
+            with Toolbox(target, log_dir=args.log_dir, checkpoint=args.checkpoint, allow=args.allow) as toolbox:
+                data = LLMPlanner(config).run(toolbox, instruction).to_dict()
+            if args.dry_run:
+                data["dry_run"] = {"moved": moved_objects(world, target)}
+        finally:
+            if target is not world:
+                target.close()
+    finally:
+        world.close()
+    if args.json:
+        print(json.dumps(data))
+    else:
+        print(format_summary({**data, "plan": f"llm {config.provider}:{config.model}", "seed": args.seed or 0,
+                              "attempts": data["tool_calls"], "retries": []}))
+        print(f"model: {data['final_text']}")
+    return 0 if data["success"] else 1
+
+
+def cmd_serve_mcp(args: argparse.Namespace) -> int:
+    """``serve-mcp``: one seeded scene, its Toolbox served over stdio until the client leaves."""
+    from maple_agent.mcp_server import McpToolbox
+    from maple_agent.skills.toolbox import Toolbox
+    from maple_agent.world.world import World
+
+    world = World(getattr(args, "robot", None))
+    try:
+        world.reset(seed=args.seed, split=args.split, n_objects=args.objects)
+        with Toolbox(world, log_dir=args.log_dir, checkpoint=args.checkpoint, allow=args.allow) as toolbox:
+            McpToolbox(toolbox).serve_stdio()
+    finally:
+        world.close()
+    return 0
+
+
+def add_planner_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``pick``, ``do`` and ``serve-mcp`` to the CLI."""
+    helps = {
+        "pick": "pick up and lift one object named in words: maple-agent pick \"the red can\"",
+        "do": "plan an instruction and run it: maple-agent do \"put the red can on the blue plate\"",
+    }
+    for name, text in helps.items():
+        command = subparsers.add_parser(name, help=text)
+        command.add_argument("instruction", help="what to do, in plain words")
+        command.add_argument("--planner", choices=["rules", "llm"], default="rules",
+                             help="rules (default) or an LLM over MAPLE_LLM_PROVIDER / MAPLE_LLM_BASE_URL / MAPLE_LLM_MODEL")
+        command.add_argument("--print-plan", action="store_true", help="print the checked plan (YAML) and move nothing")
+        add_episode_options(command, seed_help="scene seed (default 0)")
+        _scene_options(command)
+        command.add_argument("--provider", choices=["openai", "anthropic"], help="LLM protocol (default $MAPLE_LLM_PROVIDER or openai)")
+        command.add_argument("--model", help="LLM model (default $MAPLE_LLM_MODEL)")
+        command.add_argument("--base-url", help="LLM server (default $MAPLE_LLM_BASE_URL or the provider's)")
+        command.add_argument("--max-steps", type=int, default=None, help="the LLM's tool-call budget (default 20)")
+        command.set_defaults(func=cmd_plan)
+
+    serve = subparsers.add_parser("serve-mcp", help="serve the tools over MCP (stdio) on one seeded scene")
+    serve.add_argument("--seed", type=int, default=0)
+    _scene_options(serve)
+    serve.add_argument("--log-dir", default="logs", help="where the episode log goes (default: logs)")
+    serve.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
+    serve.add_argument("--allow", type=allowlist, metavar="TOOLS", help="only these tools (comma-separated; reads_only: every tool that only reads)")
+    serve.set_defaults(func=cmd_serve_mcp)

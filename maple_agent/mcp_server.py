@@ -1,0 +1,145 @@
+"""The Toolbox as an MCP server over stdio (``maple-agent serve-mcp``, extra ``[mcp]``).
+
+Any agent that speaks MCP gets the same tools as the Python API and the planners: the
+registry's input schemas, the result envelope as the output schema (results come as
+structured content, and as JSON text for clients that read only text), and the
+annotations as MCP hints (reads only → readOnlyHint; moves the robot or changes the
+world → destructiveHint). Every call passes ``Toolbox.call``, so it is validated, gated
+by the allowlist and the workspace, and logged to the episode's MCAP file.
+
+Long motions report progress (``notifications/progress`` with sim seconds, when the
+client asked for it) and stop where they are when the client cancels the request: the
+arm is held at its current joints and the call ends as a ``cancelled`` error.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable
+from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
+
+from maple_agent.errors import Cancelled, PlannerError
+from maple_agent.skills.registry import JSON_SCHEMA_DIALECT, Skill
+from maple_agent.skills.toolbox import Toolbox
+
+PROGRESS_PERIOD = 0.1  # s of sim time between progress notifications
+INSTRUCTIONS = (
+    "Tools of a simulated Franka Panda over a tabletop. Images, masks and grasps travel as handles "
+    "(observation_id, mask_id, grasp_id). A pick: observe, detect_grasp, execute_grasp, lift, verify_grasp. "
+    "Results are {ok: true, ...} or a typed error {ok: false, error: {kind, message, hint}}."
+)
+
+
+def _package_version() -> str:
+    try:
+        return version("maple-agent")
+    except PackageNotFoundError:
+        return "0"
+
+
+def mcp_tool(skill: Skill):
+    """The MCP description of one tool: schemas and annotations from the registry."""
+    import mcp_types as types
+
+    notes = skill.annotations
+    output = {"$schema": JSON_SCHEMA_DIALECT, "type": "object", **skill.result_schema["anyOf"][0]}
+    return types.Tool(
+        name=skill.name,
+        description=skill.description,
+        input_schema={k: v for k, v in skill.input_schema.items() if k != "$schema"},
+        output_schema=output,
+        annotations=types.ToolAnnotations(
+            title=skill.name.replace("_", " "),
+            read_only_hint=notes.reads_only,
+            destructive_hint=notes.changes_world,
+            idempotent_hint=notes.reads_only,
+            open_world_hint=False,
+        ),
+    )
+
+
+@contextmanager
+def _watched(toolbox: Toolbox, on_tick: Callable[[], None]):
+    """Call ``on_tick`` after every control tick of the motions while the block runs."""
+    motions = toolbox.motions
+    previous = motions.on_tick
+
+    def tick(world) -> None:
+        if previous is not None:
+            previous(world)
+        on_tick()
+
+    motions.on_tick = tick
+    try:
+        yield
+    finally:
+        motions.on_tick = previous
+
+
+class McpToolbox:
+    """Serves one Toolbox's (allowed) tools; calls run one at a time in a worker thread."""
+
+    def __init__(self, toolbox: Toolbox) -> None:
+        self.toolbox = toolbox
+        self.lock = threading.Lock()  # the Toolbox and the world are not thread-safe
+
+    def server(self):
+        try:
+            import anyio
+            import mcp_types as types
+            from mcp.server import Server
+        except ImportError:
+            raise PlannerError("the mcp package is not installed", hint="pip install 'maple-agent[mcp]'") from None
+        toolbox = self.toolbox
+
+        async def list_tools(ctx, params) -> types.ListToolsResult:
+            return types.ListToolsResult(tools=[mcp_tool(s) for s in toolbox.skills()])
+
+        async def call_tool(ctx, params) -> types.CallToolResult:
+            portal = anyio.from_thread
+            cancel = threading.Event()
+            last = [toolbox.world.time]
+            start = toolbox.world.time
+
+            def on_tick() -> None:
+                world = toolbox.world
+                if cancel.is_set():
+                    world.command_arm(world.arm_q())  # hold where it is
+                    raise Cancelled(f"{params.name} was cancelled by the client after {world.time - start:.2f} s of motion")
+                if world.time - last[0] >= PROGRESS_PERIOD:
+                    last[0] = world.time
+                    where = [round(float(x), 3) for x in world.tcp_pose().position]
+                    portal.run(ctx.session.report_progress, world.time - start, None, f"{params.name}: TCP at {where}")
+
+            def work() -> dict:
+                with self.lock, _watched(toolbox, on_tick):
+                    return toolbox.call(params.name, params.arguments)
+
+            try:
+                result = await anyio.to_thread.run_sync(work, abandon_on_cancel=True)
+            except anyio.get_cancelled_exc_class():
+                cancel.set()  # the worker stops at its next tick and logs the cancelled call
+                raise
+            return types.CallToolResult(
+                content=[types.TextContent(text=json.dumps(result))],
+                structured_content=result,
+                is_error=not result["ok"],
+            )
+
+        return Server("maple-agent", version=_package_version(), instructions=INSTRUCTIONS,
+                      on_list_tools=list_tools, on_call_tool=call_tool)
+
+    def serve_stdio(self) -> None:
+        """Serve over stdin/stdout until the client closes the connection."""
+        import anyio
+        from mcp.server.stdio import stdio_server
+
+        server = self.server()
+
+        async def main() -> None:
+            async with stdio_server() as (read, write):
+                await server.run(read, write, server.create_initialization_options())
+
+        anyio.run(main)
