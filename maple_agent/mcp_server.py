@@ -14,9 +14,11 @@ arm is held at its current joints and the call ends as a ``cancelled`` error.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 
@@ -79,15 +81,19 @@ def _watched(toolbox: Toolbox, on_tick: Callable[[], None]):
 
 
 class McpToolbox:
-    """Serves one Toolbox's (allowed) tools; calls run one at a time in a worker thread."""
+    """Serves one Toolbox's (allowed) tools; calls run one at a time on one worker thread.
+
+    One thread, always the same: the Toolbox and the world are not thread-safe, and the
+    renderer's OpenGL context belongs to the thread that made it (so the world is also
+    closed there when serving ends).
+    """
 
     def __init__(self, toolbox: Toolbox) -> None:
         self.toolbox = toolbox
-        self.lock = threading.Lock()  # the Toolbox and the world are not thread-safe
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="maple-mcp")
 
     def server(self):
         try:
-            import anyio
             import mcp_types as types
             from mcp.server import Server
         except ImportError:
@@ -98,7 +104,7 @@ class McpToolbox:
             return types.ListToolsResult(tools=[mcp_tool(s) for s in toolbox.skills()])
 
         async def call_tool(ctx, params) -> types.CallToolResult:
-            portal = anyio.from_thread
+            loop = asyncio.get_running_loop()
             cancel = threading.Event()
             last = [toolbox.world.time]
             start = toolbox.world.time
@@ -111,15 +117,16 @@ class McpToolbox:
                 if world.time - last[0] >= PROGRESS_PERIOD:
                     last[0] = world.time
                     where = [round(float(x), 3) for x in world.tcp_pose().position]
-                    portal.run(ctx.session.report_progress, world.time - start, None, f"{params.name}: TCP at {where}")
+                    sent = ctx.session.report_progress(world.time - start, None, f"{params.name}: TCP at {where}")
+                    asyncio.run_coroutine_threadsafe(sent, loop).result(timeout=10)
 
             def work() -> dict:
-                with self.lock, _watched(toolbox, on_tick):
+                with _watched(toolbox, on_tick):
                     return toolbox.call(params.name, params.arguments)
 
             try:
-                result = await anyio.to_thread.run_sync(work, abandon_on_cancel=True)
-            except anyio.get_cancelled_exc_class():
+                result = await loop.run_in_executor(self.worker, work)
+            except asyncio.CancelledError:
                 cancel.set()  # the worker stops at its next tick and logs the cancelled call
                 raise
             return types.CallToolResult(
@@ -142,4 +149,8 @@ class McpToolbox:
             async with stdio_server() as (read, write):
                 await server.run(read, write, server.create_initialization_options())
 
-        anyio.run(main)
+        try:
+            anyio.run(main)  # the asyncio backend: call_tool awaits the worker through the loop
+        finally:
+            self.worker.submit(self.toolbox.world.close).result()
+            self.worker.shutdown()
