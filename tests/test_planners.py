@@ -97,6 +97,7 @@ def test_a_sequence_sets_the_first_object_aside_and_it_refers_back():
         Task("pick", ObjectPhrase("can", "red", "small", relation="left_of", anchors=(ObjectPhrase("box", "blue"),))),
         Task("pick", ObjectPhrase("golf ball")),
     ]
+    assert [t.target.text for t in parse_instruction("get the ball, the mug and the red can")] == ["ball", "mug", "red can"]
     place = parse_instruction("put the can on the far left on top of the flat round thing")
     assert place == [Task("place", ObjectPhrase("can", relation="leftmost"), ObjectPhrase(shape="flat round"))]
 

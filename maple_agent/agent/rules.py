@@ -309,7 +309,7 @@ def _split_sequence(words: list[str]) -> list[list[str]]:
             current.append(words[i])
             i += 1
     clauses.append(current)
-    return [[w for w in c if w not in (",",)] or [] for c in clauses if any(w != "," for w in c)]
+    return [c for c in clauses if any(w != "," for w in c)]
 
 
 def _clauses(words: list[str], previous_verb: tuple[str, ...] | None) -> list[tuple[Task, tuple[str, ...]]]:
@@ -418,7 +418,8 @@ def _steps_for(n: int, task: Task, zones: list[list[float]], set_aside: bool) ->
     return [loop]
 
 
-def plan_tasks(tasks: list[Task], instruction: str, split: str = "seen", seed: int = 0, n_objects: int = 4) -> Plan:
+def plan_tasks(tasks: list[Task], instruction: str, split: str = "seen", seed: int = 0, n_objects: int = 4,
+               command: str = "do") -> Plan:
     """The checked plan for ``tasks``: the shipped plans' steps, one group per task."""
     if not tasks:
         raise InstructionError(f"{instruction!r} asks for nothing")
@@ -427,7 +428,7 @@ def plan_tasks(tasks: list[Task], instruction: str, split: str = "seen", seed: i
     for n, task in enumerate(tasks, start=1):
         steps += _steps_for(n, task, zones, set_aside=task.kind == "pick" and n < len(tasks))
     plan = load_plan({
-        "name": ("do: " + " ".join(instruction.split()))[:100],
+        "name": (f"{command}: " + " ".join(instruction.split()))[:100],
         "description": f"planned by rules from {instruction!r}",
         "scene": {"split": split, "seed": seed, "n_objects": n_objects},
         "steps": steps,
@@ -453,4 +454,4 @@ def plan_pick(instruction: str, split: str = "seen", seed: int = 0, n_objects: i
         said = ", ".join(f"{t.kind} {t.target.text}" for t in tasks)
         raise InstructionError(f"pick takes one object to pick up; {instruction!r} asks for: {said}",
                                hint=f'use maple-agent do "{instruction}" for places, sequences and clearing')
-    return plan_tasks(tasks, instruction, split, seed, n_objects)
+    return plan_tasks(tasks, instruction, split, seed, n_objects, command="pick")

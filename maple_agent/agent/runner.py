@@ -28,10 +28,10 @@ from maple_agent.agent.plan import (
     ToolStep,
     check_plan,
     evaluate,
-    tools_of,
     grasps_source,
     load_plan,
     resolve,
+    tools_of,
     with_scene,
     with_vars,
 )
