@@ -95,8 +95,10 @@ def run(
     robot: str | None = None,
     plan_path: str | Path = DEFAULT_PLAN,
     plan_for=None,
+    with_episodes: bool = False,
 ) -> dict:
-    """Run ``trials`` episodes; returns the figures and writes JSON and a Markdown table to ``out_dir``."""
+    """Run ``trials`` episodes; returns the figures (and each episode with ``with_episodes``) and
+    writes JSON and a Markdown table to ``out_dir``."""
     plan = load_plan(plan_path)
     world = World(robot)
     rng = np.random.default_rng(seed)
@@ -142,7 +144,7 @@ def run(
     }
     if out_dir is not None:
         write_report(Path(out_dir), figures, episodes)
-    return figures
+    return {**figures, "episodes": episodes} if with_episodes else figures
 
 
 def _mean(values) -> float | None:

@@ -120,12 +120,24 @@ def _interval(p: float, n: int) -> float:
     return 1.96 * math.sqrt(max(p * (1 - p), 1e-9) / n) if n else float("nan")
 
 
+def _paired(by_plan: list[dict], by_do: list[dict]) -> dict[str, int]:
+    """Episodes (same seed, same instruction) by outcome under each driver."""
+    counts = {"both": 0, "plan_file_only": 0, "do_only": 0, "neither": 0}
+    for a, b in zip(by_plan, by_do):
+        if "skipped" in a or "skipped" in b:
+            continue
+        key = "both" if a["success"] and b["success"] else "plan_file_only" if a["success"] else "do_only" if b["success"] else "neither"
+        counts[key] += 1
+    return counts
+
+
 def run(parse_n: int = 600, trials: int = 10, split: str = "seen", clutter: str = "cluttered", seed: int = 0,
         checkpoint: str | Path | None = None, out_dir: str | Path | None = "bench_out") -> dict:
     """Both figures; writes ``planners.json`` to ``out_dir``."""
     figures: dict = {"benchmark": "planners", "parsing": parse_accuracy(parse_n, seed)}
     if trials > 0:
-        common = dict(split=split, clutter=clutter, trials=trials, seed=seed, checkpoint=checkpoint, out_dir=None)
+        common = dict(split=split, clutter=clutter, trials=trials, seed=seed, checkpoint=checkpoint, out_dir=None,
+                      with_episodes=True)
         by_plan = episode_bench.run(**common)
         by_do = episode_bench.run(**common, plan_for=plan_instruction)
         keys = ("trials", "success_rate", "success_rate_first_attempt", "mean_attempts", "sec_per_episode_median", "failures")
@@ -135,6 +147,7 @@ def run(parse_n: int = 600, trials: int = 10, split: str = "seen", clutter: str 
             "do": {k: by_do[k] for k in keys},
             "difference": (by_do["success_rate"] or 0.0) - (by_plan["success_rate"] or 0.0),
             "noise_95": _interval(by_plan["success_rate"] or 0.0, by_plan["trials"]),
+            "paired": _paired(by_plan["episodes"], by_do["episodes"]),
         }
     if out_dir is not None:
         out = Path(out_dir)
