@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from maple_agent.agent.plan import Plan, load_plan, with_vars
-from maple_agent.errors import ToolInputError
 from maple_agent.agent.runner import Runner
 from maple_agent.data.expressions import refer
+from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.world import World
@@ -74,7 +74,8 @@ def plan_for(plan: Plan, variant: str) -> Plan:
     return load_plan(walk(plan.model_dump(mode="json", exclude_unset=True)))
 
 
-def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int) -> dict:
+def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, planner=None) -> dict:
+    """One episode; ``planner(instruction) -> Plan`` replaces ``plan`` (a planner instead of the plan file)."""
     rng = np.random.default_rng(seed + 104_729)
     world.reset(seed=seed, split=split, n_objects=n_objects)
     objects = world.ground_truth()
@@ -89,7 +90,13 @@ def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_obj
         return {"seed": seed, "skipped": "no unique referring expression in this scene"}
     start_z = float(objects[target_index].pose.position[2])
     started = time.perf_counter()
-    summary = runner_factory().run(with_vars(plan, {"query": expression.text}))
+    try:
+        chosen = with_vars(plan, {"query": expression.text}) if planner is None else planner(expression.text)
+    except MapleAgentError as error:  # the planner refused the instruction: a failed episode
+        return {"seed": seed, "target": objects[target_index].label, "query": expression.text, "band": expression.band,
+                "n_objects": n_objects, "success": False, "first_attempt_success": False, "agent_says_success": False,
+                "attempts": 0, "rise_m": 0.0, "error_kind": error.kind, "seconds": time.perf_counter() - started}
+    summary = runner_factory().run(chosen)
     seconds = time.perf_counter() - started
     success, rise = _judge(world, target_index, start_z)
     pick = summary.blocks[-1] if summary.blocks else None
@@ -122,8 +129,11 @@ def run(
     robot: str | None = None,
     plan_path: str | Path = DEFAULT_PLAN,
     variant: str = "maplegrasp",
+    planner=None,
+    with_episodes: bool = False,
 ) -> dict:
-    """Run ``trials`` episodes; returns the figures and writes JSON and a Markdown table to ``out_dir``."""
+    """Run ``trials`` episodes; returns the figures (and each episode with ``with_episodes``) and
+    writes JSON and a Markdown table to ``out_dir``. ``planner(instruction) -> Plan`` replaces the plan file."""
     plan = plan_for(load_plan(plan_path), variant)
     world = World(robot)
     rng = np.random.default_rng(seed)
@@ -138,7 +148,7 @@ def run(
     try:
         for k in range(trials):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
-            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects)
+            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, planner)
             toolbox = shared.pop("toolbox", None)
             if toolbox is not None:
                 toolbox.close()
@@ -170,7 +180,7 @@ def run(
     }
     if out_dir is not None:
         write_report(Path(out_dir), figures, episodes)
-    return figures
+    return {**figures, "episodes": episodes} if with_episodes else figures
 
 
 def _mean(values) -> float | None:
