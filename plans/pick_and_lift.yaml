@@ -2,6 +2,7 @@
 # The closed loop: a failed grasp (the jaw shut on nothing, the object slipped, the
 # target still standing where it was) is retried with the next-ranked grasp, then with a
 # fresh observation, then with mask ensembling (the second mask source's mask, pooled).
+# A detection that finds no usable grasp falls back to ensembling, then the zero-shot grasp.
 #   maple-agent run plans/pick_and_lift.yaml --seed 10
 #   maple-agent run plans/pick_and_lift.yaml --seed 4 --var query="Get the orange carton."
 name: pick_and_lift
@@ -19,6 +20,11 @@ steps:
       observation_id: ${obs.observation_id}
       k: 8
     save_as: detect
+    fallback:  # no usable grasp in the network's mask: the second source's mask, then no network at all
+      - tool: ensemble_masks
+        args: {query: "${vars.query}", observation_id: "${obs.observation_id}", force: true}
+      - tool: zero_shot_grasp
+        args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
   - note: grasp, lift and check; each attempt is its own logged set of steps
     do:
       - tool: execute_grasp

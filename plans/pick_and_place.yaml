@@ -16,6 +16,11 @@ steps:
   - tool: detect_grasp
     args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
     save_as: detect
+    fallback:
+      - tool: ensemble_masks
+        args: {query: "${vars.query}", observation_id: "${obs.observation_id}", force: true}
+      - tool: zero_shot_grasp
+        args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
   - do:
       - tool: execute_grasp
         args: {grasp_id: "${detect.grasps[0].grasp_id}"}

@@ -174,7 +174,7 @@ def test_an_allowlist_refuses_other_tools_and_plans_that_need_them(world):
     refused = toolbox.call("move_home", {})
     assert refused["error"]["kind"] == "not_allowed" and "observe" in refused["error"]["message"]
     assert recorder.of("tool_result")[0][1] == "move_home"  # logged like every call
-    with pytest.raises(PlanError, match="not on the allowlist: execute_grasp, lift, move_home, open_gripper"):
+    with pytest.raises(PlanError, match="not on the allowlist: ensemble_masks, execute_grasp, lift, move_home, open_gripper, verify_grasp, zero_shot_grasp"):
         Runner(toolbox).run(plan_pick("the red can"))
     np.testing.assert_array_equal(world.sim_state(), before)
     with pytest.raises(ToolInputError, match="unknown tools teleport"):

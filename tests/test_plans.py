@@ -94,6 +94,9 @@ BAD_PLANS = {
     "loop var outside a loop": [{"tool": "lift", "args": {"height_m": "${loop.item}"}}],
     "extra field": [{"tool": "lift", "args": {}, "retry": {"max_attempts": 2, "foo": 1}}],
     "two step kinds": [{"tool": "lift", "do": [{"tool": "lift"}]}],
+    "unknown fallback tool": [{"tool": "observe", "fallback": [{"tool": "teleport"}]}],
+    "bad fallback argument": [{"tool": "observe", "save_as": "obs"},
+                              {"tool": "detect_grasp", "args": {"query": "x"}, "fallback": [{"tool": "zero_shot_grasp", "args": {"k": 99}}]}],
     "code as a reference": [{"tool": "observe", "save_as": "obs"}, {"tool": "lift", "args": {"height_m": "${obs.__class__}"}}],
 }
 
@@ -244,6 +247,30 @@ def test_retries_skip_unavailable_rungs_and_give_up_after_max_attempts(world):
     not_retried = Runner(toolbox).run({"name": "once", "vars": {"h": 0.05}, "steps": [
         {"tool": "verify_grasp", "args": {"grasp_id": "grasp-giveup-999"}, "retry": {"max_attempts": 3}}]})
     assert not not_retried.success and not_retried.attempts == 1 and not_retried.error["kind"] == "unknown_handle"
+
+
+def test_a_failed_step_falls_back_in_order_and_saves_what_worked(world):
+    world.reset(seed=10, split="seen", n_objects=4)
+    recorder = FakeRecorder()
+    toolbox = Toolbox(world, recorder=recorder, episode_id="fallback")
+    plan = {"name": "fallback", "steps": [
+        {"tool": "observe", "save_as": "obs"},
+        {"tool": "detect_grasp", "args": {"query": "the orange can", "observation_id": "obs-fallback-99"}, "save_as": "detect",
+         "fallback_on": ["unknown_handle"],
+         "fallback": [{"tool": "ensemble_masks", "args": {"query": "the orange can", "observation_id": "obs-fallback-98"}},
+                      {"tool": "zero_shot_grasp", "args": {"query": "the orange can", "observation_id": "${obs.observation_id}"}}]},
+        {"tool": "verify_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}]}
+    summary = Runner(toolbox).run(plan)
+
+    calls = [(c.name, c.ok, c.parent) for c in toolbox.history]
+    assert calls[:4] == [("observe", True, None), ("detect_grasp", False, None), ("ensemble_masks", False, 2), ("zero_shot_grasp", True, 3)]
+    assert summary.saved["detect"]["grasps"], "the zero-shot grasps are saved as detect"
+    assert calls[4][0] == "verify_grasp"  # the plan went on with what the fallback found
+    assert sum("falling back to" in m for m in recorder.logs("warning")) == 2
+    refused = Runner(Toolbox(world, log_dir=None)).run({"name": "no_fallback_kind", "steps": [
+        {"tool": "detect_grasp", "args": {"query": "the can", "observation_id": "obs-x-1"},
+         "fallback": [{"tool": "zero_shot_grasp", "args": {"query": "the can"}}]}]})
+    assert refused.error["kind"] == "unknown_handle"  # not a fallback kind: no fallback ran
 
 
 # -- the shipped plans as they are, with perception ----------------------------------------------

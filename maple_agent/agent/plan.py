@@ -3,7 +3,9 @@
 A plan lists steps. A step is one of
 
 - ``tool``: call a tool with ``args``; ``save_as`` names its result for later steps; an
-  optional ``retry`` policy makes it a retried block of one step.
+  optional ``retry`` policy makes it a retried block of one step, and ``fallback`` lists
+  other tools tried in order when it fails with a kind in ``fallback_on`` (a detection
+  that finds no grasp → mask ensembling → the zero-shot grasp).
 - ``do``: a block of steps run as one unit, with a ``retry`` policy (the closed loop:
   execute → lift → verify, retried with the next-ranked grasp, then a fresh observation,
   then mask ensembling, up to ``max_attempts``).
@@ -45,6 +47,8 @@ PART = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(-?[0-9]+)\]")
 RUNGS = ("next_grasp", "reobserve", "ensemble")
 # Failures worth another attempt: the world or the grasp was the problem, not the call.
 DEFAULT_RETRY_ON = ("grasp_failed", "collision", "timeout", "unreachable", "outside_workspace", "no_grasp", "not_found")
+# Failures another tool may get past at the same step: the detection found nothing usable.
+DEFAULT_FALLBACK_ON = ("no_grasp", "not_found")
 STEP_KINDS = ("tool", "do", "repeat", "for_each", "stop_if")
 
 Name = Annotated[str, Field(pattern=NAME_PATTERN, description="a name for later references")]
@@ -104,11 +108,21 @@ class Condition(_Closed):
         return next(op for op in ("lt", "le", "gt", "ge", "eq", "ne") if op in self.model_fields_set)
 
 
+class Fallback(_Closed):
+    """Another tool for the same step, tried when the step's own tool fails."""
+
+    tool: str = Field(description="a tool name (see tools/)")
+    args: dict[str, Any] = Field(default_factory=dict)
+
+
 class ToolStep(_Closed):
     tool: str = Field(description="a tool name (see tools/)")
     args: dict[str, Any] = Field(default_factory=dict)
     save_as: Name | None = None
     retry: RetryPolicy | None = None
+    fallback: list[Fallback] = Field(default_factory=list, max_length=5, description="tools tried in order when this one fails "
+                                     "with a kind in fallback_on; the first that succeeds is saved as save_as")
+    fallback_on: list[ErrorKind] = Field(default=list(DEFAULT_FALLBACK_ON), description="error kinds that start the fallbacks")
     note: str | None = None
 
 
@@ -412,6 +426,8 @@ class _Checker:
             self.refs(f"{where}.stop_if", step.stop_if.model_dump(exclude_unset=True), loops)
 
     def tool_step(self, step: ToolStep, where: str, loops: int) -> None:
+        for index, alternative in enumerate(step.fallback):
+            self.tool_step(ToolStep(tool=alternative.tool, args=alternative.args), f"{where}.fallback[{index}]", loops)
         if step.tool not in self.registry:
             self.problems.append(f"{where}: unknown tool {step.tool!r}; tools: {', '.join(self.registry.names())}")
         else:
@@ -479,6 +495,7 @@ def tools_of(plan: Plan) -> set[str]:
                     found.add("observe")
             if isinstance(step, ToolStep):
                 found.add(step.tool)
+                found.update(alternative.tool for alternative in step.fallback)
             elif isinstance(step, DoStep):
                 walk(step.do)
             elif isinstance(step, (RepeatStep, ForEachStep)):

@@ -372,9 +372,10 @@ def _merge_it(tasks: list[Task]) -> list[Task]:
 def _pick_steps(n: int, target: ObjectPhrase) -> list[dict]:
     """Detect ``target`` in observation ``obs{n}`` and grasp, lift and verify it (pick_and_lift.yaml)."""
     grasp = f"${{target{n}.grasps[0].grasp_id}}"
+    seen = {"query": target.query, "observation_id": f"${{obs{n}.observation_id}}"}
     return [
-        {"tool": "detect_grasp", "args": {"query": target.query, "observation_id": f"${{obs{n}.observation_id}}", "k": 8},
-         "save_as": f"target{n}"},
+        {"tool": "detect_grasp", "args": {**seen, "k": 8}, "save_as": f"target{n}",
+         "fallback": [{"tool": "ensemble_masks", "args": {**seen, "force": True}}, {"tool": "zero_shot_grasp", "args": seen}]},
         {"note": f"grasp, lift and check the {target.text}", "retry": PICK_RETRY, "do": [
             {"tool": "execute_grasp", "args": {"grasp_id": grasp}},
             {"tool": "lift", "args": {"height_m": 0.2}},

@@ -212,11 +212,31 @@ class Runner:
         return result
 
     def _tool(self, step: ToolStep, attempt: _Attempt) -> dict:
-        result = self._call(step.tool, self._resolve(step.args, step.tool), attempt)
+        try:
+            result = self._call(step.tool, self._resolve(step.args, step.tool), attempt)
+        except _StepFailed as failure:
+            step, result = self._fallback(step, failure, attempt)
         if step.save_as is not None:
             self.scope[step.save_as] = result
-            self.producers[step.save_as] = step
+            self.producers[step.save_as] = step  # a fresh observation re-runs what worked
         return result
+
+    def _fallback(self, step: ToolStep, failure: _StepFailed, attempt: _Attempt) -> tuple[ToolStep, dict]:
+        """The step's fallbacks in order, each its own logged call (parent: the failed one);
+        the step as it succeeded and its result, or the last failure."""
+        for alternative in step.fallback:
+            if failure.kind not in step.fallback_on:
+                break
+            self.toolbox.log("warning", f"{failure.tool} failed ({failure.kind}: {failure.error.get('message')}); "
+                                        f"falling back to {alternative.tool}")
+            try:
+                args = self._resolve(alternative.args, alternative.tool)
+                result = self._call(alternative.tool, args, _Attempt(attempt.number, failure.step))
+            except _StepFailed as next_failure:
+                failure = next_failure
+                continue
+            return step.model_copy(update={"tool": alternative.tool, "args": alternative.args, "fallback": []}), result
+        raise failure
 
     # -- loops -------------------------------------------------------------------------------
     def _loop(self, step: RepeatStep | ForEachStep, where: str, attempt: _Attempt) -> None:

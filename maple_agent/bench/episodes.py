@@ -9,7 +9,9 @@ at least 10 cm above where it stood and touching both fingers when the plan ends
 Variants swap the plan's detection step: ``maplegrasp`` (``detect_grasp``; its retry
 ladder without the ensemble rung), ``maplegrasp+ensemble`` (``ensemble_masks``, and the
 ensemble rung as the ladder's fallback) and ``zero-shot`` (``zero_shot_grasp``: the
-second mask source and geometric grasps, nothing learned; no ensemble rung).
+second mask source and geometric grasps, nothing learned; no ensemble rung), each with
+the detection's fallbacks removed so that a method is measured alone; ``cascade`` runs the
+plan as written (MapleGrasp, falling back to ensembling, then to the zero-shot grasp).
 
 ``maple-agent bench episodes --split seen --clutter cluttered --trials 20 --variant maplegrasp+ensemble --json``
 ``maple-agent bench episodes --compare --trials 10`` (every variant, split and clutter: the paper's table)
@@ -33,9 +35,10 @@ from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.world import World
 
 LIFT_SUCCESS = 0.10  # m the named object must rise
-VARIANTS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot")
+VARIANTS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot", "cascade")
 DETECT_TOOLS = {"maplegrasp": "detect_grasp", "maplegrasp+ensemble": "ensemble_masks", "zero-shot": "zero_shot_grasp"}
-LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline"}
+LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline",
+          "cascade": "The plan as shipped (fallbacks)"}
 ZERO_SHOT_MAX_K = 4
 GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70}
 CLUTTER_OBJECTS = (5, 10)
@@ -51,10 +54,12 @@ def _judge(world: World, target_index: int, start_z: float) -> tuple[bool, float
 
 
 def plan_for(plan: Plan, variant: str) -> Plan:
-    """The plan with its ``detect_grasp`` steps done by the variant's tool, and the ensemble
-    rung kept only where the variant ensembles."""
+    """The plan with its ``detect_grasp`` steps done by the variant's tool and no fallbacks,
+    and the ensemble rung kept only where the variant ensembles (``cascade``: as written)."""
     if variant not in VARIANTS:
         raise ToolInputError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    if variant == "cascade":
+        return plan
 
     def walk(node):
         if isinstance(node, list):
@@ -63,6 +68,7 @@ def plan_for(plan: Plan, variant: str) -> Plan:
             return node
         node = {key: walk(value) for key, value in node.items()}
         if node.get("tool") == "detect_grasp":
+            node.pop("fallback", None)
             node["tool"] = DETECT_TOOLS[variant]
             if variant == "zero-shot" and isinstance(node.get("args", {}).get("k"), int):
                 node["args"] = {**node["args"], "k": min(node["args"]["k"], ZERO_SHOT_MAX_K)}
