@@ -38,7 +38,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from maple_agent.training.train import TrainConfig, ship, train
 
     config = TrainConfig.from_file(
-        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data, seed=args.seed, threads=args.threads
+        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data[0] if args.data and len(args.data) == 1 else args.data,
+        seed=args.seed, threads=args.threads
     )
     config.command = "maple-agent " + " ".join(sys.argv[1:])
     path = train(config)
@@ -101,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=int)
     train.add_argument("--out", help="run folder (state.pt, curves.jsonl, checkpoint.pt)")
     train.add_argument("--variant", choices=["maplegrasp", "no-pooling", "standard-l1"])
-    train.add_argument("--data", help="folder of RefGraspNet shards")
+    train.add_argument("--data", nargs="+", metavar="DIR", help="folder(s) of RefGraspNet shards (trained on all)")
     train.add_argument("--seed", type=int)
     train.add_argument("--threads", type=int, help="torch CPU threads (1 keeps its pace when other work shares the cores)")
     train.add_argument("--ship", action="store_true", help="then evaluate on fresh test scenes and install into maple_agent/checkpoints/ with a model card")

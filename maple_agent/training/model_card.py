@@ -7,20 +7,34 @@ from pathlib import Path
 
 
 def _warm_start_lines(warm: dict | None) -> list[str]:
-    if not warm:
-        return []
-    c = warm.get("train_config", {})
-    return [
-        f"- warm start: this run continued `{c.get('out')}/checkpoint.pt`, trained by `{c.get('command') or 'maple-agent train'}` "
-        f"(seed {c.get('seed')}, {c.get('steps')} steps, stage I for {c.get('stage1_fraction')} of them, "
-        f"{warm.get('train_seconds')} s)"
-    ]
+    """The whole chain of runs this one continued, newest first (each meta nests its own)."""
+    lines = []
+    while warm:
+        c = warm.get("train_config", {})
+        lines.append(
+            f"- warm start: continued `{c.get('out')}/checkpoint.pt`, trained by `{c.get('command') or 'maple-agent train'}` "
+            f"(seed {c.get('seed')}, {c.get('steps')} steps, stage I for {c.get('stage1_fraction')} of them, "
+            f"{warm.get('train_seconds')} s)"
+        )
+        warm = warm.get("warm_start")
+    return lines
+
+
+def _data_lines(data_dirs: str | list[str]) -> list[str]:
+    lines = []
+    for folder in [data_dirs] if isinstance(data_dirs, str) else data_dirs:
+        manifest = Path(folder) / "manifest-train.json"
+        data = json.loads(manifest.read_text()) if manifest.is_file() else {}
+        lines.append(
+            f"- data command: `maple-agent data generate --split train --n {data.get('samples', '?')} --out {folder} "
+            f"--seed {data.get('seed', 0)} --workers {data.get('workers', 2)}` ({data.get('samples_per_second', 0):.0f} samples/s, "
+            f"{data.get('scenes', '?')} scenes, bands {data.get('bands', {})})"
+        )
+    return lines
 
 
 def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: list[dict] | None = None) -> Path:
     config = meta.get("train_config", {})
-    manifest = Path(config.get("data", "")) / "manifest-train.json"
-    data = json.loads(manifest.read_text()) if manifest.is_file() else {}
     lines = [
         f"# MapleGrasp model card — variant `{config.get('variant', 'maplegrasp')}`",
         "",
@@ -28,9 +42,7 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         "",
         "## Data",
         f"- RefGraspNet (synthetic, this repo): {meta.get('train_samples', '?')} training samples from `{config.get('data')}`",
-        f"- data command: `maple-agent data generate --split train --n {data.get('samples', '?')} --out {config.get('data')} "
-        f"--seed {data.get('seed', 0)} --workers 2` ({data.get('samples_per_second', 0):.0f} samples/s, "
-        f"{data.get('scenes', '?')} scenes, bands {data.get('bands', {})})",
+        *_data_lines(config.get("data", "")),
         "- seen object types only; test-unseen uses the held-out 30 % of types, on seeds never trained on",
         "",
         "## Training",

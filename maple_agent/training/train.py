@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 import yaml
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset
 from tqdm import tqdm
 
 from maple_agent.data.expressions import VOCABULARY
@@ -32,7 +32,7 @@ from maple_agent.perception.maplegrasp.text import Tokenizer
 
 @dataclass
 class TrainConfig:
-    data: str = "data/refgrasp"
+    data: str | list[str] = "data/refgrasp"  # one folder of shards, or several (trained on all)
     out: str = "runs/maplegrasp"
     variant: str = "maplegrasp"
     seed: int = 0
@@ -118,7 +118,8 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     tokenizer = Tokenizer(VOCABULARY)
     # Shuffled access touches every shard: keep them all in RAM (~30 MB per 256 samples).
-    train_set = MapleSamples(RefGraspShards(config.data, "train", cache_shards=1_000_000), tokenizer)
+    folders = [config.data] if isinstance(config.data, str) else list(config.data)
+    train_set = ConcatDataset([MapleSamples(RefGraspShards(f, "train", cache_shards=1_000_000), tokenizer) for f in folders])
     model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
