@@ -1,7 +1,6 @@
 # Stage II again, from the first run's weights, after the grasp head died there (sigmoid
-# quality output saturated at the all-zero map). The shipped model is this run:
-#   maple-agent train --config configs/maplegrasp.yaml          (run 1, 5000 steps)
-#   maple-agent train --config configs/maplegrasp-stage2.yaml --ship
+# quality output saturated at the all-zero map). The shipped model continues it (see
+# configs/maplegrasp-stage5.yaml for the whole chain).
 data: data/refgrasp
 out: runs/maplegrasp-stage2
 variant: maplegrasp

@@ -100,6 +100,26 @@ def test_model_shapes_and_external_pooling_mask(tiny_model):
     assert tokenizer.encode(["grasp the zebra"])[0, 2] == 1  # unknown word → <unk>
 
 
+def test_a_dilated_grasp_head_sees_the_whole_object_and_warm_starts_from_a_plain_one(tiny_model, tmp_path):
+    from maple_agent.training.train import warm_start
+
+    plain, tokenizer = tiny_model
+    wide = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), head_dilations=(1, 2, 4, 8)))
+    reach = {}
+    for name, model in (("plain", plain), ("wide", wide)):
+        pooled = torch.randn(1, model.config.feature_dim, 60, 80, requires_grad=True)
+        model.grasp_head(pooled)[..., 30, 40].abs().sum().backward()  # the maps at one pixel...
+        columns = (pooled.grad.abs().sum((0, 1, 2)) > 0).nonzero()  # ...read which pooled pixels
+        reach[name] = int(columns.max() - columns.min()) + 1
+    assert reach == {"plain": 5, "wide": 31}
+    fresh = warm_start(wide, plain)
+    assert fresh and all(name.startswith("grasp_head.") for name in fresh)
+    torch.testing.assert_close(wide.stem[0].weight, plain.stem[0].weight)
+    path = tmp_path / "wide.pt"
+    checkpoint.save(path, wide, tokenizer, {})
+    assert checkpoint.load(path)[0].config.head_dilations == (1, 2, 4, 8)
+
+
 def test_a_few_training_steps_lower_the_loss(tiny_model):
     from maple_agent.training.train import losses
 

@@ -43,7 +43,8 @@ class TrainConfig:
     stage1_fraction: float = 0.3
     alpha: float = 10.0
     grasp_weight: float = 10.0  # the grasp maps' loss against the mask's (their pixels are few)
-    init_from: str | None = None  # warm start: the weights of an earlier run's checkpoint
+    init_from: str | None = None  # warm start: the weights of an earlier run's checkpoint (those that still fit)
+    head_dilations: tuple[int, ...] = (1, 1)  # the grasp head's blocks (see ModelConfig)
     threads: int = 2
     log_every: int = 50
     save_every: int = 500
@@ -60,6 +61,8 @@ class TrainConfig:
         if unknown:
             raise ToolInputError(f"unknown keys in {path}: {sorted(unknown)}")
         values.update({k: v for k, v in overrides.items() if v is not None})
+        if "head_dilations" in values:
+            values["head_dilations"] = tuple(int(d) for d in values["head_dilations"])
         config = cls(**values)
         if config.variant not in VARIANTS:
             raise ToolInputError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
@@ -104,6 +107,16 @@ def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weig
     return terms
 
 
+def warm_start(model: MapleGrasp, warm: MapleGrasp) -> list[str]:
+    """Copy every weight of ``warm`` that still fits ``model`` (same name and shape); the
+    names left at their fresh initialisation (a grasp head of another shape) are returned."""
+    theirs = warm.state_dict()
+    ours = model.state_dict()
+    fitting = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
+    model.load_state_dict(fitting, strict=False)
+    return sorted(set(ours) - set(fitting))
+
+
 def _set_grasp_heads_trainable(model: MapleGrasp, trainable: bool) -> None:
     for p in model.grasp_head.parameters():
         p.requires_grad_(trainable)
@@ -120,13 +133,13 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     # Shuffled access touches every shard: keep them all in RAM (~30 MB per 256 samples).
     folders = [config.data] if isinstance(config.data, str) else list(config.data)
     train_set = ConcatDataset([MapleSamples(RefGraspShards(f, "train", cache_shards=1_000_000), tokenizer) for f in folders])
-    model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant))
+    model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant, head_dilations=config.head_dilations))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
-    warm_meta = None
+    warm_meta, fresh = None, []
     if config.init_from:
         warm, _, warm_meta = checkpoint.load(config.init_from)
-        model.load_state_dict(warm.state_dict())
+        fresh = warm_start(model, warm)
     step, elapsed = 0, 0.0
     state_path = out / "state.pt"
     if state_path.is_file():
@@ -187,6 +200,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         "torch": str(torch.__version__),
         "python": sys.version.split()[0],
         "warm_start": warm_meta,  # the earlier run this one continued, with its own config and time
+        "fresh_weights": fresh,  # what the warm start could not fill (trained from scratch here)
     }
     path = out / "checkpoint.pt"
     checkpoint.save(path, model, tokenizer, meta)

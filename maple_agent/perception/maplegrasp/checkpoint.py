@@ -66,6 +66,8 @@ def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer, dict]:
         raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
     config = dict(payload["config"])
     config["widths"] = tuple(config["widths"])
+    if "head_dilations" in config:
+        config["head_dilations"] = tuple(config["head_dilations"])
     model = MapleGrasp(ModelConfig(**config))
     try:
         model.load_state_dict(payload["state_dict"])

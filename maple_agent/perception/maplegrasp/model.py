@@ -9,6 +9,11 @@ how mask ensembling swaps in another source's mask.
 Sized for CPUs: depthwise-separable convolutions, 160×120 input, features at 1/2 scale,
 cross-attention to text tokens at 1/8 and 1/16, and one self-attention layer at 1/16 so
 objects can be compared with each other (leftmost, behind X, between X and Y).
+
+The grasp head's blocks may be dilated (``head_dilations``): an object's grasp angle is
+read from its outline, and with two plain 3×3 blocks the head at an object's centre sees
+10 px, less than a book or a pill is long (measured: with the ground-truth mask pooled,
+2 in 3 of their grasps pointed the wrong way). Dilations 1, 2, 4, 8 see 62 px.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ class ModelConfig:
     widths: tuple[int, int, int, int] = (24, 48, 96, 128)
     feature_dim: int = 48
     heads: int = 4
+    head_dilations: tuple[int, ...] = (1, 1)  # the grasp head's blocks; (1, 1): the first shipped models
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -48,9 +54,9 @@ class SeparableBlock(nn.Module):
     """Depthwise 3×3 then pointwise 1×1, residual. Decoder blocks at 1/2 scale skip
     batch norm: there it costs a third of a training step on a CPU and buys nothing."""
 
-    def __init__(self, cin: int, cout: int, stride: int = 1, norm: bool = True) -> None:
+    def __init__(self, cin: int, cout: int, stride: int = 1, norm: bool = True, dilation: int = 1) -> None:
         super().__init__()
-        layers = [nn.Conv2d(cin, cin, 3, stride, 1, groups=cin, bias=not norm)]
+        layers = [nn.Conv2d(cin, cin, 3, stride, dilation, dilation=dilation, groups=cin, bias=not norm)]
         layers += [nn.BatchNorm2d(cin)] if norm else []
         layers += [nn.Conv2d(cin, cout, 1, bias=not norm)]
         layers += [nn.BatchNorm2d(cout)] if norm else []
@@ -120,8 +126,11 @@ class MapleGrasp(nn.Module):
         self.film1 = nn.Linear(config.text_dim, 2 * fd)
         self.smooth = nn.Sequential(SeparableBlock(fd, fd, norm=False), SeparableBlock(fd, fd, norm=False))
         self.mask_proj = nn.Linear(config.text_dim, fd + 1)  # z and a bias
+        first, *rest = config.head_dilations
         self.grasp_head = nn.Sequential(
-            SeparableBlock(fd, 32, norm=False), SeparableBlock(32, 32, norm=False), nn.Conv2d(32, 4, 1)
+            SeparableBlock(fd, 32, norm=False, dilation=first),
+            *(SeparableBlock(32, 32, norm=False, dilation=d) for d in rest),
+            nn.Conv2d(32, 4, 1),
         )
 
     def features(self, image: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
