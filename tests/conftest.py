@@ -9,7 +9,10 @@ from maple_agent.world.world import World
 
 @pytest.fixture(scope="module")
 def world():
+    """One world per test module (building one takes a while), on a four-object seen scene;
+    a test that needs another scene resets it."""
     w = World()
+    w.reset(seed=10, split="seen", n_objects=4)
     yield w
     w.close()
 

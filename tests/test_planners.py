@@ -21,18 +21,11 @@ from maple_agent.errors import InstructionError, PlanError, ToolInputError
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.types import Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
-from maple_agent.world.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 DOWN = [0.0, 1.0, 0.0, 0.0]  # TCP z axis pointing at the table
 
 
-@pytest.fixture(scope="module")
-def world():
-    w = World()
-    w.reset(seed=10, split="seen", n_objects=4)
-    yield w
-    w.close()
 
 
 def shape(steps: list) -> list:

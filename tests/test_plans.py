@@ -32,19 +32,12 @@ from conftest import FakeRecorder
 from maple_agent import cli
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.oracle import oracle_grasps
-from maple_agent.world.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 PLANS = sorted((REPO / "plans").glob("*.yaml"))
 
 
 
-@pytest.fixture(scope="module")
-def world():
-    w = World()
-    w.reset(seed=10, split="seen", n_objects=4)
-    yield w
-    w.close()
 
 
 # -- the plan format ------------------------------------------------------------------------------

@@ -49,12 +49,6 @@ HANDLE_PREFIXES = {"^obs-": "obs", "^mask-": "mask", "^grasp-": "grasp"}
 # -- fixtures ------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def scene_world():
-    world = World()
-    world.reset(seed=10, split="seen", n_objects=4)
-    yield world
-    world.close()
 
 
 # -- schemas -----------------------------------------------------------------------------------
@@ -153,10 +147,10 @@ def test_registry_turns_every_failure_into_a_typed_result():
         skill(In, Out, "two\nlines", registry=private)(lambda ctx, args: None)
 
 
-def test_episode_ids_cannot_escape_the_log_folder(scene_world):
+def test_episode_ids_cannot_escape_the_log_folder(world):
     for bad in ("../x", "a/b", "", "x" * 65, "ep 1", "..", "é"):
         with pytest.raises(ToolInputError):
-            Toolbox(scene_world, log_dir=None, episode_id=bad)
+            Toolbox(world, log_dir=None, episode_id=bad)
 
 
 def _handle_kind(prop: dict) -> str | None:
@@ -225,9 +219,9 @@ def bad_calls(draw):
     return tool.name, args
 
 
-def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(scene_world):
-    toolbox = Toolbox(scene_world, log_dir=None, checkpoint="/nonexistent.pt", episode_id="fuzz")
-    q0, t0 = scene_world.arm_q(), scene_world.time
+def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(world):
+    toolbox = Toolbox(world, log_dir=None, checkpoint="/nonexistent.pt", episode_id="fuzz")
+    q0, t0 = world.arm_q(), world.time
     kinds: dict[str, int] = {}
 
     @settings(max_examples=1000, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
@@ -244,15 +238,15 @@ def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(scene_world):
 
     check()
     assert sum(kinds.values()) >= 1000 and kinds.get("unknown_handle", 0) > 50
-    assert scene_world.time == t0 and np.array_equal(scene_world.arm_q(), q0), "bad input moved the robot"
+    assert world.time == t0 and np.array_equal(world.arm_q(), q0), "bad input moved the robot"
     assert toolbox.call("observe", {"cameras": ["overhead"]})["ok"]  # and the world is still usable
 
 
-def test_handles_are_checked_by_kind_and_episode(scene_world):
-    toolbox = Toolbox(scene_world, log_dir=None, episode_id="handles")
+def test_handles_are_checked_by_kind_and_episode(world):
+    toolbox = Toolbox(world, log_dir=None, episode_id="handles")
     observed = toolbox.call("observe", '{"cameras": ["overhead"]}')
     assert observed["ok"] and observed["observation_id"] == "obs-handles-1"
-    other = Toolbox(scene_world, log_dir=None, episode_id="other")
+    other = Toolbox(world, log_dir=None, episode_id="other")
     foreign = other.call("verify_grasp", {"grasp_id": "grasp-handles-1"})["error"]
     assert foreign["kind"] == "unknown_handle" and "episode" in foreign["message"]
     lift = {"observation_id": "obs-handles-1", "u": 10, "v": 10, "theta_deg": 0, "width_px": 10}
@@ -270,8 +264,8 @@ def test_handles_are_checked_by_kind_and_episode(scene_world):
     assert raised.value.kind == "invalid_input" and "height_m" in raised.value.message
 
 
-def test_typed_methods_return_output_models(scene_world):
-    toolbox = Toolbox(scene_world, log_dir=None, episode_id="typed")
+def test_typed_methods_return_output_models(world):
+    toolbox = Toolbox(world, log_dir=None, episode_id="typed")
     observed = toolbox.observe(cameras=["overhead", "wrist"])
     assert type(observed).__name__ == "ObserveOutput" and observed.cameras == ["overhead", "wrist"]
     import inspect
@@ -291,10 +285,10 @@ def test_cli_skill_prints_a_typed_error(capsys):
 
 
 # -- perception tools and the recorder ------------------------------------------------------------------
-def test_every_call_and_result_reaches_the_recorder(scene_world, checkpoint_path):
+def test_every_call_and_result_reaches_the_recorder(world, checkpoint_path):
     recorder = FakeRecorder()
-    scene_world.reset(seed=10, split="seen", n_objects=4)
-    toolbox = Toolbox(scene_world, checkpoint=checkpoint_path, recorder=recorder, episode_id="rec")
+    world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(world, checkpoint=checkpoint_path, recorder=recorder, episode_id="rec")
     observed = toolbox.call("observe", {})
     detected = toolbox.call("detect_grasp", {"query": "Pick up the orange can.", "observation_id": observed["observation_id"]})
     assert detected["ok"] or detected["error"]["kind"] in ("no_grasp", "not_found")
@@ -343,12 +337,12 @@ def _held(world: World, obj) -> bool:
     return body in left and body in right
 
 
-def test_verify_grasp_catches_a_grasp_displaced_onto_a_neighbour(scene_world):
-    scene_world.reset(seed=10, split="seen", n_objects=4)
-    toolbox = Toolbox(scene_world, log_dir=None, episode_id="verify")
+def test_verify_grasp_catches_a_grasp_displaced_onto_a_neighbour(world):
+    world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(world, log_dir=None, episode_id="verify")
     observed = toolbox.observe()
     view = toolbox.store.view(observed.observation_id, "overhead")
-    target, good, neighbour, wrong = _target_and_neighbour(scene_world, toolbox.motions, "orange can")
+    target, good, neighbour, wrong = _target_and_neighbour(world, toolbox.motions, "orange can")
     mask_id = toolbox.add_mask(observed.observation_id, (view.instance_ids == target.instance_id).astype(np.float32))
     displaced = toolbox.add_grasp(wrong, observed.observation_id, mask_id)  # perturbed onto the neighbour
     right = toolbox.add_grasp(good, observed.observation_id, mask_id)
@@ -357,7 +351,7 @@ def test_verify_grasp_catches_a_grasp_displaced_onto_a_neighbour(scene_world):
     not_yet = toolbox.call("verify_grasp", {"grasp_id": displaced, "require_held": False})
     assert not_yet["look"]["skipped"] and "lift first" in not_yet["look"]["skipped"]
     assert toolbox.call("lift", {"height_m": 0.15})["ok"]
-    assert _held(scene_world, neighbour)  # (ground truth, for the test only)
+    assert _held(world, neighbour)  # (ground truth, for the test only)
     failed = toolbox.call("verify_grasp", {"grasp_id": displaced})
     assert failed["error"]["kind"] == "grasp_failed" and "still stands where it was" in failed["error"]["message"]
 
@@ -368,18 +362,18 @@ def test_verify_grasp_catches_a_grasp_displaced_onto_a_neighbour(scene_world):
     verdict = toolbox.call("verify_grasp", {"grasp_id": right})
     assert verdict["ok"] and verdict["held"] and verdict["look"]["target_gone"], verdict
     assert verdict["left_force_n"] > 0 and verdict["right_force_n"] > 0 and verdict["jaw_width_now_m"] > 0.003
-    assert _held(scene_world, target)
+    assert _held(world, target)
     assert toolbox.call("execute_grasp", {"grasp_id": right})["error"]["kind"] == "invalid_state"  # hand is full
     placed = toolbox.call("place", {"position": [0.4, -0.3, 0.0]})
     assert placed["ok"], placed
-    assert np.linalg.norm(scene_world.ground_truth()[target.instance_id - 1].pose.position[:2] - [0.4, -0.3]) < 0.03
+    assert np.linalg.norm(world.ground_truth()[target.instance_id - 1].pose.position[:2] - [0.4, -0.3]) < 0.03
 
 
-def test_a_grasp_beside_the_object_closes_on_nothing(scene_world):
-    scene_world.reset(seed=10, split="seen", n_objects=4)
-    toolbox = Toolbox(scene_world, log_dir=None, episode_id="air")
+def test_a_grasp_beside_the_object_closes_on_nothing(world):
+    world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(world, log_dir=None, episode_id="air")
     observed = toolbox.observe()
-    target, good, _, _ = _target_and_neighbour(scene_world, toolbox.motions, "orange can")
+    target, good, _, _ = _target_and_neighbour(world, toolbox.motions, "orange can")
     beside = Grasp6D(Pose(good.pose.position + [0.0, 0.0, 0.12], good.pose.quat), good.width)  # high above it
     handle = toolbox.add_grasp(beside, observed.observation_id)
     failed = toolbox.call("execute_grasp", {"grasp_id": handle})
