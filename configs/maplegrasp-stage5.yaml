@@ -1,5 +1,6 @@
 # The shipped model. Stage II with a wide-view grasp head (dilations 1, 2, 4, 8: it sees a
-# whole object, so it can read the grasp angle from the outline), trained from scratch on
+# whole object, so it can read the grasp angle from the outline) and the angle supervised
+# only where it is known (see grasp_maps.rects_to_maps), the head trained from scratch on
 # stage 3's encoders, fusion and mask head, on twice the data. The chain:
 #   maple-agent train --config configs/maplegrasp.yaml          (run 1, 5000 steps)
 #   maple-agent train --config configs/maplegrasp-stage2.yaml   (1500 steps)
@@ -12,7 +13,7 @@ variant: maplegrasp
 init_from: runs/maplegrasp-stage3/checkpoint.pt
 head_dilations: [1, 2, 4, 8]
 seed: 5
-steps: 5000
+steps: 4000
 batch_size: 32
 lr: 0.001
 stage1_fraction: 0.0

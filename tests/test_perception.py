@@ -33,14 +33,15 @@ def test_rectangle_to_maps_to_grasp_gives_the_rectangle_back():
     assert grasp.width == pytest.approx(24.0, abs=0.1)
 
 
-def test_a_shared_centre_belongs_to_the_best_ranked_rectangle():
+def test_the_angle_is_known_only_where_the_rectangles_over_a_pixel_agree():
     across_short, across_long = [80.0, 60.0, 0.0, 12.0, 6.0], [80.0, 60.0, np.pi / 2, 30.0, 6.0]
     maps = rects_to_maps(np.array([across_short, across_long]), (120, 160))
-    angles = 0.5 * np.arctan2(maps[2], maps[1])
-    assert np.allclose(angles[57:64, 77:84], 0.0, atol=1e-6)  # one angle where both cover, not a patchwork
-    assert np.isclose(np.abs(angles[66, 80]), np.pi / 2)  # the other grasp keeps what only it covers
-    (grasp,) = extract_grasps(maps, k=1)
-    assert grasp.theta == pytest.approx(0.0, abs=1e-3) and grasp.width == pytest.approx(12.0, abs=0.1)
+    known = maps[4] > 0
+    assert not known[58:63, 78:83].any()  # both grasps cover the centre: no one angle to learn there
+    assert known[65, 80] and np.isclose(np.abs(0.5 * np.arctan2(maps[2, 65, 80], maps[1, 65, 80])), np.pi / 2)
+    assert not known[5, 5]  # nor on the background
+    single = rects_to_maps(np.array([across_long]), (120, 160))
+    np.testing.assert_array_equal(single[4] > 0, single[0] > 0)
 
 
 def test_top_k_peaks_are_ranked_and_suppressed():

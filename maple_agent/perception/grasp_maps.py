@@ -17,19 +17,23 @@ CENTRE_FRACTION = 0.5  # only the middle of a rectangle along the closing axis i
 
 
 def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (4, H, W) float32 maps.
+    """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (5, H, W) float32 maps:
+    quality, cos 2θ, sin 2θ, width, and where the angle is known.
 
     Quality peaks at each rectangle's centre and falls off towards its middle part's edges,
-    so the best pixel of a predicted map is a rectangle's centre, not any plateau pixel.
-    Rectangles are ranked, best first, and a pixel belongs to the first one that covers it:
-    two grasps of one centre (a box across either side) would otherwise leave a patchwork
-    of angles there, whose regressed mean (cos 2θ, sin 2θ) is no valid angle at all.
+    so the best pixel of a predicted map is a rectangle's centre, not any plateau pixel;
+    angle and width come from the rectangle that peaks highest there. The angle is *known*
+    only where every rectangle covering a pixel has the same one: a ball's centre (8
+    angles) or a cube's (2) have none, and regressing their mean taught the network an
+    angle that no object has (measured: it then answered 0° for books and pills). Training
+    supervises the angle only where it is known.
     """
     quality = np.zeros(shape, np.float32)
     cos2 = np.zeros(shape, np.float32)
     sin2 = np.zeros(shape, np.float32)
     width = np.zeros(shape, np.float32)
-    claimed = np.zeros(shape, np.uint8)
+    first = np.full(shape, np.nan, np.float32)  # the angle of the first rectangle over each pixel
+    known = np.zeros(shape, bool)
     for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
         half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
         reach = int(np.ceil(np.hypot(half_along, half_across))) + 1
@@ -44,13 +48,16 @@ def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         inside = (np.abs(along) <= half_along) & (np.abs(across) <= half_across)
         peak = np.exp(-2.0 * ((along / half_along) ** 2 + (across / half_across) ** 2)).astype(np.float32)
         window = (slice(v0, v1), slice(u0, u1))
-        better = inside & (claimed[window] == 0)
+        fresh = inside & np.isnan(first[window])
+        first[window][fresh] = theta
+        known[window][fresh] = True
+        known[window][inside & ~fresh & (np.abs(np.sin(first[window] - theta)) > 1e-3)] = False
+        better = inside & (peak > quality[window])
         quality[window][better] = peak[better]
         cos2[window][better] = np.cos(2 * theta)
         sin2[window][better] = np.sin(2 * theta)
         width[window][better] = w / WIDTH_SCALE
-        claimed[window][better] = 1
-    return np.stack([quality, cos2, sin2, width])
+    return np.stack([quality, cos2, sin2, width, known.astype(np.float32)])
 
 
 def extract_grasps(
@@ -62,7 +69,7 @@ def extract_grasps(
     min_quality: float = 0.05,
 ) -> list[Grasp2D]:
     """Top-``k`` peaks of the quality map (inside ``mask``), with non-maximum suppression."""
-    quality, cos2, sin2, width = (np.asarray(m, np.float32) for m in maps)
+    quality, cos2, sin2, width = (np.asarray(m, np.float32) for m in maps[:4])
     quality = cv2.GaussianBlur(quality, (5, 5), 1.0)
     if mask is not None:
         quality = quality * (np.asarray(mask) > 0.5)

@@ -99,9 +99,10 @@ def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weig
     dice = 1 - (2 * (probability * mask).flatten(1).sum(1) + 1) / (probability.flatten(1).sum(1) + mask.flatten(1).sum(1) + 1)
     terms = {"mask_bce": bce, "mask_dice": dice.mean()}
     if grasp:
-        target = batch["maps"]
+        target, angle_known = batch["maps"][:, :4], batch["maps"][:, 4:]
         weight = 1.0 + alpha * target[:, :1] if model.config.variant != "standard-l1" else torch.ones_like(target[:, :1])
         per_pixel = F.smooth_l1_loss(out.grasp_maps, target, reduction="none", beta=0.1)
+        per_pixel = torch.cat([per_pixel[:, :1], per_pixel[:, 1:3] * angle_known, per_pixel[:, 3:]], dim=1)
         terms["grasp"] = grasp_weight * (weight * per_pixel).mean()
     terms["total"] = sum(terms.values())
     return terms
