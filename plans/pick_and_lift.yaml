@@ -1,8 +1,9 @@
 # Pick the object a referring expression names, lift it and check the hold.
-# The closed loop: a failed grasp (the jaw shut on nothing, the object slipped, the
-# target still standing where it was) is retried with the next-ranked grasp, then with a
-# fresh observation, then with mask ensembling (the second mask source's mask, pooled).
-# A detection that finds no usable grasp falls back to ensembling, then the zero-shot grasp.
+# Detection is MapleGrasp with mask ensembling (the second source's mask is pooled when the
+# network is unsure, or the query has words it never learnt); when that gives no usable
+# grasp, the zero-shot grasp. The closed loop: a failed grasp (the jaw shut on nothing,
+# the object slipped, the target still standing where it was) is retried with the
+# next-ranked grasp, then a fresh observation, then ensembling forced.
 #   maple-agent run plans/pick_and_lift.yaml --seed 10
 #   maple-agent run plans/pick_and_lift.yaml --seed 4 --var query="Get the orange carton."
 name: pick_and_lift
@@ -14,15 +15,13 @@ vars:
 steps:
   - tool: observe
     save_as: obs
-  - tool: detect_grasp
+  - tool: ensemble_masks
     args:
       query: ${vars.query}
       observation_id: ${obs.observation_id}
       k: 8
     save_as: detect
-    fallback:  # no usable grasp in the network's mask: the second source's mask, then no network at all
-      - tool: ensemble_masks
-        args: {query: "${vars.query}", observation_id: "${obs.observation_id}", force: true}
+    fallback:  # no usable grasp on the chosen mask: the zero-shot grasp, no network at all
       - tool: zero_shot_grasp
         args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
   - note: grasp, lift and check; each attempt is its own logged set of steps

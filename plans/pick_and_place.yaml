@@ -13,12 +13,10 @@ steps:
   - tool: segment_target
     args: {query: "${vars.destination}", observation_id: "${obs.observation_id}"}
     save_as: destination
-  - tool: detect_grasp
+  - tool: ensemble_masks
     args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
     save_as: detect
     fallback:
-      - tool: ensemble_masks
-        args: {query: "${vars.query}", observation_id: "${obs.observation_id}", force: true}
       - tool: zero_shot_grasp
         args: {query: "${vars.query}", observation_id: "${obs.observation_id}"}
   - do:

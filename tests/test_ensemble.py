@@ -132,7 +132,7 @@ def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoin
 
 # -- a plugged-in source, end to end ---------------------------------------------------------------------
 class TallestSource:
-    """Another MaskSource: whatever stands tallest, by depth alone (no colour, no words)."""
+    """Another MaskSource: only whatever stands tallest, by depth alone (no colour, no words)."""
 
     name = "tallest"
 
@@ -143,7 +143,7 @@ class TallestSource:
         n, labels = cv2.connectedComponents((heights > 0.01).astype(np.uint8))
         found = [labels == k for k in range(1, n) if (labels == k).sum() > 20]
         found.sort(key=lambda m: -np.percentile(heights[m], 95))
-        return [Candidate(m, 1.0 / (1 + i), "tall") for i, m in enumerate(found)]
+        return [Candidate(found[0], 1.0, "tall")] if found else []
 
 
 def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
@@ -168,6 +168,8 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         assert wrong["error"]["kind"] == "invalid_input" and "was made from" in wrong["error"]["message"]
         _, unread = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
         assert unread.mask is not None and "vermilion" in unread.reason  # a word MapleGrasp never read: unsure
+        _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell", EnsembleConfig(threshold=0.0))
+        assert "dumbbell" in untrained.reason  # an unseen type's noun: in the vocabulary, never trained
         summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
     assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said

@@ -62,7 +62,7 @@ def tool_args(plan: Plan, tool: str) -> list[dict]:
 def test_each_kind_of_instruction_becomes_the_shipped_plans_shape():
     pick = plan_instruction("Pick up the red can.")
     assert shape(pick.steps) == shape(load_plan(REPO / "plans/pick_and_lift.yaml").steps)
-    assert tool_args(pick, "detect_grasp")[0]["query"] == "Pick up the red can."
+    assert tool_args(pick, "ensemble_masks")[0]["query"] == "Pick up the red can."
 
     place = plan_instruction("put the red can on the blue plate")
     assert shape(place.steps) == shape(load_plan(REPO / "plans/pick_and_place.yaml").steps)
@@ -80,7 +80,7 @@ def test_a_sequence_sets_the_first_object_aside_and_it_refers_back():
     sequence = plan_instruction("pick up the ball, then the mug")
     lift = shape(load_plan(REPO / "plans/pick_and_lift.yaml").steps)
     assert shape(sequence.steps) == [*lift, "place", "move_home", *lift]
-    assert [a["query"] for a in tool_args(sequence, "detect_grasp")] == ["Pick up the ball.", "Pick up the mug."]
+    assert [a["query"] for a in tool_args(sequence, "ensemble_masks")] == ["Pick up the ball.", "Pick up the mug."]
     assert tool_args(sequence, "place")[0]["position"][1] == pytest.approx(0.43)  # a drop zone beside the view
 
     assert parse_instruction("Pick up the ball, then put it on the plate.") == [
@@ -114,7 +114,7 @@ def test_an_unreadable_instruction_says_what_was_understood(instruction, underst
 
 
 def test_pick_takes_one_object_and_a_bare_phrase():
-    assert tool_args(plan_pick("the yellow mug"), "detect_grasp")[0]["query"] == "Pick up the yellow mug."
+    assert tool_args(plan_pick("the yellow mug"), "ensemble_masks")[0]["query"] == "Pick up the yellow mug."
     with pytest.raises(InstructionError, match="pick takes one object"):
         plan_pick("put the red can on the blue plate")
 
@@ -167,7 +167,7 @@ def test_an_allowlist_refuses_other_tools_and_plans_that_need_them(world):
     refused = toolbox.call("move_home", {})
     assert refused["error"]["kind"] == "not_allowed" and "observe" in refused["error"]["message"]
     assert recorder.of("tool_result")[0][1] == "move_home"  # logged like every call
-    with pytest.raises(PlanError, match="not on the allowlist: ensemble_masks, execute_grasp, lift, move_home, open_gripper, verify_grasp, zero_shot_grasp"):
+    with pytest.raises(PlanError, match="not on the allowlist: ensemble_masks, execute_grasp, lift, move_home, open_gripper, verify_grasp, zero_shot_grasp$"):
         Runner(toolbox).run(plan_pick("the red can"))
     np.testing.assert_array_equal(world.sim_state(), before)
     with pytest.raises(ToolInputError, match="unknown tools teleport"):

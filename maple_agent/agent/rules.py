@@ -374,8 +374,8 @@ def _pick_steps(n: int, target: ObjectPhrase) -> list[dict]:
     grasp = f"${{target{n}.grasps[0].grasp_id}}"
     seen = {"query": target.query, "observation_id": f"${{obs{n}.observation_id}}"}
     return [
-        {"tool": "detect_grasp", "args": {**seen, "k": 8}, "save_as": f"target{n}",
-         "fallback": [{"tool": "ensemble_masks", "args": {**seen, "force": True}}, {"tool": "zero_shot_grasp", "args": seen}]},
+        {"tool": "ensemble_masks", "args": {**seen, "k": 8}, "save_as": f"target{n}",
+         "fallback": [{"tool": "zero_shot_grasp", "args": seen}]},
         {"note": f"grasp, lift and check the {target.text}", "retry": PICK_RETRY, "do": [
             {"tool": "execute_grasp", "args": {"grasp_id": grasp}},
             {"tool": "lift", "args": {"height_m": 0.2}},

@@ -67,7 +67,7 @@ def plan_for(plan: Plan, variant: str) -> Plan:
         if not isinstance(node, dict):
             return node
         node = {key: walk(value) for key, value in node.items()}
-        if node.get("tool") == "detect_grasp":
+        if node.get("tool") in DETECT_TOOLS.values():
             node.pop("fallback", None)
             node["tool"] = DETECT_TOOLS[variant]
             if variant == "zero-shot" and isinstance(node.get("args", {}).get("k"), int):

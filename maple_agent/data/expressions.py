@@ -31,7 +31,7 @@ from itertools import combinations, product
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.world.scene import CATALOG, COLOURS, TYPES, ObjectType, noun_denotations
+from maple_agent.world.scene import CATALOG, COLOURS, TYPES, UNSEEN_TYPES, ObjectType, noun_denotations
 from maple_agent.world.world import ObjectState
 
 SIZE_WORDS = ("small", "large")  # "medium" is never said
@@ -426,13 +426,17 @@ def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator,
     return [Expression(phrase(f, rng), f.band, f.attributes, f, target) for f in chosen]
 
 
-def _vocabulary() -> list[str]:
+def _vocabulary(types: tuple[ObjectType, ...] = CATALOG) -> list[str]:
     fragments = [*TEMPLATES, *GENERIC_HEADS, *SIZE_WORDS, *(c.name for c in COLOURS)]
     fragments += [p for phrases in RELATION_PHRASES.values() for p in phrases]
-    fragments += [t.shape for t in CATALOG]
-    fragments += [noun for t in CATALOG for noun in nouns_for(t.name)]
+    fragments += [t.shape for t in types]
+    fragments += [noun for t in types for noun in nouns_for(t.name)]
     fragments.append("the")  # anchors: "the blue box"
     return sorted({w for f in fragments for w in tokenize(re.sub(r"\{\w+\}", " ", f))})
 
 
 VOCABULARY: list[str] = _vocabulary()
+# What the training split's expressions can say: the vocabulary without the words only the
+# unseen types have. The tokenizer knows those too (they are in VOCABULARY), but their
+# embeddings were never trained, so a query with one is outside what the network learnt.
+TRAINED_VOCABULARY: frozenset[str] = frozenset(_vocabulary(tuple(t for t in CATALOG if t.name not in UNSEEN_TYPES)))

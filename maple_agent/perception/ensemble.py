@@ -8,10 +8,11 @@ many of the source's ranked candidates take part are set by ``maple-agent eval
 ensemble-sweep`` on the val split and shipped in ``checkpoints/ensemble.json``, with the
 checkpoint they were swept for.
 
-One addition to the paper's rule: a query with words the network never read (they reach
-it as <unk>: "the crimson mug") counts as unsure whatever its confidence, because the
-network's confidence says how sure it is of *some* object, not that it understood which.
-The val split has no such words, so the sweep is not affected by it.
+One addition to the paper's rule: a query with words the network never learnt (they reach
+it as <unk>, "the crimson can", or as the never-trained embedding of an unseen type's
+noun, "the dumbbell") counts as unsure whatever its confidence, because the network's
+confidence says how sure it is of *some* object, not that it understood which. The val
+split has no such words, so the sweep is not affected by it.
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.detector import Detection, MapleDetector
+from maple_agent.perception.maplegrasp.text import words
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource
 from maple_agent.types import CameraView
@@ -79,12 +82,17 @@ def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candida
     return Choice(pool[0].mask, "no candidate overlaps the network's mask: the source's best", pool[0], 0.0)
 
 
+def untrained_words(query: str) -> list[str]:
+    """The words of ``query`` outside what the network was trained to read."""
+    return [w for w in words(query) if w not in TRAINED_VOCABULARY]
+
+
 def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
                     k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
     """Detect with the network, apply the rule, and when it swaps masks detect again pooled
     with the chosen mask; the returned detection's mask is the one its grasps came from."""
     network = network or detector.detect(view, query, k=k)
-    unknown = detector.tokenizer.unknown(query) if config.unknown_words_unsure else []
+    unknown = untrained_words(query) if config.unknown_words_unsure else []
     if unknown and not force:
         force, note = True, f"words the network never read ({', '.join(unknown)}); "
     else:

@@ -24,7 +24,7 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
-from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
+from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect, untrained_words
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
 from maple_agent.perception.proposals import MaskSource, ProposalSource
 from maple_agent.perception.zero_shot import zero_shot_detect
@@ -124,7 +124,7 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
             choice = None
-            unsure = config.unknown_words_unsure and bool(detector.tokenizer.unknown(str(sample["text"])))
+            unsure = config.unknown_words_unsure and bool(untrained_words(str(sample["text"])))
             if method == "maplegrasp+ensemble" and (confidence < config.threshold or unsure):
                 candidates = source.propose(sample_view(sample), str(sample["text"]))
                 choice = choose(mask, float(confidence), candidates, config, force=unsure)
