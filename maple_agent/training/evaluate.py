@@ -229,7 +229,10 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
                 continue
             figures = evaluate(split, n, path, variant, data_dir=tmp, progress=False)
             _, _, meta = checkpoint.load(path)
-            steps = [m.get("train_config", {}).get("steps") for m in (meta.get("warm_start"), meta) if m]
+            steps, run = [], meta
+            while run:  # the whole warm-start chain, oldest first
+                steps.insert(0, run.get("train_config", {}).get("steps"))
+                run = run.get("warm_start")
             figures.update({"model": label, "train_steps": "+".join(str(k) for k in steps)})
             rows.append(figures)
     lines = [f"| model ({split}, n={n}) | steps | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |", "|---|---|---|---|---|---|---|---|---|"]
