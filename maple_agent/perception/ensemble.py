@@ -47,6 +47,11 @@ class EnsembleConfig:
         if self.top_k < 1:
             raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
 
+    def unsure_words(self, query: str) -> list[str]:
+        """The words of ``query`` outside what the network was trained to read (none when
+        ``unknown_words_unsure`` is off): any makes the rule unsure."""
+        return [w for w in words(query) if w not in TRAINED_VOCABULARY] if self.unknown_words_unsure else []
+
     @classmethod
     def load(cls, path: str | Path = SHIPPED) -> EnsembleConfig:
         """The swept setting (the defaults when no sweep has been shipped)."""
@@ -82,17 +87,12 @@ def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candida
     return Choice(pool[0].mask, "no candidate overlaps the network's mask: the source's best", pool[0], 0.0)
 
 
-def untrained_words(query: str) -> list[str]:
-    """The words of ``query`` outside what the network was trained to read."""
-    return [w for w in words(query) if w not in TRAINED_VOCABULARY]
-
-
 def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
                     k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
     """Detect with the network, apply the rule, and when it swaps masks detect again pooled
     with the chosen mask; the returned detection's mask is the one its grasps came from."""
     network = network or detector.detect(view, query, k=k)
-    unknown = untrained_words(query) if config.unknown_words_unsure else []
+    unknown = config.unsure_words(query)
     if unknown and not force:
         force, note = True, f"words the network never read ({', '.join(unknown)}); "
     else:

@@ -24,10 +24,11 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
-from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect, untrained_words
+from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
 from maple_agent.perception.proposals import MaskSource, ProposalSource
 from maple_agent.perception.zero_shot import zero_shot_detect
+from maple_agent.training.model_card import training_runs
 from maple_agent.types import CameraIntrinsics, CameraView, Pose
 
 EVAL_SEED = 0  # the test splits' own seed range never meets train/val's
@@ -124,7 +125,7 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
             choice = None
-            unsure = config.unknown_words_unsure and bool(untrained_words(str(sample["text"])))
+            unsure = bool(config.unsure_words(str(sample["text"])))
             if method == "maplegrasp+ensemble" and (confidence < config.threshold or unsure):
                 candidates = source.propose(sample_view(sample), str(sample["text"]))
                 choice = choose(mask, float(confidence), candidates, config, force=unsure)
@@ -229,10 +230,7 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
                 continue
             figures = evaluate(split, n, path, variant, data_dir=tmp, progress=False)
             _, _, meta = checkpoint.load(path)
-            steps, run = [], meta
-            while run:  # the whole warm-start chain, oldest first
-                steps.insert(0, run.get("train_config", {}).get("steps"))
-                run = run.get("warm_start")
+            steps = [run.get("train_config", {}).get("steps") for run in reversed(training_runs(meta))]
             figures.update({"model": label, "train_steps": "+".join(str(k) for k in steps)})
             rows.append(figures)
     lines = [f"| model ({split}, n={n}) | steps | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |", "|---|---|---|---|---|---|---|---|---|"]

@@ -6,17 +6,24 @@ import json
 from pathlib import Path
 
 
+def training_runs(meta: dict | None) -> list[dict]:
+    """The runs behind a checkpoint's weights, newest first (each run's meta nests the one it continued)."""
+    runs = []
+    while meta:
+        runs.append(meta)
+        meta = meta.get("warm_start")
+    return runs
+
+
 def _warm_start_lines(warm: dict | None) -> list[str]:
-    """The whole chain of runs this one continued, newest first (each meta nests its own)."""
     lines = []
-    while warm:
-        c = warm.get("train_config", {})
+    for run in training_runs(warm):
+        c = run.get("train_config", {})
         lines.append(
             f"- warm start: continued `{c.get('out')}/checkpoint.pt`, trained by `{c.get('command') or 'maple-agent train'}` "
             f"(seed {c.get('seed')}, {c.get('steps')} steps, stage I for {c.get('stage1_fraction')} of them, "
-            f"{warm.get('train_seconds')} s)"
+            f"{run.get('train_seconds')} s)"
         )
-        warm = warm.get("warm_start")
     return lines
 
 
