@@ -1,4 +1,4 @@
-# The shipped model. Stage II with a wide-view grasp head (dilations 1, 2, 4, 8: it sees a
+# Stage 5 (the shipped model until stage 6). Stage II with a wide-view grasp head (dilations 1, 2, 4, 8: it sees a
 # whole object, so it can read the grasp angle from the outline) and the angle supervised
 # only where it is known (see grasp_maps.rects_to_maps), the head trained from scratch on
 # stage 3's encoders, fusion and mask head, on twice the data. The chain:

@@ -9,6 +9,7 @@ from maple_agent.errors import GraspFailed, ToolInputError, Unreachable
 from maple_agent.types import Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.robot import embedded_panda
+from maple_agent.world.scene import sample_scene
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +48,24 @@ def test_pick_one_object_with_the_oracle(world):
     start_z = target.pose.position[2]
     report = motions.grasp(oracle_grasps(target)[0])
     assert report.holding
+    motions.lift()
+    motions.hold(1.0)
+    body = world.model.body(target.body).id
+    assert world.data.xpos[body][2] - start_z > 0.15
+    left, right = world.finger_contacts()
+    assert body in left and body in right
+
+
+def test_a_grasp_slid_to_the_end_of_a_book_still_lifts_it(world):
+    """The ground truth slides boxes' grasps along their length: the farthest must work."""
+    seed = next(s for s in range(100) if sample_scene(s, "seen", 1).objects[0].type_name == "book")
+    world.reset(seed=seed, split="seen", n_objects=1)
+    motions = Motions(world)
+    target = world.ground_truth()[0]
+    centre, *_, farthest = oracle_grasps(target, slides=2)
+    assert np.linalg.norm(farthest.pose.position - centre.pose.position) > 0.02
+    start_z = target.pose.position[2]
+    motions.grasp(farthest)
     motions.lift()
     motions.hold(1.0)
     body = world.model.body(target.body).id

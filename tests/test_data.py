@@ -186,12 +186,16 @@ def test_rectangles_follow_the_screen_angle_convention():
     intrinsics = CameraIntrinsics(160, 120, 209.2, 209.2, 79.5, 59.5)
     box = thing(1, "box", "red", 0.53, 0.0)  # closes along its x = world x = image up
     rects, poses = grasp_targets(box, intrinsics, camera)
-    assert np.count_nonzero(~np.isnan(rects[:, 0])) == 1
+    assert np.count_nonzero(~np.isnan(rects[:, 0])) == 5  # the centre, then slid along its length two steps each way
     cx, cy, theta, w, h = rects[0]
     assert (cx, cy) == pytest.approx((79.5, 59.5), abs=0.05)
     assert theta == pytest.approx(np.pi / 2)
     depth = 0.9 - poses[0, 2]
     assert w == pytest.approx(0.05 * 209.2 / depth, rel=1e-4) and h == pytest.approx(0.02 * 209.2 / depth, rel=1e-4)
+    reach = 0.08 / 2 - 0.009 - 0.005  # half its length, less a finger's half breadth and the margin
+    slid = rects[1:5]
+    assert np.allclose(slid[:, 2], np.pi / 2) and np.allclose(slid[:, 1], 59.5, atol=0.05)  # same angle, along the box
+    assert sorted(np.abs(slid[:, 0] - 79.5)) == pytest.approx([reach / 2 * 209.2 / depth] * 2 + [reach * 209.2 / depth] * 2, rel=1e-3)
     can_rects, _ = grasp_targets(thing(2, "can", "red", 0.6, 0.1), intrinsics, camera)
     thetas = can_rects[~np.isnan(can_rects[:, 0]), 2]
     assert len(thetas) == 8 and np.all((thetas > -np.pi / 2) & (thetas <= np.pi / 2 + 1e-6))

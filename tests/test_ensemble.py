@@ -111,6 +111,8 @@ def test_ensemble_rule_on_constructed_masks():
     assert low.candidate is b and low.mask is b.mask and low.iou > 0.3  # the highest overlap, not the source's best
     assert choose(network, 0.9, [a, b], config).mask is None  # confident: the network's own
     assert choose(network, 0.9, [a, b], config, force=True).candidate is b
+    unread = choose(network, 0.9, [a, b], config, unread=["crimson"])  # the network never read the word that picks
+    assert unread.candidate is a and "crimson" in unread.reason  # so the source's best, whatever the overlap
     assert choose(network, 0.5, [a, b], EnsembleConfig(threshold=0.8, top_k=1)).candidate is a  # b not among the top 1
     apart = Candidate(square(60, 45), 0.9, "far")
     assert choose(network, 0.5, [apart, a], config).candidate is apart  # none overlaps: the source's best

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from maple_agent.errors import GraspFailed
-from maple_agent.perception.grasp_maps import extract_grasps, rects_to_maps
+from maple_agent.perception.grasp_maps import ONE_ANGLE, TWO_ANGLES, extract_grasps, rects_to_maps
 from maple_agent.perception.lift6d import lift_to_6dof
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import (
@@ -33,15 +33,16 @@ def test_rectangle_to_maps_to_grasp_gives_the_rectangle_back():
     assert grasp.width == pytest.approx(24.0, abs=0.1)
 
 
-def test_the_angle_is_known_only_where_the_rectangles_over_a_pixel_agree():
+def test_the_angle_map_says_which_angles_are_right_at_each_pixel():
     across_short, across_long = [80.0, 60.0, 0.0, 12.0, 6.0], [80.0, 60.0, np.pi / 2, 30.0, 6.0]
     maps = rects_to_maps(np.array([across_short, across_long]), (120, 160))
-    known = maps[4] > 0
-    assert not known[58:63, 78:83].any()  # both grasps cover the centre: no one angle to learn there
-    assert known[65, 80] and np.isclose(np.abs(0.5 * np.arctan2(maps[2, 65, 80], maps[1, 65, 80])), np.pi / 2)
-    assert not known[5, 5]  # nor on the background
+    assert (maps[4, 58:63, 78:83] == TWO_ANGLES).all()  # both grasps cover the centre: either angle is right
+    assert maps[4, 65, 80] == ONE_ANGLE and np.isclose(np.abs(0.5 * np.arctan2(maps[2, 65, 80], maps[1, 65, 80])), np.pi / 2)
+    assert maps[4, 5, 5] == 0  # nothing to learn on the background
     single = rects_to_maps(np.array([across_long]), (120, 160))
-    np.testing.assert_array_equal(single[4] > 0, single[0] > 0)
+    np.testing.assert_array_equal(single[4] == ONE_ANGLE, single[0] > 0)
+    ball = rects_to_maps(np.array([[80.0, 60.0, a, 20.0, 6.0] for a in np.deg2rad([0, 45, 90, 135])]), (120, 160))
+    assert ball[4, 60, 80] == 0  # four angles meet: none is learnt
 
 
 def test_top_k_peaks_are_ranked_and_suppressed():
@@ -141,6 +142,26 @@ def test_a_few_training_steps_lower_the_loss(tiny_model):
         optimiser.step()
         first = first if first is not None else terms["total"].item()
     assert terms["total"].item() < 0.7 * first
+
+
+def test_the_grasp_loss_takes_either_right_angle_where_two_are():
+    from maple_agent.training.train import grasp_loss
+
+    cube = rects_to_maps(np.array([[80.0, 60.0, 0.0, 12.0, 6.0], [80.0, 60.0, np.pi / 2, 12.0, 6.0]]), (120, 160))
+    maps = torch.from_numpy(cube)[None]
+    centre = (slice(None), slice(None), slice(58, 63), slice(78, 83))
+
+    def loss_at_centre(theta: float) -> float:
+        predicted = maps[:, :4].clone()
+        predicted[:, 1], predicted[:, 2] = np.cos(2 * theta), np.sin(2 * theta)
+        only_centre = torch.zeros_like(maps)
+        only_centre[centre] = maps[centre]
+        predicted[:, 0], predicted[:, 3] = only_centre[:, 0], only_centre[:, 3]
+        return float(grasp_loss(predicted, only_centre, alpha=10.0))
+
+    assert loss_at_centre(0.0) == pytest.approx(0.0, abs=1e-6)
+    assert loss_at_centre(np.pi / 2) == pytest.approx(0.0, abs=1e-6)  # the other jaw axis is as right
+    assert loss_at_centre(np.pi / 4) > 1e-3  # between them is wrong
 
 
 def test_checkpoints_round_trip_and_refuse_bad_files(tiny_model, tmp_path):

@@ -175,8 +175,9 @@ def wrap_half_turn(theta: float) -> float:
 
 
 def _object_grasps(obj: ObjectState) -> list[Grasp6D]:
-    """Oracle grasps; round objects at 8 closing angles 22.5 degrees apart."""
-    return oracle_grasps(obj, n_round=8)
+    """Oracle grasps; round objects at 8 closing angles 22.5 degrees apart, boxes and
+    capsules also slid along their length (two steps each way)."""
+    return oracle_grasps(obj, n_round=8, slides=2)
 
 
 def grasp_targets(obj: ObjectState, intrinsics: CameraIntrinsics, camera: Pose) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +189,7 @@ def grasp_targets(obj: ObjectState, intrinsics: CameraIntrinsics, camera: Pose) 
     """
     rects = np.full((MAX_GRASPS, 5), np.nan, dtype=np.float32)
     poses = np.full((MAX_GRASPS, 8), np.nan, dtype=np.float32)
-    thetas: list[float] = []
+    kept: list[tuple[float, np.ndarray]] = []  # (on-screen angle, centre) of each kept grasp
     for grasp in _object_grasps(obj):
         centre, closing = grasp.pose.position, grasp.closing_axis
         points = np.stack([centre, centre - 0.5 * grasp.width * closing, centre + 0.5 * grasp.width * closing])
@@ -196,10 +197,10 @@ def grasp_targets(obj: ObjectState, intrinsics: CameraIntrinsics, camera: Pose) 
         uv = intrinsics.project(in_camera)
         du, dv = uv[2] - uv[1]
         theta = wrap_half_turn(np.arctan2(-dv, du))
-        if any(abs(wrap_half_turn(theta - t)) < 1e-3 for t in thetas) or len(thetas) == MAX_GRASPS:
+        if len(kept) == MAX_GRASPS or any(abs(wrap_half_turn(theta - t)) < 1e-3 and np.allclose(c, centre, atol=1e-4) for t, c in kept):
             continue
-        row = len(thetas)
-        thetas.append(theta)
+        row = len(kept)
+        kept.append((theta, centre))
         rects[row] = [uv[0, 0], uv[0, 1], theta, np.hypot(du, dv), FINGER_WIDTH * intrinsics.fx / in_camera[0, 2]]
         poses[row] = [*centre, *grasp.pose.quat, grasp.width]
     return rects, poses

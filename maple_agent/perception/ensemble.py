@@ -11,7 +11,10 @@ checkpoint they were swept for.
 One addition to the paper's rule: a query with words the network never learnt (they reach
 it as <unk>, "the crimson can", or as the never-trained embedding of an unseen type's
 noun, "the dumbbell") counts as unsure whatever its confidence, because the network's
-confidence says how sure it is of *some* object, not that it understood which. The val
+confidence says how sure it is of *some* object, not that it understood which; and then
+the source's best candidate is pooled, not the one overlapping the network's mask most,
+because that mask was found without the words that pick the object out (measured on
+queries with unseen colour words: overlap picked the wrong one of two cans). The val
 split has no such words, so the sweep is not affected by it.
 """
 
@@ -73,13 +76,17 @@ class Choice:
 
 
 def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candidate], config: EnsembleConfig,
-           force: bool = False) -> Choice:
-    """The paper's rule on one network mask and the source's ranked candidates."""
-    if confidence >= config.threshold and not force:
+           force: bool = False, unread: list[str] | tuple[str, ...] = ()) -> Choice:
+    """The paper's rule on one network mask and the source's ranked candidates; ``unread``:
+    the query's words the network never learnt (see ``EnsembleConfig.unsure_words``)."""
+    if confidence >= config.threshold and not force and not unread:
         return Choice(None, f"confidence {confidence:.2f} >= τ {config.threshold:.2f}: the network's mask")
     pool = candidates[: config.top_k]
     if not pool:
         return Choice(None, "the second source proposed nothing: the network's mask")
+    if unread:
+        return Choice(pool[0].mask, f"words the network never read ({', '.join(unread)}): the source's best", pool[0],
+                      mask_iou(network_mask, pool[0].mask))
     ious = [mask_iou(network_mask, c.mask) for c in pool]
     best = int(np.argmax(ious))
     if ious[best] > 0.0:
@@ -92,15 +99,10 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     """Detect with the network, apply the rule, and when it swaps masks detect again pooled
     with the chosen mask; the returned detection's mask is the one its grasps came from."""
     network = network or detector.detect(view, query, k=k)
-    unknown = config.unsure_words(query)
-    if unknown and not force:
-        force, note = True, f"words the network never read ({', '.join(unknown)}); "
-    else:
-        note = ""
-    if network.confidence >= config.threshold and not force:
+    unread = config.unsure_words(query)
+    if network.confidence >= config.threshold and not force and not unread:
         return network, choose(network.mask, network.confidence, [], config)
-    choice = choose(network.mask, network.confidence, source.propose(view, query), config, force)
-    choice = replace(choice, reason=note + choice.reason)
+    choice = choose(network.mask, network.confidence, source.propose(view, query), config, force, unread)
     if choice.mask is None:
         return network, choice
     pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k)

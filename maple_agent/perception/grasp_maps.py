@@ -16,24 +16,31 @@ WIDTH_SCALE = 40.0  # px: width maps hold width / WIDTH_SCALE so they live near 
 CENTRE_FRACTION = 0.5  # only the middle of a rectangle along the closing axis is labelled graspable
 
 
+ONE_ANGLE, TWO_ANGLES = 1.0, 2.0  # the angle channel's values: one right angle, or two at 90° (either is right)
+
+
 def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(K, 5) rectangles [u, v, theta, w, h] (NaN rows ignored) → (5, H, W) float32 maps:
-    quality, cos 2θ, sin 2θ, width, and where the angle is known.
+    quality, cos 2θ, sin 2θ, width, and which angles are right there.
 
     Quality peaks at each rectangle's centre and falls off towards its middle part's edges,
     so the best pixel of a predicted map is a rectangle's centre, not any plateau pixel;
-    angle and width come from the rectangle that peaks highest there. The angle is *known*
-    only where every rectangle covering a pixel has the same one: a ball's centre (8
-    angles) or a cube's (2) have none, and regressing their mean taught the network an
-    angle that no object has (measured: it then answered 0° for books and pills). Training
-    supervises the angle only where it is known.
+    angle and width come from the rectangle that peaks highest there. The fifth map says
+    how the angle may be learnt at each pixel: ``ONE_ANGLE`` where every rectangle over it
+    has the same angle; ``TWO_ANGLES`` where two perpendicular ones meet (a cube's or a
+    pyramid's centre: in the doubled angle they are opposite vectors, and training takes
+    whichever the prediction is nearer); 0 where more meet (a ball's centre, 8 angles) or
+    none. Regressing the mean there taught the network an angle that no object has
+    (measured: it then answered 0° for books and pills); leaving two-fold centres
+    unsupervised left pyramids' angles at random (9 of 26 wrong with the true mask).
     """
     quality = np.zeros(shape, np.float32)
     cos2 = np.zeros(shape, np.float32)
     sin2 = np.zeros(shape, np.float32)
     width = np.zeros(shape, np.float32)
-    first = np.full(shape, np.nan, np.float32)  # the angle of the first rectangle over each pixel
-    known = np.zeros(shape, bool)
+    first = np.full(shape, np.nan, np.float32)  # the first and second distinct angles over each pixel
+    second = np.full(shape, np.nan, np.float32)
+    more = np.zeros(shape, bool)  # a third distinct angle
     for u, v, theta, w, h in rects[~np.isnan(rects).any(axis=1)]:
         half_along, half_across = max(w * CENTRE_FRACTION / 2, 1.0), max(h / 2, 1.0)
         reach = int(np.ceil(np.hypot(half_along, half_across))) + 1
@@ -48,16 +55,22 @@ def rects_to_maps(rects: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         inside = (np.abs(along) <= half_along) & (np.abs(across) <= half_across)
         peak = np.exp(-2.0 * ((along / half_along) ** 2 + (across / half_across) ** 2)).astype(np.float32)
         window = (slice(v0, v1), slice(u0, u1))
-        fresh = inside & np.isnan(first[window])
-        first[window][fresh] = theta
-        known[window][fresh] = True
-        known[window][inside & ~fresh & (np.abs(np.sin(first[window] - theta)) > 1e-3)] = False
+        f, g = first[window], second[window]
+        fresh = inside & np.isnan(f)
+        new_angle = inside & ~fresh & (np.abs(np.sin(f - theta)) > 1e-3)
+        third = new_angle & ~np.isnan(g) & (np.abs(np.sin(g - theta)) > 1e-3)
+        g[new_angle & np.isnan(g)] = theta
+        f[fresh] = theta
+        more[window] |= third
         better = inside & (peak > quality[window])
         quality[window][better] = peak[better]
         cos2[window][better] = np.cos(2 * theta)
         sin2[window][better] = np.sin(2 * theta)
         width[window][better] = w / WIDTH_SCALE
-    return np.stack([quality, cos2, sin2, width, known.astype(np.float32)])
+    one = ~np.isnan(first) & np.isnan(second)
+    two = ~np.isnan(second) & ~more & (np.abs(np.cos(first - second)) < 1e-3)
+    angles = np.where(one, ONE_ANGLE, np.where(two, TWO_ANGLES, 0.0)).astype(np.float32)
+    return np.stack([quality, cos2, sin2, width, angles])
 
 
 def extract_grasps(

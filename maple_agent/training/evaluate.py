@@ -125,10 +125,10 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
             choice = None
-            unsure = bool(config.unsure_words(str(sample["text"])))
-            if method == "maplegrasp+ensemble" and (confidence < config.threshold or unsure):
+            unread = config.unsure_words(str(sample["text"]))
+            if method == "maplegrasp+ensemble" and (confidence < config.threshold or unread):
                 candidates = source.propose(sample_view(sample), str(sample["text"]))
-                choice = choose(mask, float(confidence), candidates, config, force=unsure)
+                choice = choose(mask, float(confidence), candidates, config, unread=unread)
             if choice is not None and choice.mask is not None:
                 scored.add(sample, choice.mask, pooled_grasps(detector, sample, choice.mask), swapped=True)
             else:

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from maple_agent.data.expressions import VOCABULARY
 from maple_agent.data.refgrasp_sim import RefGraspShards
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.grasp_maps import rects_to_maps
+from maple_agent.perception.grasp_maps import TWO_ANGLES, rects_to_maps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import VARIANTS, MapleGrasp, ModelConfig, normalise_input
 from maple_agent.perception.maplegrasp.text import Tokenizer
@@ -90,6 +90,22 @@ class MapleSamples(Dataset):
         }
 
 
+def grasp_loss(predicted: torch.Tensor, maps: torch.Tensor, alpha: float, weighted: bool = True) -> torch.Tensor:
+    """Smooth L1 on the (B, 4, H, W) grasp maps against ``rects_to_maps``' (B, 5, H, W)
+    targets, weighted by ``w = 1 + alpha·Q_gt`` (``weighted=False``: the standard loss);
+    the angle counts only where it is learnable, and where two perpendicular angles are
+    right the target is whichever the prediction is nearer (in the doubled angle they are
+    opposite vectors)."""
+    target, angles = maps[:, :4], maps[:, 4:]
+    nearer = torch.where((predicted[:, 1:3].detach() * target[:, 1:3]).sum(1, keepdim=True) < 0, -1.0, 1.0)
+    flip = torch.where(angles == TWO_ANGLES, nearer, 1.0)
+    target = torch.cat([target[:, :1], target[:, 1:3] * flip, target[:, 3:]], dim=1)
+    weight = 1.0 + alpha * target[:, :1] if weighted else torch.ones_like(target[:, :1])
+    per_pixel = F.smooth_l1_loss(predicted, target, reduction="none", beta=0.1)
+    per_pixel = torch.cat([per_pixel[:, :1], per_pixel[:, 1:3] * (angles > 0), per_pixel[:, 3:]], dim=1)
+    return (weight * per_pixel).mean()
+
+
 def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weight: float = 10.0) -> dict[str, torch.Tensor]:
     image = normalise_input(batch["rgb"], batch["depth"])
     out = model(image, batch["ids"])
@@ -99,11 +115,8 @@ def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weig
     dice = 1 - (2 * (probability * mask).flatten(1).sum(1) + 1) / (probability.flatten(1).sum(1) + mask.flatten(1).sum(1) + 1)
     terms = {"mask_bce": bce, "mask_dice": dice.mean()}
     if grasp:
-        target, angle_known = batch["maps"][:, :4], batch["maps"][:, 4:]
-        weight = 1.0 + alpha * target[:, :1] if model.config.variant != "standard-l1" else torch.ones_like(target[:, :1])
-        per_pixel = F.smooth_l1_loss(out.grasp_maps, target, reduction="none", beta=0.1)
-        per_pixel = torch.cat([per_pixel[:, :1], per_pixel[:, 1:3] * angle_known, per_pixel[:, 3:]], dim=1)
-        terms["grasp"] = grasp_weight * (weight * per_pixel).mean()
+        weighted = model.config.variant != "standard-l1"
+        terms["grasp"] = grasp_weight * grasp_loss(out.grasp_maps, batch["maps"], alpha, weighted)
     terms["total"] = sum(terms.values())
     return terms
 

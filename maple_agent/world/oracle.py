@@ -25,6 +25,8 @@ PALM_OFFSET = 0.045
 FINGER_HALF_BREADTH = 0.009
 FINGER_THICKNESS = 0.012
 OPEN_MARGIN = 0.02  # the executor opens this much wider than the grasp
+SLIDE_MARGIN = 0.005  # a slid grasp keeps each finger this far inside the object's end
+SLIDING_BUILDERS = ("box", "capsule")  # bodies whose cross-section is the same along their length
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -66,16 +68,42 @@ def hand_hits(grasp: Grasp6D, other: ObjectState, margin: float = 0.008) -> bool
     return bool(beside and y + radius > opening - margin and y - radius < opening + FINGER_THICKNESS + margin)
 
 
+def _slide_range(obj: ObjectState, along: np.ndarray) -> float:
+    """How far a grasp may slide along ``along`` (horizontal) with both fingers on the body."""
+    extent = float(np.abs(obj.pose.rotation.T @ along) @ np.asarray(obj.dims))  # the body's length along it
+    kind = TYPES[obj.type_name]
+    if kind.builder == "capsule":
+        extent -= min(obj.dims[:2])  # the rounded ends hold no finger
+    return max(0.0, extent / 2 - FINGER_HALF_BREADTH - SLIDE_MARGIN)
+
+
+def _slides(obj: ObjectState, up_axis: int, along: np.ndarray, slides: int) -> list[float]:
+    """Signed shifts (m) along ``along`` for one closing axis, centre first: ``slides``
+    even steps each way out to the slide range; only the centre for bodies that are not
+    the same along their length (or not lying on their base)."""
+    kind = TYPES[obj.type_name]
+    if not slides or kind.round or up_axis != 2 or kind.builder not in SLIDING_BUILDERS or kind.grasp_width is not None or any(kind.grasp_offset):
+        return [0.0]
+    reach = _slide_range(obj, along)
+    steps = [reach * k / slides for k in range(1, slides + 1)] if reach > SLIDE_MARGIN else []
+    return [0.0, *(s for step in steps for s in (step, -step))]
+
+
 def oracle_grasps(
     obj: ObjectState,
     tilt: float = 0.0,
     preferred_closing: np.ndarray | None = None,
     n_round: int = 4,
     neighbours: list[ObjectState] | None = None,
+    slides: int = 0,
 ) -> list[Grasp6D]:
     """Ranked top-down (or tilted) grasps of one object, best first.
 
-    With ``neighbours``, grasps whose open hand would touch one of them go last.
+    With ``neighbours``, grasps whose open hand would touch one of them go last. With
+    ``slides`` > 0, a box's or a capsule's grasps are repeated along its length at
+    ``slides`` steps each way, as far as the fingers stay on it (ranked after the centre
+    ones): a book can be taken anywhere along its spine, and ground truth with only the
+    centre would fail a grasp one finger-width off it.
     """
     kind = TYPES[obj.type_name]
     scale = obj.dims[0] / kind.size[0]
@@ -107,10 +135,12 @@ def oracle_grasps(
     # Far objects are easier with the hand leaning out, near ones with it leaning back.
     tilts = [tilt, -tilt] if np.linalg.norm(center[:2]) > NEAR else [-tilt, tilt]
     grasps = []
-    for closing, width in zip(closings, widths):
-        closing = closing if closing @ preferred >= 0 else -closing
+    placed = [(closing if closing @ preferred >= 0 else -closing, width) for closing, width in zip(closings, widths)]
+    shifted = [(shift, closing, width) for closing, width in placed for shift in _slides(obj, up_axis, np.cross(closing, DOWN), slides)]
+    for shift, closing, width in sorted(shifted, key=lambda item: abs(item[0])):  # every centre grasp before any slid one
         for signed_tilt in tilts[: 2 if tilt else 1]:
             score = 1.0 - 0.05 * len(grasps)
-            grasps.append(Grasp6D(grasp_frame(center, closing, signed_tilt), width=float(width), score=score))
+            pose = grasp_frame(center + shift * np.cross(closing, DOWN), closing, signed_tilt)
+            grasps.append(Grasp6D(pose, width=float(width), score=score))
     others = [o for o in neighbours or () if o.instance_id != obj.instance_id]
     return sorted(grasps, key=lambda g: any(hand_hits(g, o) for o in others))
