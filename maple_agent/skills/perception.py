@@ -367,7 +367,8 @@ class EnsembleOutput(DetectGraspOutput):
     EnsembleInput,
     EnsembleOutput,
     "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the best-overlapping "
-    "mask of a second, open-vocabulary source; propose ranked grasps on it, each lifted to 6-DoF as a grasp handle.",
+    "mask of a second, open-vocabulary source (its best one when the query has words MapleGrasp never learnt, such as "
+    "'crimson' or an unseen object's name); propose ranked grasps on it, each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
 )
 def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
