@@ -6,7 +6,7 @@
 #   maple-agent train --config configs/maplegrasp.yaml          (run 1, 5000 steps)
 #   maple-agent train --config configs/maplegrasp-stage2.yaml   (1500 steps)
 #   maple-agent train --config configs/maplegrasp-stage3.yaml   (1900 steps)
-#   maple-agent train --config configs/maplegrasp-stage5.yaml   (4000 steps; its data: below)
+#   maple-agent train --config configs/maplegrasp-stage5.yaml   (4000 steps, on the two folders below as first labelled)
 #   maple-agent data generate --split train --n 32768 --out data/refgrasp --seed 0 --workers 2
 #   maple-agent data generate --split train --n 32768 --out data/refgrasp-s1 --seed 1 --workers 2
 #   maple-agent train --config configs/maplegrasp-stage6.yaml --ship

@@ -197,6 +197,20 @@ def _oracle_rect(view, grasp6d):
     return Grasp2D(centre[0], centre[1], theta, grasp6d.width * px_per_m, 0.02 * px_per_m)
 
 
+def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
+    from maple_agent.training.model_card import write_model_card
+
+    config = tmp_path / "run.yaml"
+    config.write_text("# Why this run: the labels changed.\n#   maple-agent data generate ...\nsteps: 10\n# not a note\n")
+    meta = {"train_config": {"command": f"maple-agent train --config {config} --ship", "data": []}, "params": 7}
+    figures = [{"split": "test-seen", "n": 4, "top1": 0.5, "top5": 0.75, "mask_iou": 0.6, "by_band": {"L1": 1.0}, "latency_ms_median": 9.0}]
+    card = write_model_card(tmp_path / "card.md", meta, figures).read_text()
+    assert "Why this run: the labels changed." in card and "maple-agent data generate ..." in card
+    assert "not a note" not in card and "| test-seen | 4 | 0.500 |" in card
+    config.unlink()  # a card written where the config is gone has no notes, and no error
+    assert "## Notes" not in write_model_card(tmp_path / "card2.md", meta, figures).read_text()
+
+
 def test_lifting_the_oracle_rectangle_recovers_a_6dof_grasp_on_the_object(world):
     world.reset(seed=2, split="seen", n_objects=6)
     view = world.observe(("overhead",)).view("overhead")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 
@@ -40,6 +41,21 @@ def _data_lines(data_dirs: str | list[str]) -> list[str]:
     return lines
 
 
+def config_notes(command: str) -> list[str]:
+    """The leading comment of the ``--config`` file a run was started with: why the run
+    looks the way it does, in its author's words (none when the file is gone)."""
+    words = shlex.split(command or "")
+    path = Path(words[words.index("--config") + 1]) if "--config" in words[:-1] else None
+    if path is None or not path.is_file():
+        return []
+    notes = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if not line.startswith("#"):
+            break
+        notes.append(line[1:].strip())
+    return notes
+
+
 def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: list[dict] | None = None) -> Path:
     config = meta.get("train_config", {})
     lines = [
@@ -60,6 +76,7 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         *_warm_start_lines(meta.get("warm_start")),
         f"- grasp loss: weighted smooth L1, w = 1 + alpha·Q_gt (standard L1: w = 1 for variant standard-l1), weight {config.get('grasp_weight')}",
         f"- parameters: {meta.get('params')}",
+        *(["", "## Notes (the run's config)", "", "```", *notes, "```"] if (notes := config_notes(config.get("command", ""))) else []),
         "",
         "## Figures (`maple-agent eval perception --split SPLIT --n N --json`)",
         "",
