@@ -474,3 +474,19 @@ def test_the_recorder_refuses_to_overwrite_or_write_after_close(tmp_path):
         EpisodeRecorder(path, {})
     assert mcap_scan.scan(path).ok
     assert os.path.getsize(path) > 0
+
+
+def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp_path):
+    from maple_agent.episode.commands import run_logging_bench
+
+    figures = run_logging_bench(episodes=1, repeats=2, oracle_perception=True, out_dir=tmp_path / "out", work_dir=tmp_path / "logs")
+    assert figures["overhead_pairs"] == 2
+    low, high = figures["overhead_fraction_90ci"]
+    assert low <= figures["overhead_fraction"] <= high
+    assert 0 < figures["overhead_fraction_on_thread"] < 1 and figures["mb_per_episode"] > 0.05
+    assert figures["meets_goal"] == (figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05)
+    table = (tmp_path / "out" / "logging.md").read_text()
+    assert "median of 2 back-to-back pairs" in table
+    assert cv2.imread(str(tmp_path / "out" / "logging.png")) is not None
+    logged = sorted((tmp_path / "logs").glob("*.mcap"))
+    assert logged and all(mcap_scan.read(p).messages for p in logged)

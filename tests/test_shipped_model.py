@@ -7,12 +7,14 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# On this fixed set (96 samples, seed 7) the shipped model measured Top-1 0.604 / mask IoU
-# 0.807 on test-seen and 0.229 / 0.478 on test-unseen when it was installed. The floors sit a
-# little below, so the test catches a broken checkpoint, loader or pipeline, not noise. The
-# issue's goal for this test (Top-1 >= 0.7) is NOT reached by the model yet: see its card.
-TOP1_FLOOR = {"test-seen": 0.52, "test-unseen": 0.17}
-MASK_IOU_FLOOR = {"test-seen": 0.75, "test-unseen": 0.40}
+# On this fixed set (96 samples, seed 7) the shipped model measured Top-1 0.771 / mask IoU
+# 0.860 on test-seen and 0.292 / 0.490 on test-unseen when it was installed. The floors sit a
+# little below, so the test catches a broken checkpoint, loader or pipeline, not noise; the
+# test-seen floor is the goal for this test (Top-1 >= 0.7). Test-unseen's nouns are
+# words the network never learnt (see the model card): ensembling, not the network, is meant
+# to carry those.
+TOP1_FLOOR = {"test-seen": 0.70, "test-unseen": 0.24}
+MASK_IOU_FLOOR = {"test-seen": 0.80, "test-unseen": 0.43}
 
 
 @pytest.fixture(scope="module")

@@ -283,8 +283,8 @@ def _encoding_figures(world, repeats: int = 10) -> dict:
 
 
 def run_logging_bench(
-    episodes: int = 2,
-    repeats: int = 2,
+    episodes: int = 10,
+    repeats: int = 3,
     seed: int = 0,
     n_objects: int = 5,
     image_size: tuple[int, int] = (320, 240),
@@ -301,10 +301,13 @@ def run_logging_bench(
     as the Toolbox would, unless ``oracle_perception`` or no checkpoint exists: then the
     ground truth stands in and episodes are shorter, so the overhead reads higher.
 
-    Each of ``episodes`` seeds runs ``repeats`` times in each arm, alternating, so drift in
-    machine load favours neither. The overhead compares each arm's fastest run per seed
-    (the run least disturbed by other processes); the on-thread figure adds up the time
-    spent inside recorder calls and gathering their arguments, which is not noisy.
+    Each of ``episodes`` seeds runs ``repeats`` times in each arm, the two arms back to
+    back and in alternating order, so drift in machine load favours neither. The overhead
+    is the median over those pairs of (with / without − 1), with a bootstrap 90 % interval:
+    single episodes here vary by ±10 % run to run, so a comparison of a few fastest runs
+    swung between −3 % and +15 % on the same code (it is still reported, as
+    ``overhead_fraction_fastest``). The on-thread figure adds up the time spent inside
+    recorder calls and gathering their arguments, which is not noisy.
     """
     import tempfile
 
@@ -385,7 +388,10 @@ def run_logging_bench(
         start = time.perf_counter()
         episode = read_episode(largest["path"])
         read_s = time.perf_counter() - start
-        overhead = sum(best_with.values()) / sum(best_without.values()) - 1
+        pairs = {(r["seed"], r["repeat"]): r["wall_s"] for r in without}
+        ratios = np.array([r["wall_s"] / pairs[(r["seed"], r["repeat"])] - 1 for r in with_rec])
+        resampled = np.random.default_rng(0).choice(ratios, size=(2000, len(ratios)))
+        interval = np.percentile(np.median(resampled, axis=1), [5, 95])
         figures = {
             "benchmark": "logging",
             "episodes": episodes,
@@ -401,7 +407,10 @@ def run_logging_bench(
                 "without_median": round(float(np.median([r["wall_s"] for r in without])), 3),
             },
             "episode_sim_s": round(float(np.mean([r["sim_s"] for r in with_rec])), 2),
-            "overhead_fraction": round(overhead, 4),
+            "overhead_fraction": round(float(np.median(ratios)), 4),
+            "overhead_fraction_90ci": [round(float(v), 4) for v in interval],
+            "overhead_pairs": len(ratios),
+            "overhead_fraction_fastest": round(sum(best_with.values()) / sum(best_without.values()) - 1, 4),
             "overhead_fraction_on_thread": round(float(np.mean([r["caller_s"] / r["wall_s"] for r in with_rec])), 4),
             "recorder_calls_fraction": round(float(np.mean([(r["caller_s"] - r["gather_s"]) / r["wall_s"] for r in with_rec])), 4),
             "goal_fraction": 0.05,
@@ -451,7 +460,8 @@ def _write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
         )
     lines += [
         "",
-        f"overhead (A/B wall time, fastest run per seed and arm): {figures['overhead_fraction'] * 100:.2f} %; on the control loop's thread: "
+        f"overhead (A/B wall time, median of {figures['overhead_pairs']} back-to-back pairs): {figures['overhead_fraction'] * 100:.2f} % "
+        f"(90 % interval {figures['overhead_fraction_90ci'][0] * 100:.2f} to {figures['overhead_fraction_90ci'][1] * 100:.2f} %); on the control loop's thread: "
         f"{figures['overhead_fraction_on_thread'] * 100:.2f} % (recorder calls alone {figures['recorder_calls_fraction'] * 100:.2f} %; goal <= 5 %)",
         f"{figures['mb_per_episode']} MB per episode, {figures['mb_per_observation']} MB per observation; "
         f"read {figures['read_mb_per_s']} MB/s ({figures['read_messages_per_s']} messages/s)",
@@ -504,8 +514,8 @@ def _cmd_bench_logging(args: argparse.Namespace) -> int:
 def add_logging_bench(bench_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``maple-agent bench logging [--episodes N] [--seed S] [--objects N] [--image-size WxH] [--out DIR] [--json]``."""
     parser = bench_subparsers.add_parser("logging", help="episode-log overhead, size and throughput (with vs. without the recorder)")
-    parser.add_argument("--episodes", type=int, default=2, help="episode pairs (each run with and without the recorder)")
-    parser.add_argument("--repeats", type=int, default=2, help="runs of each seed in each arm (the fastest counts)")
+    parser.add_argument("--episodes", type=int, default=10, help="episode seeds (each run with and without the recorder)")
+    parser.add_argument("--repeats", type=int, default=3, help="back-to-back pairs of each seed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=5, help="objects on the table")
     parser.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH", help="camera resolution")
