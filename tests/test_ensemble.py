@@ -176,3 +176,18 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
     assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said
     assert any(s.tool == "zero_shot_grasp" for s in summary.steps)
+
+
+def test_pooling_a_second_mask_reuses_the_first_pass_and_changes_nothing(world):
+    detector = MapleDetector()
+    world.reset(seed=3, split="seen", n_objects=5)
+    view = world.observe(("overhead",)).view("overhead")
+    first = detector.detect(view, "the red can")
+    other = (view.instance_ids == world.ground_truth()[0].instance_id).astype(np.float32)
+    fresh = detector.detect(view, "the red can", pooling_mask=other)
+    reused = detector.detect(view, "the red can", pooling_mask=other, reuse=first)
+    assert reused.features is first.features
+    np.testing.assert_allclose(reused.quality, fresh.quality, atol=1e-5)
+    np.testing.assert_allclose(reused.mask, fresh.mask, atol=1e-5)
+    assert [(g.u, g.v, round(g.theta, 5)) for g in reused.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in fresh.grasps]
+    assert detector.detect(view, "the blue ball", reuse=first).features is not first.features  # another query: computed afresh

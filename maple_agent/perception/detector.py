@@ -7,7 +7,7 @@ the simulator or its instance ids.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -30,6 +30,7 @@ class Detection:
     confidence: float  # mean mask probability over the predicted region
     quality: np.ndarray  # (H, W) grasp quality at the view's resolution
     grasps: list[Grasp2D]  # ranked, in the view's pixel coordinates
+    features: tuple | None = field(default=None, repr=False, compare=False)  # the network's (f, sentence), for pooling again
 
 
 def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int] = NETWORK_SIZE) -> tuple[np.ndarray, np.ndarray]:
@@ -64,23 +65,31 @@ class MapleDetector:
     def params(self) -> int:
         return sum(p.numel() for p in self.model.parameters())
 
-    def infer(self, rgb: np.ndarray, depth: np.ndarray, query: str, pooling_mask: np.ndarray | None = None):
-        """Raw network outputs at network resolution: (mask probability, grasp maps, confidence)."""
-        ids = self.tokenizer.encode([query])
-        image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
+    def infer(self, rgb: np.ndarray, depth: np.ndarray, query: str, pooling_mask: np.ndarray | None = None,
+              features: tuple | None = None):
+        """Raw network outputs at network resolution: (mask probability, grasp maps, confidence,
+        features). ``features`` from an earlier call on the same view and query skip the
+        encoders, the fusion and the FPN."""
         pool = None if pooling_mask is None else torch.from_numpy(pooling_mask.astype(np.float32))[None, None]
         with torch.inference_mode():
-            out = self.model(image, ids, pooling_mask=pool)
-        return out.mask[0, 0].numpy(), out.grasp_maps[0].numpy(), float(out.confidence[0])
+            if features is None:
+                ids = self.tokenizer.encode([query])
+                image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
+                features = self.model.features(image, ids)
+            out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool)
+        return out.mask[0, 0].numpy(), out.grasp_maps[0].numpy(), float(out.confidence[0]), features
 
-    def detect(self, view: CameraView, query: str, pooling_mask: np.ndarray | None = None, k: int = 5) -> Detection:
+    def detect(self, view: CameraView, query: str, pooling_mask: np.ndarray | None = None, k: int = 5,
+               reuse: Detection | None = None) -> Detection:
+        """``reuse``: an earlier detection of ``query`` on this ``view``, whose features are pooled again."""
         if not isinstance(query, str) or not query.strip():
             raise ToolInputError("query must be a non-empty referring expression, e.g. 'the red can'")
         rgb, depth = resize_view(view.rgb, view.depth)
         small_pool = None
         if pooling_mask is not None:
             small_pool = cv2.resize(np.asarray(pooling_mask, np.float32), NETWORK_SIZE, interpolation=cv2.INTER_AREA)
-        mask, maps, confidence = self.infer(rgb, depth, query, small_pool)
+        features = reuse.features if reuse is not None and reuse.query == query else None
+        mask, maps, confidence, features = self.infer(rgb, depth, query, small_pool, features)
         region = mask if small_pool is None else small_pool
         grasps = extract_grasps(maps, region if (region > 0.5).any() else None, k=k)
         height, width = view.depth.shape
@@ -91,4 +100,5 @@ class MapleDetector:
             confidence=confidence,
             quality=cv2.resize(maps[0], (width, height), interpolation=cv2.INTER_LINEAR),
             grasps=[scale_grasp(g, scale) for g in grasps],
+            features=features,
         )

@@ -105,5 +105,5 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     choice = choose(network.mask, network.confidence, source.propose(view, query), config, force, unread)
     if choice.mask is None:
         return network, choice
-    pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k)
+    pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
     return replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence), choice

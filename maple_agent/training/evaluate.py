@@ -98,7 +98,7 @@ def network_outputs(detector: MapleDetector, samples: list[dict]):
 
 def pooled_grasps(detector: MapleDetector, sample: dict, pooling_mask: np.ndarray) -> list:
     """Ranked grasps when the network pools its features with ``pooling_mask``."""
-    _, maps, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]), pooling_mask.astype(np.float32))
+    _, maps, _, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]), pooling_mask.astype(np.float32))
     return extract_grasps(maps, pooling_mask.astype(np.float32), k=5)
 
 

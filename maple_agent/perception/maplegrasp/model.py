@@ -151,10 +151,15 @@ class MapleGrasp(nn.Module):
     def forward(self, image: torch.Tensor, ids: torch.Tensor, pooling_mask: torch.Tensor | None = None) -> MapleOutput:
         """``image`` (B, 4, H, W): RGB in [0,1] and depth in metres; ``pooling_mask`` (B, 1, H, W) optional."""
         f, sentence = self.features(image, ids)
+        return self.decode(f, sentence, image.shape[-2:], pooling_mask)
+
+    def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int], pooling_mask: torch.Tensor | None = None) -> MapleOutput:
+        """The mask and the grasp maps at ``size`` from ``features``' output: a small part of
+        the network's cost, so pooling a second mask (ensembling) reuses the first pass's features."""
         zb = self.mask_proj(sentence)
         z, bias = zb[:, :-1], zb[:, -1]
         logits_small = torch.einsum("bchw,bc->bhw", f, z).unsqueeze(1) / f.shape[1] ** 0.5 + bias.view(-1, 1, 1, 1)
-        size = image.shape[-2:]
+        size = tuple(size)
         mask_logits = F.interpolate(logits_small, size=size, mode="bilinear", align_corners=False)
         if self.config.variant == "no-pooling":
             pooled = f
