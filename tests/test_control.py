@@ -41,37 +41,33 @@ def test_ik_reports_unreachable_poses(ik):
         ik.solve(Pose(np.array([-0.05, 0.0, 0.05]), np.array([0.0, 1.0, 0.0, 0.0])), home)
 
 
-def test_pick_one_object_with_the_oracle(world):
-    world.reset(seed=0, split="seen", n_objects=1)
-    motions = Motions(world)
-    target = world.ground_truth()[0]
+def _pick_and_hold(world, motions, target, grasp):
+    """Grasp, lift and hold; returns the grasp report after asserting the target rose between both fingers."""
     start_z = target.pose.position[2]
-    report = motions.grasp(oracle_grasps(target)[0])
-    assert report.holding
+    report = motions.grasp(grasp)
     motions.lift()
     motions.hold(1.0)
     body = world.model.body(target.body).id
     assert world.data.xpos[body][2] - start_z > 0.15
     left, right = world.finger_contacts()
     assert body in left and body in right
+    return report
+
+
+def test_pick_one_object_with_the_oracle(world):
+    world.reset(seed=0, split="seen", n_objects=1)
+    target = world.ground_truth()[0]
+    assert _pick_and_hold(world, Motions(world), target, oracle_grasps(target)[0]).holding
 
 
 def test_a_grasp_slid_to_the_end_of_a_book_still_lifts_it(world):
     """The ground truth slides boxes' grasps along their length: the farthest must work."""
     seed = next(s for s in range(100) if sample_scene(s, "seen", 1).objects[0].type_name == "book")
     world.reset(seed=seed, split="seen", n_objects=1)
-    motions = Motions(world)
     target = world.ground_truth()[0]
     centre, *_, farthest = oracle_grasps(target, slides=2)
     assert np.linalg.norm(farthest.pose.position - centre.pose.position) > 0.02
-    start_z = target.pose.position[2]
-    motions.grasp(farthest)
-    motions.lift()
-    motions.hold(1.0)
-    body = world.model.body(target.body).id
-    assert world.data.xpos[body][2] - start_z > 0.15
-    left, right = world.finger_contacts()
-    assert body in left and body in right
+    _pick_and_hold(world, Motions(world), target, farthest)
 
 
 def test_grasping_air_fails_with_grasp_failed(world):

@@ -136,11 +136,12 @@ def oracle_grasps(
     tilts = [tilt, -tilt] if np.linalg.norm(center[:2]) > NEAR else [-tilt, tilt]
     grasps = []
     placed = [(closing if closing @ preferred >= 0 else -closing, width) for closing, width in zip(closings, widths)]
-    shifted = [(shift, closing, width) for closing, width in placed for shift in _slides(obj, up_axis, np.cross(closing, DOWN), slides)]
-    for shift, closing, width in sorted(shifted, key=lambda item: abs(item[0])):  # every centre grasp before any slid one
+    placed = [(closing, np.cross(closing, DOWN), width) for closing, width in placed]  # each with the direction it may slide
+    shifted = [(shift, closing, along, width) for closing, along, width in placed for shift in _slides(obj, up_axis, along, slides)]
+    for shift, closing, along, width in sorted(shifted, key=lambda item: abs(item[0])):  # every centre grasp before any slid one
         for signed_tilt in tilts[: 2 if tilt else 1]:
             score = 1.0 - 0.05 * len(grasps)
-            pose = grasp_frame(center + shift * np.cross(closing, DOWN), closing, signed_tilt)
+            pose = grasp_frame(center + shift * along, closing, signed_tilt)
             grasps.append(Grasp6D(pose, width=float(width), score=score))
     others = [o for o in neighbours or () if o.instance_id != obj.instance_id]
     return sorted(grasps, key=lambda g: any(hand_hits(g, o) for o in others))
