@@ -12,12 +12,13 @@ from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
 from maple_agent.perception.detector import MapleDetector
-from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
+from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import parse
 from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, regions, table_heights
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
+from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Pose
 from maple_agent.world.scene import ObjectSpec, SceneSpec
 
 
@@ -121,14 +122,61 @@ def test_ensemble_rule_on_constructed_masks():
         EnsembleConfig(threshold=2.0)
 
 
+def flat_view(shape=(60, 80)) -> CameraView:
+    """A camera 0.5 m above an empty table: enough for geometric grasps on a given mask."""
+    height, width = shape
+    return CameraView("overhead", np.zeros((height, width, 3), np.uint8), np.full(shape, 0.5, np.float32),
+                      np.zeros(shape, np.int32), CameraIntrinsics(width, height, 100.0, 100.0, width / 2, height / 2),
+                      Pose(np.array([0.0, 0.0, 0.5])))
+
+
+def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geometry():
+    bar = np.zeros((60, 80), np.float32)
+    bar[25:33, 20:60] = 1.0  # 40 px along u, 8 px across: the jaws must close along v
+    network = [Grasp2D(40.0, 29.0, 0.0, 12.0, 4.0, 0.8), Grasp2D(30.0, 29.0, 0.0, 12.0, 4.0, 0.3)]
+    config = EnsembleConfig(grasp_threshold=0.5)
+    kept, why = choose_grasps(flat_view(), bar, network, config)
+    assert kept is network and "0.80 >= τ_q 0.50" in why
+    unsure, why = choose_grasps(flat_view(), bar, network[1:], config)
+    assert unsure is not network[1:] and "geometry" in why
+    assert abs(unsure[0].u - 39.5) < 1 and abs(unsure[0].v - 28.5) < 1 and abs(abs(unsure[0].theta) - np.pi / 2) < 0.05
+    named, why = choose_grasps(flat_view(), bar, network, config, names=["dumbbell"])  # confident, but of a shape never learnt
+    assert named[0].u == unsure[0].u and "dumbbell" in why
+    speck = np.zeros((60, 80), np.float32)
+    speck[10, 10] = 1.0
+    assert choose_grasps(flat_view(), speck, network[1:], config)[0] == network[1:]  # no geometry to grasp: the network's
+    assert choose_grasps(flat_view(), bar, [], config)[0][0].u == unsure[0].u  # no network grasp at all
+    with pytest.raises(ToolInputError):
+        EnsembleConfig(grasp_threshold=-0.1)
+
+
+def test_unread_names_are_the_unread_words_that_name_no_colour():
+    config = EnsembleConfig()
+    assert config.unread_names("the crimson dumbbell") == ["dumbbell"] and config.unsure_words("the crimson dumbbell") == ["crimson", "dumbbell"]
+    assert config.unread_names("grasp the burnt orange can") == [] and config.unread_names("the red can") == []
+    assert EnsembleConfig(unknown_words_unsure=False).unread_names("the dumbbell") == []
+
+
+def test_the_grasp_threshold_is_the_largest_within_the_budget_of_the_best():
+    rows = [{"grasp_threshold": t, "top1": v} for t, v in ((0.0, 0.80), (0.2, 0.81), (0.4, 0.805), (0.6, 0.79), (0.8, 0.70))]
+    assert ensemble_sweep.best_grasp_threshold(rows, budget=0.01)["grasp_threshold"] == 0.4  # 0.6 costs 2 points
+    assert ensemble_sweep.best_grasp_threshold(rows, budget=0.0)["grasp_threshold"] == 0.2
+
+
 def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoint_path):
     generate("val", 12, tmp_path / "val", seed=1, workers=1)
     summary = ensemble_sweep.run(data_dir=tmp_path / "val", checkpoint_path=checkpoint_path, out=tmp_path / "e.json", progress=False)
     written = json.loads((tmp_path / "e.json").read_text())
     assert {(r["top_k"], r["threshold"]) for r in written["table"]} == {(k, t) for k in ensemble_sweep.TOP_KS for t in ensemble_sweep.THRESHOLDS}
     assert all(r["ensembled_fraction"] == 0.0 for r in written["table"] if r["threshold"] == 0.0)
-    assert summary["val_top1"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
-    assert EnsembleConfig.load(tmp_path / "e.json").threshold == summary["threshold"]
+    assert summary["val_top1_network_grasps"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
+    assert [r["grasp_threshold"] for r in written["grasp_table"]] == list(ensemble_sweep.GRASP_THRESHOLDS)
+    assert written["grasp_table"][0]["geometric_fraction"] == 0.0
+    assert written["grasp_table"][0]["top1"] == summary["val_top1_network_grasps"]  # τ_q = 0: the network's grasps, as in the τ table
+    chosen = ensemble_sweep.best_grasp_threshold(written["grasp_table"])
+    assert (summary["grasp_threshold"], summary["val_top1"]) == (chosen["grasp_threshold"], chosen["top1"])
+    loaded = EnsembleConfig.load(tmp_path / "e.json")
+    assert (loaded.threshold, loaded.grasp_threshold) == (summary["threshold"], summary["grasp_threshold"])
     assert summary["checkpoint_sha256"] == MapleDetector(checkpoint_path).sha256 and len(RefGraspShards(tmp_path / "val", "val")) == 12
 
 
@@ -172,6 +220,7 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         assert unread.mask is not None and "vermilion" in unread.reason  # a word MapleGrasp never read: unsure
         _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell", EnsembleConfig(threshold=0.0))
         assert "dumbbell" in untrained.reason  # an unseen type's noun: in the vocabulary, never trained
+        assert untrained.geometric and "dumbbell" in untrained.grasp_reason  # and a shape the grasp heads never saw
         summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
     assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said

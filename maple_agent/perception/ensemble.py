@@ -16,6 +16,17 @@ the source's best candidate is pooled, not the one overlapping the network's mas
 because that mask was found without the words that pick the object out (measured on
 queries with unseen colour words: overlap picked the wrong one of two cans). The val
 split has no such words, so the sweep is not affected by it.
+
+The same rule for the grasp (``choose_grasps``): the network's grasps stand unless it is
+unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
+it never learnt (an unread word that is no colour name: "the dumbbell", a shape its grasp
+heads never saw); then the grasps come from the pooled mask's geometry, as the zero-shot
+baseline's do. On 300 fresh test-unseen samples, where the pooled mask was right (242),
+the network's best grasp succeeded 53 % of the time and the geometric one 87 %; on
+test-seen (272 of 300) 85 % against 76 %: the network keeps the grasp where it is sure. τ_q is swept on val
+with τ: the largest whose val Top-1 stays within ``GRASP_COST_BUDGET`` of the best, because
+val holds only seen shapes and can say what the rule costs there, not what it buys on
+shapes the network never saw.
 """
 
 from __future__ import annotations
@@ -30,9 +41,11 @@ from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.perception.maplegrasp.text import words
+from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource
-from maple_agent.types import CameraView
+from maple_agent.perception.zero_shot import geometric_grasps
+from maple_agent.types import CameraView, Grasp2D
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
 
@@ -41,6 +54,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
 class EnsembleConfig:
     threshold: float = 0.9  # τ: below this mask confidence the second source's mask is pooled
     top_k: int = 3  # how many of the source's ranked candidates may be chosen
+    grasp_threshold: float = 0.0  # τ_q: below this best-grasp quality the grasps come from the mask's geometry
     checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
     unknown_words_unsure: bool = True  # a query with words the network never read counts as unsure
 
@@ -49,11 +63,21 @@ class EnsembleConfig:
             raise ToolInputError(f"ensemble threshold must lie in [0, 1.01], got {self.threshold}")
         if self.top_k < 1:
             raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
+        if not 0.0 <= self.grasp_threshold <= 1.01:
+            raise ToolInputError(f"ensemble grasp_threshold must lie in [0, 1.01], got {self.grasp_threshold}")
 
     def unsure_words(self, query: str) -> list[str]:
         """The words of ``query`` outside what the network was trained to read (none when
         ``unknown_words_unsure`` is off): any makes the rule unsure."""
         return [w for w in words(query) if w not in TRAINED_VOCABULARY] if self.unknown_words_unsure else []
+
+    def unread_names(self, query: str) -> list[str]:
+        """The unsure words that are no colour name: names of things the network never saw."""
+        if not self.unsure_words(query):
+            return []
+        said = words(query)
+        colours = {i for start, end, _ in find_colour_words(said) for i in range(start, end)}
+        return [w for i, w in enumerate(said) if i not in colours and w not in TRAINED_VOCABULARY]
 
     @classmethod
     def load(cls, path: str | Path = SHIPPED) -> EnsembleConfig:
@@ -62,7 +86,7 @@ class EnsembleConfig:
         if not path.is_file():
             return cls()
         data = json.loads(path.read_text(encoding="utf-8"))
-        return cls(float(data["threshold"]), int(data["top_k"]), data.get("checkpoint_sha256"))
+        return cls(float(data["threshold"]), int(data["top_k"]), float(data.get("grasp_threshold", 0.0)), data.get("checkpoint_sha256"))
 
 
 @dataclass(frozen=True)
@@ -73,6 +97,8 @@ class Choice:
     reason: str
     candidate: Candidate | None = None
     iou: float = 0.0
+    geometric: bool = False  # the grasps came from the mask's geometry, not the network's heads
+    grasp_reason: str = ""
 
 
 def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candidate], config: EnsembleConfig,
@@ -94,16 +120,37 @@ def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candida
     return Choice(pool[0].mask, "no candidate overlaps the network's mask: the source's best", pool[0], 0.0)
 
 
+def choose_grasps(view: CameraView, mask: np.ndarray, network: list[Grasp2D], config: EnsembleConfig,
+                  names: list[str] | tuple[str, ...] = (), k: int = 5) -> tuple[list[Grasp2D], str]:
+    """The rule's grasp half on the pooled ``mask`` (view resolution): the network's ranked
+    grasps, or the mask's geometric ones when the best is below τ_q or ``names`` (see
+    ``EnsembleConfig.unread_names``) are given; returns the grasps and why."""
+    best = network[0].quality if network else 0.0
+    if names:
+        why = f"names the network never learnt ({', '.join(names)})"
+    elif best < config.grasp_threshold:
+        why = f"best grasp quality {best:.2f} < τ_q {config.grasp_threshold:.2f}"
+    else:
+        return network, f"best grasp quality {best:.2f} >= τ_q {config.grasp_threshold:.2f}: the network's grasps"
+    geometric = geometric_grasps(view, np.asarray(mask) > 0.5, k)
+    if not geometric:
+        return network, f"{why}, but the mask is too small for a geometric grasp: the network's grasps"
+    return geometric, f"{why}: grasps from the mask's geometry"
+
+
 def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
                     k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
-    """Detect with the network, apply the rule, and when it swaps masks detect again pooled
-    with the chosen mask; the returned detection's mask is the one its grasps came from."""
+    """Detect with the network, apply the rule to the mask (when it swaps masks, detect again
+    pooled with the chosen one) and then to the grasps; the returned detection's mask is the
+    one its grasps came from. ``network``: a detection already made of ``query`` on ``view``."""
     network = network or detector.detect(view, query, k=k)
     unread = config.unsure_words(query)
-    if network.confidence >= config.threshold and not force and not unread:
-        return network, choose(network.mask, network.confidence, [], config)
-    choice = choose(network.mask, network.confidence, source.propose(view, query), config, force, unread)
+    confident = network.confidence >= config.threshold and not force and not unread
+    choice = choose(network.mask, network.confidence, [] if confident else source.propose(view, query), config, force, unread)
     if choice.mask is None:
-        return network, choice
-    pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
-    return replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence), choice
+        detection = network if network.grasps else detector.detect(view, query, k=k)
+    else:
+        pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
+        detection = replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence)
+    grasps, why = choose_grasps(view, detection.mask, detection.grasps, config, config.unread_names(query), k)
+    return replace(detection, grasps=grasps), replace(choice, geometric=grasps is not detection.grasps, grasp_reason=why)

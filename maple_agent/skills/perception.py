@@ -359,6 +359,9 @@ class EnsembleOutput(DetectGraspOutput):
     ensembled: bool = Field(description="whether the second source's mask was pooled (else the network's own)")
     reason: str = Field(description="why, by the rule: the confidence against τ, the chosen candidate's overlap")
     threshold: float = Field(description="τ: below this network confidence the second source's mask is pooled")
+    geometric_grasps: bool = Field(description="whether the grasps came from the mask's geometry (else from the network's grasp heads)")
+    grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, or names the network never learnt")
+    grasp_threshold: float = Field(description="τ_q: below this best-grasp quality the grasps come from the mask's geometry")
     mask_source: str = Field(description="the second mask source's name")
     candidate_score: float | None = Field(default=None, description="the source's score of the pooled candidate")
 
@@ -368,7 +371,8 @@ class EnsembleOutput(DetectGraspOutput):
     EnsembleOutput,
     "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the best-overlapping "
     "mask of a second, open-vocabulary source (its best one when the query has words MapleGrasp never learnt, such as "
-    "'crimson' or an unseen object's name); propose ranked grasps on it, each lifted to 6-DoF as a grasp handle.",
+    "'crimson' or an unseen object's name); propose ranked grasps on it, from MapleGrasp's heads, or from the mask's "
+    "geometry when their quality is low or the query names a thing MapleGrasp never learnt; each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
 )
 def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
@@ -387,9 +391,7 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
     config = ctx.ensemble
     detection, choice = ensemble_detect(ctx.detector, ctx.mask_source, view, args.query, config, k=args.k,
                                         force=args.force, network=network)
-    ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}")
-    if network is not None and choice.mask is None:  # the given mask stands: detect for its grasps
-        detection = ctx.detector.detect(view, args.query, k=args.k)
+    ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}; {choice.grasp_reason}")
     found = lift_and_store(ctx, view, observation_id, args.camera, detection,
                            ctx.mask_source.name if choice.mask is not None else "maplegrasp")
     return EnsembleOutput(
@@ -397,6 +399,9 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         ensembled=choice.mask is not None,
         reason=choice.reason,
         threshold=config.threshold,
+        geometric_grasps=choice.geometric,
+        grasp_reason=choice.grasp_reason,
+        grasp_threshold=config.grasp_threshold,
         mask_source=ctx.mask_source.name,
         candidate_score=choice.candidate.score if choice.candidate is not None else None,
     )

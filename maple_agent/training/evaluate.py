@@ -24,7 +24,7 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
-from maple_agent.perception.ensemble import EnsembleConfig, choose, ensemble_detect
+from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
 from maple_agent.perception.proposals import MaskSource, ProposalSource
 from maple_agent.perception.zero_shot import zero_shot_detect
@@ -58,8 +58,9 @@ class Scored:
     bands: list[int] = field(default_factory=list)
     objects: list[int] = field(default_factory=list)
     swapped: list[bool] = field(default_factory=list)
+    geometric: list[bool] = field(default_factory=list)
 
-    def add(self, sample: dict, mask: np.ndarray, ranked: list, swapped: bool = False) -> None:
+    def add(self, sample: dict, mask: np.ndarray, ranked: list, swapped: bool = False, geometric: bool = False) -> None:
         truths = rects_to_grasps(sample["rects"])
         hits = [grasp_success(g, truths) for g in ranked]
         self.top1.append(bool(hits[:1] and hits[0]))
@@ -68,6 +69,7 @@ class Scored:
         self.bands.append(int(sample["band"]))
         self.objects.append(int(sample["n_objects"]))
         self.swapped.append(swapped)
+        self.geometric.append(geometric)
 
     def figures(self) -> dict:
         bands, top1, objects = np.array(self.bands), np.array(self.top1), np.array(self.objects)
@@ -83,6 +85,7 @@ class Scored:
                 for inside in [(objects >= low) & (objects <= high)]
             },
             "ensembled_fraction": float(np.mean(self.swapped)),
+            "geometric_grasp_fraction": float(np.mean(self.geometric)),
         }
 
 
@@ -119,20 +122,25 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
             for sample in samples:
                 try:
                     found = zero_shot_detect(source, sample_view(sample), str(sample["text"]))
-                    scored.add(sample, found.mask, found.grasps)
+                    scored.add(sample, found.mask, found.grasps, geometric=True)
                 except TargetNotFound:
                     scored.add(sample, np.zeros_like(sample["mask"]), [])
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
+            ranked = extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5)
+            if method == "maplegrasp":
+                scored.add(sample, mask, ranked)
+                continue
+            text, view = str(sample["text"]), sample_view(sample)
+            unread = config.unsure_words(text)
             choice = None
-            unread = config.unsure_words(str(sample["text"]))
-            if method == "maplegrasp+ensemble" and (confidence < config.threshold or unread):
-                candidates = source.propose(sample_view(sample), str(sample["text"]))
-                choice = choose(mask, float(confidence), candidates, config, unread=unread)
-            if choice is not None and choice.mask is not None:
-                scored.add(sample, choice.mask, pooled_grasps(detector, sample, choice.mask), swapped=True)
-            else:
-                scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
+            if confidence < config.threshold or unread:
+                choice = choose(mask, float(confidence), source.propose(view, text), config, unread=unread)
+            swapped = choice is not None and choice.mask is not None
+            if swapped:
+                mask, ranked = choice.mask, pooled_grasps(detector, sample, choice.mask)
+            grasps, _ = choose_grasps(view, mask, ranked, config, config.unread_names(text))
+            scored.add(sample, mask, grasps, swapped=swapped, geometric=grasps is not ranked)
     return scored.figures()
 
 
