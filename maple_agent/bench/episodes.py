@@ -15,6 +15,8 @@ plan as written (MapleGrasp, falling back to ensembling, then to the zero-shot g
 
 ``maple-agent bench episodes --split seen --clutter cluttered --trials 20 --variant maplegrasp+ensemble --json``
 ``maple-agent bench episodes --compare --trials 10`` (every variant, split and clutter: the paper's table)
+``maple-agent bench episodes --unseen-colours --variant cascade --trials 50`` (every query names its
+target's colour with a word the network never read: "crimson", "teal"; ``--compare`` adds these rows)
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ import numpy as np
 
 from maple_agent.agent.plan import Plan, load_plan, with_vars
 from maple_agent.agent.runner import Runner
-from maple_agent.data.expressions import refer
+from dataclasses import replace
+
+from maple_agent.data.expressions import refer, with_unseen_colour_words
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
@@ -80,8 +84,10 @@ def plan_for(plan: Plan, variant: str) -> Plan:
     return load_plan(walk(plan.model_dump(mode="json", exclude_unset=True)))
 
 
-def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, planner=None) -> dict:
-    """One episode; ``planner(instruction) -> Plan`` replaces ``plan`` (a planner instead of the plan file)."""
+def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, planner=None,
+                unseen_colours: bool = False) -> dict:
+    """One episode; ``planner(instruction) -> Plan`` replaces ``plan`` (a planner instead of the plan file);
+    ``unseen_colours``: the first object whose expression names a colour, said with a word the network never read."""
     rng = np.random.default_rng(seed + 104_729)
     world.reset(seed=seed, split=split, n_objects=n_objects)
     objects = world.ground_truth()
@@ -89,11 +95,15 @@ def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_obj
     expression = None
     for index in order:  # the first object the grammar can name uniquely
         found = refer(objects, objects[index].instance_id, rng, k=1)
-        if found:
-            target_index, expression = int(index), found[0]
+        text = found[0].text if found else None
+        if text is not None and unseen_colours:
+            text = with_unseen_colour_words(text)
+        if text is not None:
+            target_index, expression = int(index), replace(found[0], text=text)
             break
     if expression is None:
-        return {"seed": seed, "skipped": "no unique referring expression in this scene"}
+        why = "names a colour" if unseen_colours else "is unique"
+        return {"seed": seed, "skipped": f"no referring expression in this scene {why}"}
     start_z = float(objects[target_index].pose.position[2])
     started = time.perf_counter()
     try:
@@ -137,6 +147,7 @@ def run(
     variant: str = "maplegrasp",
     planner=None,
     with_episodes: bool = False,
+    unseen_colours: bool = False,
 ) -> dict:
     """Run ``trials`` episodes; returns the figures (and each episode with ``with_episodes``) and
     writes JSON and a Markdown table to ``out_dir``. ``planner(instruction) -> Plan`` replaces the plan file."""
@@ -154,7 +165,7 @@ def run(
     try:
         for k in range(trials):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
-            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, planner)
+            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, planner, unseen_colours)
             toolbox = shared.pop("toolbox", None)
             if toolbox is not None:
                 toolbox.close()
@@ -170,6 +181,7 @@ def run(
         "variant": variant,
         "split": split,
         "clutter": clutter,
+        "colour_words": "unseen" if unseen_colours else "as generated",
         "trials": len(run_),
         "skipped": len(episodes) - len(run_),
         "seed": seed,
@@ -209,7 +221,8 @@ def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
     """``episodes_<variant>_<split>_<clutter>.json`` for this run, and ``episodes.md`` and
     ``episodes.png`` over every run in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    name = f"episodes_{figures['variant']}_{figures['split']}_{figures['clutter']}.json"
+    unseen = figures.get("colour_words") == "unseen"
+    name = f"episodes_{figures['variant']}_{figures['split']}_{figures['clutter']}{'_unseen-colours' if unseen else ''}.json"
     (out / name).write_text(json.dumps({"figures": figures, "episodes": episodes}, indent=2) + "\n", encoding="utf-8")
     cells = {}
     for path in sorted(out.glob("episodes_*.json")):
@@ -217,7 +230,7 @@ def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
             data = json.loads(path.read_text(encoding="utf-8"))["figures"]
         except (OSError, ValueError, KeyError):
             continue
-        cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"])] = data
+        cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"], data.get("colour_words") == "unseen")] = data
     (out / "episodes.md").write_text(markdown_table(cells), encoding="utf-8")
     plot(cells, out / "episodes.png")
 
@@ -232,18 +245,25 @@ def markdown_table(cells: dict) -> str:
         value = data[field]
         return f"{100 * value:.0f} %" if percent else f"{value:.2f}"
 
-    variants = [v for v in VARIANTS if any(k[0] == v for k in cells)]
     header = "| Method | " + " | ".join(f"{s.capitalize()} {c}" for s, c in COLUMNS) + " |"
-    lines = ["# Robot trials: language picks end to end (simulated Franka Panda)", "", header, "|---|" + "---|" * len(COLUMNS)]
-    for v in variants:
-        keys = [(v, s, c) for s, c in COLUMNS]
-        lines += [
-            f"| {LABELS[v]}, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in keys) + " |",
-            f"| {LABELS[v]} + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in keys) + " |",
-            f"| {LABELS[v]}: mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in keys) + " |",
-            f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
-        ]
-    lines += ["| Goal (with retries) | " + " | ".join(f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS else "–" for k in COLUMNS) + " |", ""]
+    lines = ["# Robot trials: language picks end to end (simulated Franka Panda)", ""]
+    for unseen in (False, True):
+        variants = [v for v in VARIANTS if any(k[0] == v and k[3] == unseen for k in cells)]
+        if not variants:
+            continue
+        if unseen:
+            lines += ["## Every query names its target's colour with a word the network never read", ""]
+        lines += [header, "|---|" + "---|" * len(COLUMNS)]
+        for v in variants:
+            keys = [(v, s, c, unseen) for s, c in COLUMNS]
+            lines += [
+                f"| {LABELS[v]}, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in keys) + " |",
+                f"| {LABELS[v]} + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in keys) + " |",
+                f"| {LABELS[v]}: mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in keys) + " |",
+                f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
+            ]
+        goals = [f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS and not unseen else ("≥ 60 %" if unseen else "–") for k in COLUMNS]
+        lines += ["| Goal (with retries) | " + " | ".join(goals) + " |", ""]
     shas = sorted({d["checkpoint_sha256"][:12] for d in cells.values() if d.get("checkpoint_sha256")})
     lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
                  f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")
@@ -256,16 +276,17 @@ def plot(cells: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    variants = [v for v in VARIANTS if any(k[0] == v for k in cells)]
+    variants = [v for v in VARIANTS if any(k[0] == v and not k[3] for k in cells)]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     bar = 0.8 / max(len(variants), 1)
     for i, v in enumerate(variants):
-        values = [cells.get((v, s, c), {}).get("success_rate") or 0.0 for s, c in COLUMNS]
+        values = [cells.get((v, s, c, False), {}).get("success_rate") or 0.0 for s, c in COLUMNS]
         ax.bar(np.arange(len(COLUMNS)) + i * bar, values, width=bar, label=LABELS[v])
     ax.set_xticks(np.arange(len(COLUMNS)) + 0.4 - bar / 2, [f"{s} {c}" for s, c in COLUMNS])
     ax.set_ylabel("episode success (with retries)")
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=7)
+    if variants:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -275,9 +296,9 @@ def _cmd(args: argparse.Namespace) -> int:
     common = dict(trials=args.trials, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, log_dir=args.log_dir,
                   robot=getattr(args, "robot", None))
     if args.compare:
-        figures = [run(split=s, clutter=c, variant=v, **common) for v in VARIANTS for s, c in COLUMNS]
+        figures = [run(split=s, clutter=c, variant=v, unseen_colours=u, **common) for u in (False, True) for v in VARIANTS for s, c in COLUMNS]
     else:
-        figures = run(split=args.split, clutter=args.clutter, variant=args.variant, **common)
+        figures = run(split=args.split, clutter=args.clutter, variant=args.variant, unseen_colours=args.unseen_colours, **common)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
@@ -292,6 +313,8 @@ def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     episodes.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS), help="how the target is found and grasped")
     episodes.add_argument("--compare", action="store_true", help="every variant on seen/unseen x single/cluttered (--trials each): "
                           "the paper's robot-trials table as episodes.md and episodes.png")
+    episodes.add_argument("--unseen-colours", action="store_true", help="every query names its target's colour with a word the "
+                          "network never read (crimson, navy, teal, ...)")
     episodes.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
     episodes.add_argument("--out", default="bench_out", help="folder for episodes_<variant>_<split>_<clutter>.json, episodes.md and .png")
     episodes.add_argument("--log-dir", default=None, help="write each episode's log here (default: none)")

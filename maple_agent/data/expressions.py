@@ -440,3 +440,17 @@ VOCABULARY: list[str] = _vocabulary()
 # unseen types have. The tokenizer knows those too (they are in VOCABULARY), but their
 # embeddings were never trained, so a query with one is outside what the network learnt.
 TRAINED_VOCABULARY: frozenset[str] = frozenset(_vocabulary(tuple(t for t in CATALOG if t.name not in UNSEEN_TYPES)))
+
+# Colour words the network never read, one per scene colour: what a person might say instead
+# (the second mask source reads them from its lexicon; see ``perception.colour_names``).
+UNSEEN_COLOUR_WORDS = {"red": "crimson", "blue": "navy", "cyan": "teal", "green": "emerald", "purple": "violet",
+                       "yellow": "lemon", "orange": "amber", "pink": "rose", "brown": "chocolate", "black": "charcoal",
+                       "grey": "silver", "white": "ivory"}
+_TRAINED_COLOUR = re.compile(r"\b(" + "|".join(UNSEEN_COLOUR_WORDS) + r")\b")
+
+
+def with_unseen_colour_words(text: str) -> str | None:
+    """``text`` with every colour word swapped for one the network never read; None when it names no colour."""
+    if not _TRAINED_COLOUR.search(text):
+        return None
+    return _TRAINED_COLOUR.sub(lambda m: UNSEEN_COLOUR_WORDS[m[1]], text)

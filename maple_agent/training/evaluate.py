@@ -7,7 +7,6 @@ end-to-end latency at batch 1 from an ``Observation`` to ranked grasps.
 
 from __future__ import annotations
 
-import re
 import tempfile
 import time
 from collections.abc import Sequence
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from maple_agent.data.expressions import UNSEEN_COLOUR_WORDS, with_unseen_colour_words
 from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.errors import TargetNotFound, ToolInputError
 from maple_agent.perception.detector import MapleDetector
@@ -266,17 +266,10 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
     return rows
 
 
-# Colour words the network never read, one per scene colour: what a person might say instead.
-UNSEEN_COLOUR_WORDS = {"red": "crimson", "blue": "navy", "cyan": "teal", "green": "emerald", "purple": "violet",
-                       "yellow": "lemon", "orange": "amber", "pink": "rose", "brown": "chocolate", "black": "charcoal",
-                       "grey": "silver", "white": "ivory"}
-
-
 def with_unseen_colours(samples: list[dict]) -> list[dict]:
     """The samples whose query names a colour, with every colour word swapped for an unseen one."""
-    pattern = re.compile(r"\b(" + "|".join(UNSEEN_COLOUR_WORDS) + r")\b")
-    return [{**s, "text": pattern.sub(lambda m: UNSEEN_COLOUR_WORDS[m[1]], str(s["text"]))}
-            for s in samples if pattern.search(str(s["text"]))]
+    swapped = [(s, with_unseen_colour_words(str(s["text"]))) for s in samples]
+    return [{**s, "text": text} for s, text in swapped if text is not None]
 
 
 METHOD_LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot (proposals + geometric grasp)"}
@@ -329,7 +322,8 @@ def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_
     counts = " · ".join(f"{s} {c}: {rows[0][s]['by_clutter'][c]['n']}" for s, c in columns)
     lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
               f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
-              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}"
+              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}, "
+              f"τ_q = {config.grasp_threshold}"
               + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
     (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     fig, ax = plt.subplots(figsize=(8, 3.5))
