@@ -17,5 +17,5 @@ lr: 0.0003
 stage1_fraction: 0.0
 alpha: 10.0
 grasp_weight: 10.0
-threads: 1
+threads: 2
 save_every: 250

@@ -487,9 +487,6 @@ def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp
     assert figures["meets_goal"] == (figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05)
     table = (tmp_path / "out" / "logging.md").read_text()
     assert "median of 2 back-to-back pairs" in table
-    writer = figures["writer"]
-    assert writer["messages"] > 50 and writer["ours_us_per_message"] > 0 and writer["mcap_library_us_per_message"] > 0
-    assert f"{writer['speedup']}x" in table
     assert cv2.imread(str(tmp_path / "out" / "logging.png")) is not None
     logged = sorted((tmp_path / "logs").glob("*.mcap"))
     assert logged and all(mcap_scan.read(p).messages for p in logged)

@@ -226,43 +226,6 @@ def simulate_episode(
     return figures, recorder
 
 
-def _writer_figures(contents, repeats: int = 5) -> dict:
-    """The same logged episode through our writer and the mcap library's, in memory, a chunk
-    closed at every tool result as the recorder does: µs per message, all included."""
-    import io
-
-    from mcap.writer import CompressionType, Writer
-
-    from maple_agent.episode.mcap_writer import McapWriter
-    from maple_agent.episode.recorder import CHUNK_SIZE
-
-    def replay(make) -> float:
-        best = float("inf")
-        for _ in range(repeats):
-            writer = make(io.BytesIO())
-            start = time.perf_counter()
-            writer.start(profile="", library="bench")
-            ids = {}
-            for message in contents.messages:
-                channel = contents.channels[message.channel_id]
-                if channel.id not in ids:
-                    schema = contents.schemas.get(channel.schema_id)
-                    schema_id = writer.register_schema(schema.name, schema.encoding, schema.data) if schema else 0
-                    ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schema_id)
-                writer.add_message(ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time,
-                                   sequence=message.sequence)
-                if channel.topic == "/tool/result":
-                    writer.flush()
-            writer.finish()
-            best = min(best, time.perf_counter() - start)
-        return best / len(contents.messages) * 1e6
-
-    ours = replay(lambda stream: McapWriter(stream, chunk_size=CHUNK_SIZE))
-    theirs = replay(lambda stream: Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True))
-    return {"messages": len(contents.messages), "ours_us_per_message": round(ours, 2), "mcap_library_us_per_message": round(theirs, 2),
-            "speedup": round(theirs / ours, 2)}
-
-
 def _encoding_figures(world, repeats: int = 10) -> dict:
     """Per-frame cost of the candidate encodings on a rendered frame (what the choice rests on)."""
     import base64
@@ -465,7 +428,6 @@ def run_logging_bench(
             "scan_mb_per_s": round(largest["bytes"] / 1e6 / scan_s, 1),
             "uncompressed_to_file_ratio": round(raw_bytes / written, 2),
             "encodings": _encoding_figures(world),
-            "writer": _writer_figures(mcap_scan.read(largest["path"])),
         }
         figures["meets_goal"] = bool(figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05)
     finally:
@@ -503,9 +465,6 @@ def _write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
         f"{figures['overhead_fraction_on_thread'] * 100:.2f} % (recorder calls alone {figures['recorder_calls_fraction'] * 100:.2f} %; goal <= 5 %)",
         f"{figures['mb_per_episode']} MB per episode, {figures['mb_per_observation']} MB per observation; "
         f"read {figures['read_mb_per_s']} MB/s ({figures['read_messages_per_s']} messages/s)",
-        f"writer, the largest episode replayed in memory ({figures['writer']['messages']} messages, a chunk per step): "
-        f"{figures['writer']['ours_us_per_message']} µs per message, the mcap library's {figures['writer']['mcap_library_us_per_message']} µs "
-        f"({figures['writer']['speedup']}x)",
         "",
         "| RGB codec | encode ms | KB | lossless |",
         "|---|---|---|---|",

@@ -26,8 +26,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import zstandard
+from mcap.writer import CompressionType, Writer
 
-from maple_agent.episode.mcap_writer import McapWriter
 from maple_agent.errors import MapleAgentError
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -599,7 +599,7 @@ def recover(path: str | Path, out: str | Path) -> RecoverReport:
         raise MapleAgentError(f"recover writes a new file; {out} is the input", hint="Pass another output path.")
     tmp = out.with_name(out.name + ".partial")
     with open(tmp, "wb") as stream:
-        writer = McapWriter(stream)
+        writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
         library = contents.report.library or "unknown writer"
         writer.start(profile=contents.report.profile, library=f"{library}; recovered by maple-agent")
         schema_ids: dict[int, int] = {}

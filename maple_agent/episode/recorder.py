@@ -32,11 +32,7 @@ them with ``maple-agent bench logging``):
   every ``sim_state_period`` (0.25 s) of sim time, and, for the latest robot state,
   before any other message: so every step's end and every observation has its exact
   state, at less than half the bytes and CPU of logging all 10 per sim second.
-* **Our own MCAP writer** (``mcap_writer.McapWriter``): the mcap library's Python writer
-  spends most of the recorder's file work packing records field by field; ours writes the
-  same records (tested against the library's and its reader) at a fraction of the cost per
-  message, which ``maple-agent bench logging`` measures side by side.
-* **Durable per step.** ``McapWriter.flush()`` finishes the chunk in
+* **Durable per step.** ``mcap.Writer.flush()`` (read in mcap 1.6's source) finishes the chunk in
   progress, writes it and its message indexes and flushes the stream; chunks are sized
   (8 MiB) so that in practice each step is one chunk closed by ``tool_result``, which
   returns only once its step is in the file (in the OS's hands: a SIGKILL loses nothing
@@ -92,8 +88,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+from mcap.writer import CompressionType, Writer
 
-from maple_agent.episode.mcap_writer import McapWriter
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import Observation, Pose
 
@@ -504,7 +500,7 @@ class EpisodeRecorder:
         except FileExistsError:
             raise ToolInputError(f"an episode log already exists at {self.path}", hint="Use a new episode id.") from None
         self._lock = threading.RLock()
-        self._writer = McapWriter(self._file, chunk_size=CHUNK_SIZE)
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=f"maple-agent recorder v{RECORDER_VERSION}")
         self._encoder = ThreadPoolExecutor(max_workers=2, thread_name_prefix="episode-png")
         self._backlog: deque = deque()  # messages waiting behind an observation still being encoded
