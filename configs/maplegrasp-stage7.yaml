@@ -5,6 +5,8 @@
 #   maple-agent data generate --split train --n 32768 --out data/refgrasp-s2 --seed 2 --workers 2
 #   maple-agent data generate --split train --n 32768 --out data/refgrasp-s3 --seed 3 --workers 2
 #   maple-agent train --config configs/maplegrasp-stage7.yaml --ship
+# Its time: steps 1-500 ran on one thread beside benchmark jobs (~30 min), then it was resumed
+# on two threads alone; the card's train_seconds counts both.
 data: [data/refgrasp-s2, data/refgrasp-s3]
 out: runs/maplegrasp-stage7
 variant: maplegrasp

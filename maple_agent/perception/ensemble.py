@@ -3,10 +3,10 @@
 When the network's mask confidence is below τ, the second source's candidate with the
 highest IoU with the network's mask (or, when none overlaps, the source's best) becomes
 the pooling mask: the network's features are pooled with it before the grasp heads, so
-grasps come from the network and the object's extent from the second source. τ and how
-many of the source's ranked candidates take part are set by ``maple-agent eval
-ensemble-sweep`` on the val split and shipped in ``checkpoints/ensemble.json``, with the
-checkpoint they were swept for.
+grasps come from the network and the object's extent from the second source. τ, how
+many of the source's ranked candidates take part, and the grasp half's τ_q (below) are
+set by ``maple-agent eval ensemble-sweep`` on the val split and shipped in
+``checkpoints/ensemble.json``, with the checkpoint they were swept for.
 
 One addition to the paper's rule: a query with words the network never learnt (they reach
 it as <unk>, "the crimson can", or as the never-trained embedding of an unseen type's
@@ -23,10 +23,10 @@ it never learnt (an unread word that is no colour name: "the dumbbell", a shape 
 heads never saw); then the grasps come from the pooled mask's geometry, as the zero-shot
 baseline's do. On 300 fresh test-unseen samples, where the pooled mask was right (242),
 the network's best grasp succeeded 53 % of the time and the geometric one 87 %; on
-test-seen (272 of 300) 85 % against 76 %: the network keeps the grasp where it is sure. τ_q is swept on val
-with τ: the largest whose val Top-1 stays within ``GRASP_COST_BUDGET`` of the best, because
-val holds only seen shapes and can say what the rule costs there, not what it buys on
-shapes the network never saw.
+test-seen (272 of 300) 85 % against 76 %: the network keeps the grasp where it is sure.
+τ_q is swept on val with τ: the largest whose val Top-1 stays within the sweep's
+``GRASP_COST_BUDGET`` of the best, because val holds only seen shapes and can say what the
+rule costs there, not what it buys on shapes the network never saw.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ import numpy as np
 
 from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
+from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.perception.maplegrasp.text import words
-from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource
 from maple_agent.perception.zero_shot import geometric_grasps
