@@ -24,14 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from maple_agent.agent.plan import Plan, load_plan, with_vars
 from maple_agent.agent.runner import Runner
-from dataclasses import replace
-
 from maple_agent.data.expressions import refer, with_unseen_colour_words
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.commands import DEFAULT_PLAN
