@@ -226,6 +226,15 @@ def simulate_episode(
     return figures, recorder
 
 
+def _best_seconds(fn, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def _encoding_figures(world, repeats: int = 10) -> dict:
     """Per-frame cost of the candidate encodings on a rendered frame (what the choice rests on)."""
     import base64
@@ -380,14 +389,12 @@ def run_logging_bench(
         raw_bytes = sum(len(m.data) for c in counted for m in c.messages)
         written = sum(r["bytes"] for r in with_rec)
         work_s = sum(r["caller_s"] - r["gather_s"] + r["background_cpu_s"] for r in with_rec)
-        # Read throughput on the largest episode.
+        # Read throughput on the largest episode, the best of a few reads (the first pays for
+        # lazy imports and cold caches: 18 ms against 3-4 ms measured).
         largest = max(with_rec, key=lambda r: r["bytes"])
-        start = time.perf_counter()
-        mcap_scan.read(largest["path"])
-        scan_s = time.perf_counter() - start
-        start = time.perf_counter()
         episode = read_episode(largest["path"])
-        read_s = time.perf_counter() - start
+        scan_s = _best_seconds(lambda: mcap_scan.read(largest["path"]))
+        read_s = _best_seconds(lambda: read_episode(largest["path"]))
         pairs = {(r["seed"], r["repeat"]): r["wall_s"] for r in without}
         ratios = np.array([r["wall_s"] / pairs[(r["seed"], r["repeat"])] - 1 for r in with_rec])
         resampled = np.random.default_rng(0).choice(ratios, size=(2000, len(ratios)))
