@@ -44,6 +44,7 @@ LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensem
           "cascade": "The plan as shipped (fallbacks)"}
 ZERO_SHOT_MAX_K = 4
 GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70}
+UNSEEN_COLOUR_GOAL = 0.60  # every cell, with colour words the network never read
 CLUTTER_OBJECTS = (5, 10)
 
 
@@ -261,8 +262,8 @@ def markdown_table(cells: dict) -> str:
                 f"| {LABELS[v]}: mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in keys) + " |",
                 f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
             ]
-        goals = [f"≥ {100 * GOALS[k]:.0f} %" if k in GOALS and not unseen else ("≥ 60 %" if unseen else "–") for k in COLUMNS]
-        lines += ["| Goal (with retries) | " + " | ".join(goals) + " |", ""]
+        goals = [UNSEEN_COLOUR_GOAL if unseen else GOALS.get(k) for k in COLUMNS]
+        lines += ["| Goal (with retries) | " + " | ".join("–" if g is None else f"≥ {100 * g:.0f} %" for g in goals) + " |", ""]
     shas = sorted({d["checkpoint_sha256"][:12] for d in cells.values() if d.get("checkpoint_sha256")})
     lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
                  f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")

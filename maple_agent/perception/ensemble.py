@@ -73,11 +73,12 @@ class EnsembleConfig:
 
     def unread_names(self, query: str) -> list[str]:
         """The unsure words that are no colour name: names of things the network never saw."""
-        if not self.unsure_words(query):
-            return []
         said = words(query)
+        unread = [i for i, w in enumerate(said) if w not in TRAINED_VOCABULARY] if self.unknown_words_unsure else []
+        if not unread:
+            return []
         colours = {i for start, end, _ in find_colour_words(said) for i in range(start, end)}
-        return [w for i, w in enumerate(said) if i not in colours and w not in TRAINED_VOCABULARY]
+        return [said[i] for i in unread if i not in colours]
 
     @classmethod
     def load(cls, path: str | Path = SHIPPED) -> EnsembleConfig:
@@ -86,7 +87,8 @@ class EnsembleConfig:
         if not path.is_file():
             return cls()
         data = json.loads(path.read_text(encoding="utf-8"))
-        return cls(float(data["threshold"]), int(data["top_k"]), float(data.get("grasp_threshold", 0.0)), data.get("checkpoint_sha256"))
+        return cls(threshold=float(data["threshold"]), top_k=int(data["top_k"]), grasp_threshold=float(data.get("grasp_threshold", 0.0)),
+                   checkpoint_sha256=data.get("checkpoint_sha256"))
 
 
 @dataclass(frozen=True)

@@ -127,9 +127,8 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
                     scored.add(sample, np.zeros_like(sample["mask"]), [])
             continue
         for sample, mask, maps, confidence in zip(samples, *network_outputs(detector, samples)):
-            ranked = extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5)
             if method == "maplegrasp":
-                scored.add(sample, mask, ranked)
+                scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
                 continue
             text, view = str(sample["text"]), sample_view(sample)
             unread = config.unsure_words(text)
@@ -139,6 +138,8 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
             swapped = choice is not None and choice.mask is not None
             if swapped:
                 mask, ranked = choice.mask, pooled_grasps(detector, sample, choice.mask)
+            else:
+                ranked = extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5)
             grasps, _ = choose_grasps(view, mask, ranked, config, config.unread_names(text))
             scored.add(sample, mask, grasps, swapped=swapped, geometric=grasps is not ranked)
     return scored.figures()
