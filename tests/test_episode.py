@@ -31,11 +31,13 @@ from maple_agent.episode.audit import (
 from maple_agent.episode.commands import add_audit_commands
 from maple_agent.episode.recorder import (
     EpisodeRecorder,
+    RecorderError,
     episode_path,
     inline_refs,
     new_episode_id,
     safe_episode_id,
 )
+from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess, open_recorder
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import CameraIntrinsics, CameraView, Observation, Pose
 
@@ -132,10 +134,14 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
     return steps
 
 
-@pytest.fixture()
-def episode_file(tmp_path) -> tuple[Path, list[dict]]:
+WRITERS = ["process", "in-process"]
+
+
+@pytest.fixture(params=WRITERS)
+def episode_file(tmp_path, request) -> tuple[Path, list[dict]]:
+    """The synthetic episode written by each writer: both must give the same log."""
     path = tmp_path / "ep-test.mcap"
-    with EpisodeRecorder(path, META) as recorder:
+    with open_recorder(path, META, in_process=request.param == "in-process") as recorder:
         written = run_synthetic_episode(recorder)
     return path, written
 
@@ -257,8 +263,9 @@ import sys, time
 import numpy as np
 sys.path.insert(0, {tests!r})
 from test_episode import synthetic_observation
-from maple_agent.episode.recorder import EpisodeRecorder
-recorder = EpisodeRecorder({path!r}, {{"episode_id": "killed", "seed": 1}})
+from maple_agent.episode.writer_process import open_recorder
+recorder = open_recorder({path!r}, {{"episode_id": "killed", "seed": 1}}, in_process={in_process!r})
+print(getattr(recorder, "writer_pid", 0), flush=True)
 for step in range(200):
     recorder.tool_call(step, "observe", {{"n": step}}, 1, None, {{"type": "object"}})
     recorder.observation(f"obs-{{step}}", synthetic_observation(0.1 * step, shift=step % 5))
@@ -269,10 +276,26 @@ for step in range(200):
 """
 
 
-def test_sigkilled_episode_keeps_every_finished_step(tmp_path):
+def _wait_for_exit(pid: int, timeout_s: float = 30.0) -> None:
+    """Until ``pid`` is gone (or a zombie: an orphan's reaper may be slow)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            return
+        if state in ("Z", "X"):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"process {pid} still running after {timeout_s} s")
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_sigkilled_episode_keeps_every_finished_step(tmp_path, writer):
     path = tmp_path / "killed.mcap"
-    script = KILLED_EPISODE.format(tests=str(Path(__file__).parent), path=str(path))
+    script = KILLED_EPISODE.format(tests=str(Path(__file__).parent), path=str(path), in_process=writer == "in-process")
     process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    writer_pid = int(process.stdout.readline() or 0)
     printed = []
     deadline = time.monotonic() + 60
     while len(printed) < 6 and time.monotonic() < deadline:
@@ -283,15 +306,19 @@ def test_sigkilled_episode_keeps_every_finished_step(tmp_path):
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=10)
     assert len(printed) >= 6, process.stderr.read()
+    if writer_pid:  # the writer process outlives its caller and writes what the pipe held
+        _wait_for_exit(writer_pid)
 
     episode = read_episode(path)
     logged = [s.step for s in episode.steps]
     assert set(printed) <= set(logged) <= set(printed) | {max(printed) + 1}
-    assert all(s.finished and s.ok for s in episode.steps)
+    assert all(s.finished and s.ok for s in episode.steps if s.step in printed)  # the step in flight may be half there
     assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in printed}
     assert np.array_equal(episode.view(f"obs-{printed[-1]}", "overhead").rgb, synthetic_observation(0, shift=printed[-1] % 5).views["overhead"].rgb)
     scan = episode.scan
     assert not scan.complete and any("never closed" in p for p in scan.problems)
+    if writer_pid:
+        assert "without closing its log" in episode.logs[-1].message and episode.logs[-1].level == "error"
     assert next(c for c in run_checks(episode) if c["name"] == "log file is whole")["ok"] is False
 
     # audit --recover turns it into an indexed, finished file with the same steps.
@@ -463,17 +490,53 @@ def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path, checkpoi
     assert entry["mask_iou"] >= 0.99 and entry["top_grasp_shift_px"] <= 1.0
 
 
-def test_the_recorder_refuses_to_overwrite_or_write_after_close(tmp_path):
+@pytest.mark.parametrize("writer", WRITERS)
+def test_the_recorder_refuses_to_overwrite_or_write_after_close(tmp_path, writer):
     path = tmp_path / "once.mcap"
-    recorder = EpisodeRecorder(path, {})
+    recorder = open_recorder(path, {}, in_process=writer == "in-process")
     recorder.close()
     recorder.close()  # idempotent
     with pytest.raises(MapleAgentError, match="closed"):
         recorder.log("info", "too late")
     with pytest.raises(ToolInputError, match="already exists"):
-        EpisodeRecorder(path, {})
+        open_recorder(path, {}, in_process=writer == "in-process")
     assert mcap_scan.scan(path).ok
     assert os.path.getsize(path) > 0
+
+
+def test_a_failure_in_the_writer_process_reaches_the_caller_and_keeps_the_log(tmp_path):
+    path = tmp_path / "failed.mcap"
+    recorder = ProcessRecorder(path, {"episode_id": "failed"})
+    recorder.tool_call(0, "observe", {}, 1, None, {"type": "object"})
+    recorder.observation("obs-0", synthetic_observation(0.1))
+    recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.01, {"type": "object"})
+    recorder.tool_call(1, "detect_grasp", {"query": "the red box"}, 1, None, {"type": "object"})
+    recorder.perception("mask-0", "overhead", np.zeros((2, 3, 4)), None, {})  # not (H, W): the writer refuses it
+    with pytest.raises(RecorderError, match="a mask must be"):
+        for _ in range(100):  # the writer answers asynchronously: by the next tool result, or a later one
+            recorder.tool_result(1, "detect_grasp", {"ok": True}, 0.01, {"type": "object"})
+            time.sleep(0.05)
+    with pytest.raises(RecorderError, match="failed earlier"):
+        recorder.log("info", "after the failure")
+    with pytest.raises(RecorderError, match="a mask must be"):
+        recorder.close()
+    episode = read_episode(path)  # what came before the failure is there, and why it ends
+    assert [s.step for s in episode.steps if s.finished] == [0] and episode.view("obs-0", "overhead").rgb.shape == (120, 160, 3)
+    assert "the recorder failed" in episode.logs[-1].message
+
+
+def test_a_dead_writer_process_is_an_error_and_the_next_log_gets_a_new_one(tmp_path):
+    writer = WriterProcess()
+    recorder = ProcessRecorder(tmp_path / "a.mcap", {}, writer=writer)
+    os.kill(writer.pid, signal.SIGKILL)
+    writer._process.wait(timeout=10)
+    with pytest.raises(RecorderError, match="writer process"):
+        for _ in range(10):  # a pipe accepts a few writes before it notices
+            recorder.tool_result(0, "observe", {"ok": True}, 0.0, {})
+    assert not writer.alive()
+    with ProcessRecorder(tmp_path / "b.mcap", {"episode_id": "b"}) as fresh:
+        fresh.log("info", "a new writer")
+    assert read_episode(tmp_path / "b.mcap").logs[-1].message == "a new writer"
 
 
 def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp_path):
@@ -486,7 +549,9 @@ def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp
     assert 0 < figures["overhead_fraction_on_thread"] < 1 and figures["mb_per_episode"] > 0.05
     assert figures["meets_goal"] == (figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05)
     table = (tmp_path / "out" / "logging.md").read_text()
-    assert "median of 2 back-to-back pairs" in table
+    assert "median of 2 pairs" in table and "| process (the Toolbox default) |" in table and "| in-process |" in table
+    assert set(figures["writers"]) == {"process", "in-process"} and figures["writer"] == "process"
+    assert figures["overhead_fraction"] == figures["writers"]["process"]["overhead_fraction"]
     assert cv2.imread(str(tmp_path / "out" / "logging.png")) is not None
     logged = sorted((tmp_path / "logs").glob("*.mcap"))
     assert logged and all(mcap_scan.read(p).messages for p in logged)

@@ -291,6 +291,31 @@ def _encoding_figures(world, repeats: int = 10) -> dict:
     }
 
 
+WRITERS = ("process", "in-process")  # the Toolbox's default first
+
+
+def _overhead(rows: list[dict], writer: str) -> dict:
+    """One writer's A/B figures against the no-recorder runs of the same (seed, repeat)."""
+    without = {(r["seed"], r["repeat"]): r["wall_s"] for r in rows if r["writer"] == "none"}
+    mine = [r for r in rows if r["writer"] == writer]
+    ratios = np.array([r["wall_s"] / without[(r["seed"], r["repeat"])] - 1 for r in mine])
+    resampled = np.random.default_rng(0).choice(ratios, size=(2000, len(ratios)))
+    interval = np.percentile(np.median(resampled, axis=1), [5, 95])
+    best = {s: min(r["wall_s"] for r in mine if r["seed"] == s) for s in {r["seed"] for r in mine}}
+    best_without = {s: min(w for (seed, _), w in without.items() if seed == s) for s in best}
+    return {
+        "overhead_fraction": round(float(np.median(ratios)), 4),
+        "overhead_fraction_90ci": [round(float(v), 4) for v in interval],
+        "overhead_fraction_mean": round(float(sum(r["wall_s"] for r in mine) / sum(without[(r["seed"], r["repeat"])] for r in mine) - 1), 4),
+        "overhead_pairs": len(ratios),
+        "overhead_fraction_fastest": round(sum(best.values()) / sum(best_without.values()) - 1, 4),
+        "overhead_fraction_on_thread": round(float(np.mean([r["caller_s"] / r["wall_s"] for r in mine])), 4),
+        "recorder_calls_fraction": round(float(np.mean([(r["caller_s"] - r["gather_s"]) / r["wall_s"] for r in mine])), 4),
+        "background_cpu_fraction": round(float(np.mean([r["background_cpu_s"] / r["wall_s"] for r in mine])), 4),
+        "wall_s_median": round(float(np.median([r["wall_s"] for r in mine])), 3),
+    }
+
+
 def run_logging_bench(
     episodes: int = 10,
     repeats: int = 3,
@@ -304,19 +329,22 @@ def run_logging_bench(
     oracle_perception: bool = False,
     state_period: float = ROBOT_STATE_PERIOD,
 ) -> dict:
-    """Logging overhead on realistic episodes, with and without the recorder in the same run.
+    """Logging overhead on realistic episodes: without a recorder, with the writer process
+    (the Toolbox's), and with the in-process writer, all in the same run.
 
     Perception runs MapleGrasp (``checkpoint``, else the installed model, one torch thread)
     as the Toolbox would, unless ``oracle_perception`` or no checkpoint exists: then the
     ground truth stands in and episodes are shorter, so the overhead reads higher.
 
-    Each of ``episodes`` seeds runs ``repeats`` times in each arm, the two arms back to
-    back and in alternating order, so drift in machine load favours neither. The overhead
-    is the median over those pairs of (with / without − 1), with a bootstrap 90 % interval:
-    single episodes here vary by ±10 % run to run, so a comparison of a few fastest runs
-    swung between −3 % and +15 % on the same code (it is still reported, as
+    Each of ``episodes`` seeds runs ``repeats`` times in each arm, the three back to back in
+    rotating order, so drift in machine load favours none. A writer's overhead is the
+    median over its runs of (wall with / wall of the same seed's run without − 1), with a
+    bootstrap 90 % interval: single episodes here vary by ±10 % run to run, so a comparison
+    of a few fastest runs swung between −3 % and +15 % on the same code (still reported, as
     ``overhead_fraction_fastest``). The on-thread figure adds up the time spent inside
-    recorder calls and gathering their arguments, which is not noisy.
+    recorder calls and gathering their arguments, which is not noisy; ``background_cpu``
+    is the PNG threads' CPU (in-process) or the writer process's (process), which on two
+    cores is not free either.
     """
     import tempfile
 
@@ -324,6 +352,7 @@ def run_logging_bench(
     from maple_agent.episode import mcap_scan
     from maple_agent.episode.audit import read_episode
     from maple_agent.episode.recorder import EpisodeRecorder, new_episode_id, package_versions
+    from maple_agent.episode.writer_process import open_recorder
     from maple_agent.world.world import World
 
     world = World(robot, image_size=image_size)
@@ -345,20 +374,23 @@ def run_logging_bench(
     own_tmp = tempfile.TemporaryDirectory() if work_dir is None else None
     folder = Path(work_dir) if work_dir is not None else Path(own_tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
+    open_recorder(folder / "writer-warm-up.mcap", {}).close()  # the writer process starts once, before the clock
+    arms = ("none", *WRITERS)
     rows = []
     try:
         for k in range(episodes):
             episode_seed = seed * 1000 + k
             for repeat in range(repeats):
-                for recorded in ((False, True) if (k + repeat) % 2 == 0 else (True, False)):
-                    path = folder / f"{new_episode_id()}-{k}-{repeat}.mcap"
+                turn = (k + repeat) % len(arms)
+                for writer in arms[turn:] + arms[:turn]:
+                    path = folder / f"{new_episode_id()}-{k}-{repeat}-{writer}.mcap"
 
-                    def make_recorder(scene, path=path, episode_seed=episode_seed):
+                    def make_recorder(scene, path=path, episode_seed=episode_seed, writer=writer):
                         sha = detector.sha256 if detector is not None else None
                         meta = {"episode_id": path.stem, "seed": episode_seed, "scene": scene.to_dict(), "plan": {"task": "pick and place"}, "checkpoint_sha256": sha, "versions": versions}
-                        return EpisodeRecorder(path, meta)
+                        return open_recorder(path, meta, in_process=writer == "in-process")
 
-                    figures, recorder = simulate_episode(world, motions, episode_seed, n_objects, make_recorder if recorded else None, detector, state_period)
+                    figures, recorder = simulate_episode(world, motions, episode_seed, n_objects, make_recorder if writer != "none" else None, detector, state_period)
                     if recorder is not None:
                         close = time.perf_counter()
                         recorder.close()
@@ -368,12 +400,9 @@ def run_logging_bench(
                         figures["background_cpu_s"] = recorder.encoder_cpu_seconds
                         figures["bytes"] = path.stat().st_size
                         figures["path"] = str(path)
-                    figures.update(recorded=recorded, seed=episode_seed, repeat=repeat)
+                    figures.update(writer=writer, seed=episode_seed, repeat=repeat)
                     rows.append(figures)
-        with_rec = [r for r in rows if r["recorded"]]
-        without = [r for r in rows if not r["recorded"]]
-        best_with = {s: min(r["wall_s"] for r in with_rec if r["seed"] == s) for s in {r["seed"] for r in rows}}
-        best_without = {s: min(r["wall_s"] for r in without if r["seed"] == s) for s in best_with}
+        default = [r for r in rows if r["writer"] == WRITERS[0]]
         # Per observation: a log of observations only, divided by their number.
         obs_path = folder / "observations-only.mcap"
         n_obs = 5
@@ -383,22 +412,19 @@ def run_logging_bench(
             recorder.observation(f"obs-{i}", world.observe())
             recorder.tool_result(i, "observe", {"ok": True}, 0.0, {})
         recorder.close()
-        # Write throughput: what the recorder's own work (caller side and PNG thread) moved.
-        counted = [mcap_scan.read(r["path"]) for r in with_rec]
+        # Write throughput: what the writer's own work (caller side and writer process) moved.
+        counted = [mcap_scan.read(r["path"]) for r in default]
         messages = sum(len(c.messages) for c in counted)
         raw_bytes = sum(len(m.data) for c in counted for m in c.messages)
-        written = sum(r["bytes"] for r in with_rec)
-        work_s = sum(r["caller_s"] - r["gather_s"] + r["background_cpu_s"] for r in with_rec)
+        written = sum(r["bytes"] for r in default)
+        work_s = sum(r["caller_s"] - r["gather_s"] + r["background_cpu_s"] for r in default)
         # Read throughput on the largest episode, the best of a few reads (the first pays for
         # lazy imports and cold caches: 18 ms against 3-4 ms measured).
-        largest = max(with_rec, key=lambda r: r["bytes"])
+        largest = max(default, key=lambda r: r["bytes"])
         episode = read_episode(largest["path"])
         scan_s = _best_seconds(lambda: mcap_scan.read(largest["path"]))
         read_s = _best_seconds(lambda: read_episode(largest["path"]))
-        pairs = {(r["seed"], r["repeat"]): r["wall_s"] for r in without}
-        ratios = np.array([r["wall_s"] / pairs[(r["seed"], r["repeat"])] - 1 for r in with_rec])
-        resampled = np.random.default_rng(0).choice(ratios, size=(2000, len(ratios)))
-        interval = np.percentile(np.median(resampled, axis=1), [5, 95])
+        writers = {writer: _overhead(rows, writer) for writer in WRITERS}
         figures = {
             "benchmark": "logging",
             "episodes": episodes,
@@ -407,26 +433,18 @@ def run_logging_bench(
             "objects": n_objects,
             "perception": perception,
             "state_period_s": state_period,
-            "episode_wall_s": {
-                "with_recorder_best": round(float(np.mean(list(best_with.values()))), 3),
-                "without_best": round(float(np.mean(list(best_without.values()))), 3),
-                "with_recorder_median": round(float(np.median([r["wall_s"] for r in with_rec])), 3),
-                "without_median": round(float(np.median([r["wall_s"] for r in without])), 3),
-            },
-            "episode_sim_s": round(float(np.mean([r["sim_s"] for r in with_rec])), 2),
-            "overhead_fraction": round(float(np.median(ratios)), 4),
-            "overhead_fraction_90ci": [round(float(v), 4) for v in interval],
-            "overhead_pairs": len(ratios),
-            "overhead_fraction_fastest": round(sum(best_with.values()) / sum(best_without.values()) - 1, 4),
-            "overhead_fraction_on_thread": round(float(np.mean([r["caller_s"] / r["wall_s"] for r in with_rec])), 4),
-            "recorder_calls_fraction": round(float(np.mean([(r["caller_s"] - r["gather_s"]) / r["wall_s"] for r in with_rec])), 4),
+            "writer": WRITERS[0],
+            **writers[WRITERS[0]],
+            "writers": writers,
+            "process_vs_in_process_overhead": round(writers["process"]["overhead_fraction"] / max(writers["in-process"]["overhead_fraction"], 1e-9), 3),
+            "episode_wall_s_without_median": round(float(np.median([r["wall_s"] for r in rows if r["writer"] == "none"])), 3),
+            "episode_sim_s": round(float(np.mean([r["sim_s"] for r in default])), 2),
             "goal_fraction": 0.05,
-            "background_cpu_fraction": round(float(np.mean([r["background_cpu_s"] / r["wall_s"] for r in with_rec])), 4),
-            "mb_per_episode": round(written / len(with_rec) / 1e6, 3),
+            "mb_per_episode": round(written / len(default) / 1e6, 3),
             "mb_per_observation": round(obs_path.stat().st_size / n_obs / 1e6, 4),
-            "observations_per_episode": with_rec[0]["observations"],
+            "observations_per_episode": default[0]["observations"],
             "robot_states_per_episode": round(len(episode.sim_states), 1),
-            "messages_per_episode": round(messages / len(with_rec)),
+            "messages_per_episode": round(messages / len(default)),
             "write_mb_per_s": round(written / 1e6 / max(work_s, 1e-9), 1),
             "write_uncompressed_mb_per_s": round(raw_bytes / 1e6 / max(work_s, 1e-9), 1),
             "write_messages_per_s": round(messages / max(work_s, 1e-9)),
@@ -457,19 +475,28 @@ def _write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
         row.pop("path", None)
     (out_dir / "logging.json").write_text(json.dumps({"figures": figures, "episodes": rows}, indent=2))
     lines = [
-        "| seed | repeat | recorder | wall s | sim s | steps | on caller's thread s | PNG thread CPU s | MB |",
+        "| seed | repeat | writer | wall s | sim s | steps | on caller's thread s | writer's CPU off the thread s | MB |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['seed']} | {r['repeat']} | {'yes' if r['recorded'] else 'no'} | {r['wall_s']:.3f} | {r['sim_s']:.2f} | {r['steps']} | "
+            f"| {r['seed']} | {r['repeat']} | {r['writer']} | {r['wall_s']:.3f} | {r['sim_s']:.2f} | {r['steps']} | "
             f"{r.get('caller_s', 0):.3f} | {r.get('background_cpu_s', 0):.3f} | {r.get('bytes', 0) / 1e6:.3f} |"
         )
     lines += [
         "",
-        f"overhead (A/B wall time, median of {figures['overhead_pairs']} back-to-back pairs): {figures['overhead_fraction'] * 100:.2f} % "
-        f"(90 % interval {figures['overhead_fraction_90ci'][0] * 100:.2f} to {figures['overhead_fraction_90ci'][1] * 100:.2f} %); on the control loop's thread: "
-        f"{figures['overhead_fraction_on_thread'] * 100:.2f} % (recorder calls alone {figures['recorder_calls_fraction'] * 100:.2f} %; goal <= 5 %)",
+        f"| writer | overhead, median of {figures['overhead_pairs']} pairs (90 % interval) | mean | on the control loop's thread | recorder calls alone | CPU off the thread |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, w in figures["writers"].items():
+        lines.append(
+            f"| {name}{' (the Toolbox default)' if name == figures['writer'] else ''} | {w['overhead_fraction'] * 100:.2f} % ({w['overhead_fraction_90ci'][0] * 100:.2f} to "
+            f"{w['overhead_fraction_90ci'][1] * 100:.2f} %) | {w['overhead_fraction_mean'] * 100:.2f} % | {w['overhead_fraction_on_thread'] * 100:.2f} % | "
+            f"{w['recorder_calls_fraction'] * 100:.2f} % | {w['background_cpu_fraction'] * 100:.2f} % |"
+        )
+    lines += [
+        "",
+        f"goal <= 5 %; process / in-process overhead: {figures['process_vs_in_process_overhead']}",
         f"{figures['mb_per_episode']} MB per episode, {figures['mb_per_observation']} MB per observation; "
         f"read {figures['read_mb_per_s']} MB/s ({figures['read_messages_per_s']} messages/s)",
         "",
@@ -482,13 +509,13 @@ def _write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
     seeds = sorted({r["seed"] for r in rows})
     x = np.arange(len(seeds))
-    for offset, recorded, colour in ((-0.2, False, "tab:grey"), (0.2, True, "tab:blue")):
-        walls = [min(r["wall_s"] for r in rows if r["seed"] == s and r["recorded"] == recorded) for s in seeds]
-        left.bar(x + offset, walls, width=0.4, color=colour, label="with recorder" if recorded else "without")
+    for offset, writer, colour in ((-0.27, "none", "tab:grey"), (0.0, "process", "tab:blue"), (0.27, "in-process", "tab:orange")):
+        walls = [min(r["wall_s"] for r in rows if r["seed"] == s and r["writer"] == writer) for s in seeds]
+        left.bar(x + offset, walls, width=0.27, color=colour, label="without a recorder" if writer == "none" else f"{writer} writer")
     left.set_xticks(x, [str(s) for s in seeds])
     left.set_xlabel("episode seed")
     left.set_ylabel("episode wall s (fastest of repeats)")
-    left.set_title(f"overhead {figures['overhead_fraction'] * 100:.1f} % (A/B), {figures['overhead_fraction_on_thread'] * 100:.1f} % on thread")
+    left.set_title(f"{figures['writer']} writer: overhead {figures['overhead_fraction'] * 100:.1f} % (A/B), {figures['overhead_fraction_on_thread'] * 100:.1f} % on thread")
     left.legend()
     codecs = figures["encodings"]["rgb_codecs"]
     right.bar(list(codecs), [c["encode_ms"] for c in codecs.values()], color=["tab:blue" if c["lossless"] else "tab:red" for c in codecs.values()])
@@ -520,9 +547,9 @@ def _cmd_bench_logging(args: argparse.Namespace) -> int:
 
 def add_logging_bench(bench_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """``maple-agent bench logging [--episodes N] [--seed S] [--objects N] [--image-size WxH] [--out DIR] [--json]``."""
-    parser = bench_subparsers.add_parser("logging", help="episode-log overhead, size and throughput (with vs. without the recorder)")
-    parser.add_argument("--episodes", type=int, default=10, help="episode seeds (each run with and without the recorder)")
-    parser.add_argument("--repeats", type=int, default=3, help="back-to-back pairs of each seed")
+    parser = bench_subparsers.add_parser("logging", help="episode-log overhead, size and throughput (without a recorder, with the writer process, in process)")
+    parser.add_argument("--episodes", type=int, default=10, help="episode seeds (each run without a recorder and with each writer)")
+    parser.add_argument("--repeats", type=int, default=3, help="back-to-back runs of each seed in each arm")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=5, help="objects on the table")
     parser.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH", help="camera resolution")

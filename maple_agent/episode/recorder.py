@@ -178,6 +178,15 @@ def episode_path(log_dir: str | Path, episode_id: str) -> Path:
 
 
 # -- JSON ------------------------------------------------------------------------------
+def claim_log_file(path: Path):
+    """Create ``path`` for writing, never over another episode's log."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return open(path, "xb")
+    except FileExistsError:
+        raise ToolInputError(f"an episode log already exists at {path}", hint="Use a new episode id.") from None
+
+
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -492,13 +501,15 @@ class EpisodeRecorder:
     writes it. Errors writing the file raise ``RecorderError``.
     """
 
-    def __init__(self, path: str | Path, meta: dict) -> None:
+    def __init__(self, path: str | Path, meta: dict, *, claimed: bool = False) -> None:
+        """``claimed``: the file exists, empty, made by whoever claimed the name for this
+        episode (the caller of a ``ProcessRecorder``); otherwise it must not exist yet."""
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self._file = open(self.path, "xb")  # never overwrite another episode's log
-        except FileExistsError:
-            raise ToolInputError(f"an episode log already exists at {self.path}", hint="Use a new episode id.") from None
+        if claimed:
+            self._file = open(self.path, "r+b")
+            self._file.truncate()
+        else:
+            self._file = claim_log_file(self.path)
         self._lock = threading.RLock()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library=f"maple-agent recorder v{RECORDER_VERSION}")
@@ -695,6 +706,25 @@ class EpisodeRecorder:
                     self._writer.finish()
             except OSError as error:
                 raise RecorderError(f"finishing the episode log {self.path} failed: {error}") from error
+            finally:
+                self._encoder.shutdown(wait=True)
+                self._file.close()
+                self.bytes_written = self.path.stat().st_size
+
+    def abandon(self, reason: str) -> None:
+        """Write what is pending and a last ``/log`` error line saying why, then close the
+        file without the summary and footer: the log stays "unfinished", as the episode
+        was, for ``maple-agent audit --recover``."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            _OPEN.discard(self)
+            try:
+                if self._broken is None:
+                    self._log(self._now(), "error", reason, __file__, 0)
+                    self._drain(block=True)
+                    self._writer.flush()
             finally:
                 self._encoder.shutdown(wait=True)
                 self._file.close()

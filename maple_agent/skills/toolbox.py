@@ -39,7 +39,8 @@ from maple_agent.skills.registry import (
     error_result,
     parse_raw_args,
 )
-from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, EpisodeRecorder, episode_path, new_episode_id, package_versions, safe_episode_id
+from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, episode_path, new_episode_id, package_versions, safe_episode_id
+from maple_agent.episode.writer_process import ProcessRecorder
 from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
 from maple_agent.types import Grasp6D
 from maple_agent.world.world import World
@@ -127,8 +128,9 @@ def _logged_args(args: Any) -> dict:
 class Toolbox:
     """The robot's skills as typed tools over one world, for one episode.
 
-    ``log_dir``: where ``<episode_id>.mcap`` goes when the episode recorder is installed
-    (None: no log). ``recorder``: a recorder object to use instead (duck-typed; see
+    ``log_dir``: where ``<episode_id>.mcap`` goes (None: no log), written by the shared
+    writer process (``maple_agent.episode.writer_process``). ``recorder``: a recorder
+    object to use instead (duck-typed; e.g. an in-process
     ``maple_agent.episode.recorder.EpisodeRecorder``). ``checkpoint``: the MapleGrasp
     weights (default ``$MAPLE_AGENT_CHECKPOINT`` or the shipped file), loaded on the first
     perception call (``detector``: an already loaded ``MapleDetector`` to share between
@@ -197,7 +199,7 @@ class Toolbox:
         folder = Path(log_dir)
         folder.mkdir(parents=True, exist_ok=True)
         self.log_path = episode_path(folder, self.episode_id)
-        return EpisodeRecorder(self.log_path, self.meta(plan))
+        return ProcessRecorder(self.log_path, self.meta(plan))
 
     def _record(self, method: str, *args: Any) -> None:
         """Call a recorder hook; a failing recorder is reported once and never stops the robot."""
