@@ -20,11 +20,13 @@ them with ``maple-agent bench logging``):
 * **Depth is raw float32 (``32FC1``) and left to the chunk's zstd**: an overhead
   camera sees the table as one plane, and zstd turns 307 KB of depth into ~7-10 KB in
   0.1 ms, exactly (metres, bit for bit, for replay).
-* **Off the control loop.** PNG encoding runs on two background threads from the moment
-  an observation arrives (``cv2.imencode`` releases the GIL). Everything else is
-  serialised on the caller's thread, because Python-level work on another thread only
-  competes for the GIL: robot states are copied into a list (~3 µs a call, 10 calls per
-  sim second) and serialised in one warm batch before the next other message, at the
+* **Off the control loop.** The Toolbox runs this recorder in a writer process of its
+  own (``writer_process.ProcessRecorder``), so all of what follows happens there and the
+  control loop only pickles. Run in the caller's process, as here, PNG encoding runs on
+  two background threads from the moment an observation arrives (``cv2.imencode``
+  releases the GIL). Everything else is serialised on the caller's thread, because
+  Python-level work on another thread only competes for the GIL: robot states are
+  copied into a list (~3 µs a call, 10 calls per sim second) and serialised in one warm batch before the next other message, at the
   latest at the step's result. Messages that arrive while an observation is still being
   encoded queue behind it, so the file stays in log-time order; more than 4 observations
   in flight block (backpressure).
@@ -107,6 +109,7 @@ PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL] + (
 CHUNK_SIZE = 8 * 1024 * 1024
 MAX_PENDING_OBSERVATIONS = 4
 ROBOT_BATCH = 256  # robot states serialised in one go at the latest
+FRAME_TOLERANCE = 1e-5  # m and quaternion units: a frame that moved less is not sent again on /tf
 SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
 # s of sim time between joint states and /tf during a motion: 10 Hz shows every motion
 # (the slowest lasts ~1 s) at half the recorder's cost of 20 Hz, the largest part of it
@@ -529,6 +532,7 @@ class EpisodeRecorder:
         self._pending_state: tuple | None = None
         self._robots: list = []  # robot states queued for serialisation
         self._json_keys: dict[str, str] = {}
+        self._published: dict[str, list[float]] = {}  # each frame's last pose on /tf
         self.sim_state_period = SIM_STATE_PERIOD
         self.caller_seconds = 0.0  # time spent inside recorder calls on the caller's thread
         self.encoder_cpu_seconds = 0.0  # CPU time of the PNG thread
@@ -631,8 +635,8 @@ class EpisodeRecorder:
 
         The hot path (one call per ``ROBOT_STATE_PERIOD`` of sim time inside the control loop): the values are
         copied and queued, and serialised in one warm batch before the next other message
-        (at the latest the step's result). ``/robot/joints`` and ``/tf`` get every call;
-        ``/sim/state`` gets one every ``sim_state_period`` s of sim time, the first of each
+        (at the latest the step's result). ``/robot/joints`` gets every call, ``/tf`` the
+        frames that moved since they were last sent; ``/sim/state`` gets one every ``sim_state_period`` s of sim time, the first of each
         step, and the last before any other message, so the end of every step and every
         observation has its exact state in the log.
         """
@@ -654,9 +658,10 @@ class EpisodeRecorder:
         batch, self._robots = self._robots, []
         for now, sim_time, step, joints, frames, array in batch:
             self._emit_robot("/robot/joints", now, self._joints_json(sim_time, step, joints))
-            if frames:
+            moved = [(name, values) for name, values in frames if self._moved(name, values)]
+            if moved:
                 stamp = _stamp(now)
-                transforms = [_transform_values(stamp, name, values) for name, values in frames]
+                transforms = [_transform_values(stamp, name, values) for name, values in moved]
                 self._emit_robot("/tf", now, fox.FrameTransforms(transforms=transforms).encode())
             state = (now, sim_time, step, array)
             last = self._last_state
@@ -665,6 +670,15 @@ class EpisodeRecorder:
                 self._write_state(state)
             else:
                 self._pending_state = state
+
+    def _moved(self, name: str, values: list[float]) -> bool:
+        """Whether a frame moved since it was last on ``/tf`` (a viewer keeps each frame's
+        latest transform, so the objects resting on the table are sent once, not 10x a second)."""
+        last = self._published.get(name)
+        if last is not None and max(abs(a - b) for a, b in zip(values, last)) < FRAME_TOLERANCE:
+            return False
+        self._published[name] = values
+        return True
 
     def _joints_json(self, sim_time: float, step: int | None, joints: list[tuple[str, float]]) -> bytes:
         """``{"sim_time", "step", "joints"}`` formatted by hand (3x faster than json.dumps)."""

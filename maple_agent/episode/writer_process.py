@@ -345,6 +345,10 @@ def serve(stream, reply) -> None:
 
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's to handle; its logs are ours to finish
+    try:
+        os.nice(10)  # the log may wait; the control loop, whose core it shares when torch or rendering take both, may not
+    except OSError:
+        pass
     sys.setswitchinterval(0.0005)  # the pipe's reader gets the GIL soon, so the caller's writes never wait long
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but replies on the reply pipe
