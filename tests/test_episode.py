@@ -446,8 +446,8 @@ def test_a_simulated_pick_is_logged_whole(world, tmp_path, checkpoint_path):
     from maple_agent.episode.commands import simulate_episode
     from maple_agent.perception.detector import MapleDetector
 
-    path = tmp_path / "pick.mcap"
-    make = lambda scene: EpisodeRecorder(path, {"episode_id": "pick", "seed": 2, "scene": scene.to_dict(), "plan": None, "checkpoint_sha256": None, "versions": {}})  # noqa: E731
+    path = tmp_path / "pick.mcap"  # written by the writer process, as the Toolbox writes
+    make = lambda scene: ProcessRecorder(path, {"episode_id": "pick", "seed": 2, "scene": scene.to_dict(), "plan": None, "checkpoint_sha256": None, "versions": {}})  # noqa: E731
     figures, recorder = simulate_episode(world, Motions(world), 2, 3, make, detector=MapleDetector(checkpoint_path))
     recorder.close()
     episode = read_episode(path)
