@@ -64,7 +64,8 @@ class WriterProcess:
             except OSError:
                 pass  # a smaller pipe only means more, shorter writes
         self._ids = itertools.count(1)
-        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._reply_lock = threading.Lock()  # apart, so a close waiting for its reply holds up no one's sends
         self._replies: dict[int, list[tuple]] = {}
 
     @property
@@ -80,7 +81,7 @@ class WriterProcess:
     def send(self, frames: list[bytes]) -> None:
         """Write the frames (each from ``pack_frame``) in one go; blocks while the pipe is full."""
         data = memoryview(b"".join(frames))
-        with self._lock:
+        with self._send_lock:
             try:
                 while data:
                     data = data[os.write(self._out, data):]
@@ -90,7 +91,7 @@ class WriterProcess:
     def replies(self, recorder_id: int, until: str | None = None, timeout_s: float = CLOSE_TIMEOUT_S) -> list[tuple]:
         """The replies that have come for ``recorder_id``; with ``until``, wait for one of that kind."""
         deadline = time.monotonic() + timeout_s
-        with self._lock:
+        with self._reply_lock:
             while True:
                 waiting = until is not None and not any(r[0] == until for r in self._replies.get(recorder_id, []))
                 wait = max(deadline - time.monotonic(), 0.0) if waiting else 0.0
@@ -151,6 +152,7 @@ class ProcessRecorder:
         claim_log_file(self.path).close()  # the name is taken now, as the in-process recorder takes it
         self._writer = writer or shared_writer()
         self._id = self._writer.new_id()
+        self._lock = threading.Lock()
         self._frames: list[bytes] = []
         self._queued = 0
         self._closed = False
@@ -230,16 +232,19 @@ class ProcessRecorder:
         if self._error is not None:
             raise RecorderError(f"writing {self.path} failed earlier: {self._error}")
         data = pack_frame((self._id, method, args))
-        self._frames.append(data)
-        self._queued += len(data)
-        if self._queued > SEND_EARLY_BYTES:
+        with self._lock:
+            self._frames.append(data)
+            self._queued += len(data)
+            early = self._queued > SEND_EARLY_BYTES
+        if early:
             self._send()
         self.caller_seconds += time.perf_counter() - start
 
     def _send(self) -> None:
-        frames, self._frames, self._queued = self._frames, [], 0
-        if frames:
-            self._writer.send(frames)
+        with self._lock:  # held through the write, so batches reach the pipe in the order they were queued
+            frames, self._frames, self._queued = self._frames, [], 0
+            if frames:
+                self._writer.send(frames)
 
     def _raise_reported(self, replies: list[tuple]) -> None:
         for reply in replies:
