@@ -46,7 +46,7 @@ from maple_agent.errors import ToolInputError
 from maple_agent.types import Observation, Pose
 
 HEADER = struct.Struct("<Q")
-PIPE_BYTES = 1 << 20  # one observation's frames in one write where the OS allows it
+PIPE_BYTES = 1 << 20  # Linux's default limit for an unprivileged pipe: most of an observation in one write
 SEND_EARLY_BYTES = 8 << 20  # a step that queues more than this is sent before its result
 CLOSE_TIMEOUT_S = 120.0
 
@@ -63,6 +63,7 @@ class WriterProcess:
                 fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_BYTES)
             except OSError:
                 pass  # a smaller pipe only means more, shorter writes
+        self._owner = os.getpid()  # a forked child must not write into its parent's pipe
         self._ids = itertools.count(1)
         self._send_lock = threading.Lock()
         self._reply_lock = threading.Lock()  # apart, so a close waiting for its reply holds up no one's sends
@@ -73,7 +74,7 @@ class WriterProcess:
         return self._process.pid
 
     def alive(self) -> bool:
-        return self._process.poll() is None
+        return self._owner == os.getpid() and self._process.poll() is None
 
     def new_id(self) -> int:
         return next(self._ids)
@@ -127,7 +128,7 @@ _shared_lock = threading.Lock()
 
 
 def shared_writer() -> WriterProcess:
-    """This process's writer, started (or restarted, when it died) on demand."""
+    """This process's writer, started on demand (again when it died, or in a forked child)."""
     global _shared
     with _shared_lock:
         if _shared is None or not _shared.alive():
