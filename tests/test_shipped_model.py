@@ -7,8 +7,9 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# On this fixed set (96 samples, seed 7) the shipped model measured Top-1 0.802 / mask IoU
-# 0.860 on test-seen and 0.312 / 0.474 on test-unseen when it was installed. The floors sit a
+# On this fixed set (96 samples, seed 7) the shipped model (stage 8) measured Top-1 0.750 /
+# mask IoU 0.860 on test-seen and 0.292 / 0.495 on test-unseen when it was installed (stage 7:
+# 0.802 / 0.860 and 0.312 / 0.474; 96 samples move by ±4 points, n=500 says 0.802 -> 0.824). The floors sit a
 # little below, so the test catches a broken checkpoint, loader or pipeline, not noise; the
 # test-seen floor is the goal for this test (Top-1 >= 0.7). Test-unseen's nouns are
 # words the network never learnt (see the model card): ensembling, not the network, is meant
