@@ -28,6 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from maple_agent.agent.plan import Plan, load_plan, with_vars
 from maple_agent.agent.runner import Runner
@@ -163,7 +164,8 @@ def run(
 
     episodes = []
     try:
-        for k in range(trials):
+        label = f"{variant} {split} {clutter}{' unseen colours' if unseen_colours else ''}"
+        for k in tqdm(range(trials), desc=label, unit="episode"):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
             episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, planner, unseen_colours)
             toolbox = shared.pop("toolbox", None)
