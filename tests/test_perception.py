@@ -222,6 +222,28 @@ def test_lifting_the_oracle_rectangle_recovers_a_6dof_grasp_on_the_object(world)
         assert lifted.width >= truth.width - 0.01
 
 
+def test_lifting_survives_a_rectangle_too_narrow_or_turned_the_wrong_way(world):
+    """The network's width and angle may be off; the 6-DoF grasp comes from the object's points."""
+    world.reset(seed=2, split="seen", n_objects=6)
+    view = world.observe(("overhead",)).view("overhead")
+    for obj in world.ground_truth():
+        if obj.type_name == "mug":  # beside its handle the section is 68 of the hand's 80 mm: no room for a worse rectangle
+            continue
+        truth = oracle_grasps(obj)[0]
+        rect = _oracle_rect(view, truth)
+        mask = view.instance_ids == obj.instance_id
+        narrow = lift_to_6dof(view, Grasp2D(rect.u, rect.v, rect.theta, rect.width * 0.4, rect.height), mask)
+        assert narrow.width >= truth.width - 0.01, obj.label  # the jaw clears the whole cross-section
+    world.reset(seed=23, split="seen", n_objects=1)  # a box longer than the hand opens
+    view = world.observe(("overhead",)).view("overhead")
+    (box,) = world.ground_truth()
+    assert box.type_name == "box" and max(box.dims[:2]) > 0.08
+    truth = oracle_grasps(box)[0]
+    rect = _oracle_rect(view, truth)
+    turned = lift_to_6dof(view, Grasp2D(rect.u, rect.v, rect.theta + np.pi / 2, rect.width, rect.height), view.instance_ids == box.instance_id)
+    assert abs(turned.closing_axis @ truth.closing_axis) > np.cos(np.deg2rad(35))
+
+
 def test_lifting_a_rectangle_on_the_bare_table_fails_clearly(world):
     world.reset(seed=2, split="seen", n_objects=1)
     view = world.observe(("overhead",)).view("overhead")

@@ -40,16 +40,18 @@ def _frame(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cross(y, z), y, z])
 
 
-def graspable_points(view: CameraView, grasp: Grasp2D, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """World points inside the grasp rectangle (and mask), and all points above the table."""
+def graspable_points(view: CameraView, grasp: Grasp2D, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points inside the grasp rectangle (and mask), of the object (the mask; the
+    rectangle's without one), and all points above the table."""
     cloud = view.point_cloud()
     region = np.zeros(view.depth.shape, np.uint8)
     cv2.fillPoly(region, [np.round(grasp.corners()).astype(np.int32)], 1)
-    inside = region.astype(bool) & (cloud[..., 2] > TABLE_Z + 0.003)
+    raised = cloud[..., 2] > TABLE_Z + 0.003
+    inside = region.astype(bool) & raised
+    body = raised if mask is None else raised & (np.asarray(mask) > 0.5)
     if mask is not None:
-        inside &= np.asarray(mask) > 0.5
-    above = cloud[cloud[..., 2] > TABLE_Z + 0.003]
-    return cloud[inside], above
+        inside &= body
+    return cloud[inside], cloud[body if mask is not None else inside], cloud[raised]
 
 
 def image_direction_to_world(view: CameraView, grasp: Grasp2D, depth: float) -> np.ndarray:
@@ -69,11 +71,17 @@ def lift_to_6dof(
     mask: np.ndarray | None = None,
     hand: HandGeometry = HandGeometry(),
     tilts_deg: tuple[float, ...] = (0.0, 15.0, 30.0),
-    yaw_offsets_deg: tuple[float, ...] = (0.0, -10.0, 10.0),
+    yaw_rings_deg: tuple[tuple[float, ...], ...] = ((0.0, -10.0, 10.0), (-30.0, 30.0, -60.0, 60.0, 90.0)),
     depths: tuple[float, ...] = (0.032, 0.022, 0.012),  # deepest first: ties go to the firmer hold
 ) -> Grasp6D:
-    """The collision-free 6-DoF candidate that holds the most graspable points."""
-    target, obstacles = graspable_points(view, grasp, mask)
+    """The collision-free 6-DoF candidate that holds the most graspable points.
+
+    Candidates turn about the approach by the yaws of the first ring (near the rectangle's
+    angle) and, only when none of those is free, of the next: a closing axis the network
+    got wrong (across a box's long side, wider than the hand opens) still yields the grasp
+    its graspable points allow, as the paper's free-standing candidates would.
+    """
+    target, body, obstacles = graspable_points(view, grasp, mask)
     if len(target) < 5:
         raise GraspFailed(f"the grasp at pixel ({grasp.u:.0f}, {grasp.v:.0f}) covers no object points in the depth image")
     top = float(np.percentile(target[:, 2], 95))
@@ -83,35 +91,46 @@ def lift_to_6dof(
     closing0[2] = 0.0
     closing0 /= np.linalg.norm(closing0)
     best, best_count = None, 0
-    for yaw in np.deg2rad(yaw_offsets_deg):
-        c, s = np.cos(yaw), np.sin(yaw)
-        closing = np.array([c * closing0[0] - s * closing0[1], s * closing0[0] + c * closing0[1], 0.0])
-        across = np.cross(closing, [0.0, 0.0, 1.0])
-        for tilt in np.deg2rad(tilts_deg):
-            for sign in (1.0, -1.0) if tilt else (1.0,):
-                approach = np.array([0.0, 0.0, -1.0]) * np.cos(tilt) + sign * across * np.sin(tilt)
-                rotation = _frame(approach, closing)
-                for depth in depths:
-                    centre = np.array([*centre_xy, max(top - depth, TABLE_Z + 0.016)])
-                    count, width = _evaluate(rotation, centre, target, obstacles, hand)
-                    if count > best_count:
-                        best_count = count
-                        best = Grasp6D(Pose.from_matrix(centre, rotation), width=width, score=float(count) / len(target))
+    for ring in yaw_rings_deg:
+        for yaw in np.deg2rad(ring):
+            c, s = np.cos(yaw), np.sin(yaw)
+            closing = np.array([c * closing0[0] - s * closing0[1], s * closing0[0] + c * closing0[1], 0.0])
+            across = np.cross(closing, [0.0, 0.0, 1.0])
+            for tilt in np.deg2rad(tilts_deg):
+                for sign in (1.0, -1.0) if tilt else (1.0,):
+                    approach = np.array([0.0, 0.0, -1.0]) * np.cos(tilt) + sign * across * np.sin(tilt)
+                    rotation = _frame(approach, closing)
+                    for depth in depths:
+                        centre = np.array([*centre_xy, max(top - depth, TABLE_Z + 0.016)])
+                        count, width = _evaluate(rotation, centre, target, body, obstacles, hand)
+                        if count > best_count:
+                            best_count = count
+                            best = Grasp6D(Pose.from_matrix(centre, rotation), width=width, score=float(count) / len(target))
+        if best is not None:
+            break
     if best is None:
         raise GraspFailed("no collision-free 6-DoF grasp around this rectangle: the hand would hit a neighbour or the table")
     return best
 
 
-def _evaluate(rotation: np.ndarray, centre: np.ndarray, target: np.ndarray, obstacles: np.ndarray, hand: HandGeometry) -> tuple[int, float]:
-    """Points of the object in the closing volume (0 if the hand collides) and the jaw width."""
+def _in_closing_slab(local: np.ndarray, hand: HandGeometry) -> np.ndarray:
+    """Points (in the TCP frame) between the fingers' planes, from their tips back to the palm's clearance."""
+    in_z = (local[:, 2] < hand.finger_depth / 2) & (local[:, 2] > -hand.palm_offset + 0.005)
+    return (np.abs(local[:, 0]) < hand.finger_breadth / 2) & in_z
+
+
+def _evaluate(rotation: np.ndarray, centre: np.ndarray, target: np.ndarray, body: np.ndarray, obstacles: np.ndarray,
+              hand: HandGeometry) -> tuple[int, float]:
+    """Graspable points in the closing volume (0 if the hand collides) and the jaw width,
+    which spans the whole object's cross-section there, not only the rectangle's part of it
+    (a rectangle narrower than the object would put the fingers into it)."""
     local_target = (target - centre) @ rotation
-    # The closing volume: between the fingers, from their tips back to the palm's clearance.
-    in_z = (local_target[:, 2] < hand.finger_depth / 2) & (local_target[:, 2] > -hand.palm_offset + 0.005)
-    in_slab = (np.abs(local_target[:, 0]) < hand.finger_breadth / 2) & in_z
-    held = local_target[in_slab & (np.abs(local_target[:, 1]) < hand.max_width / 2)]
+    held = local_target[_in_closing_slab(local_target, hand) & (np.abs(local_target[:, 1]) < hand.max_width / 2)]
     if len(held) == 0:
         return 0, 0.0
-    extent = 2 * float(np.max(np.abs(held[:, 1])))
+    local_body = (body - centre) @ rotation
+    section = local_body[_in_closing_slab(local_body, hand) & (np.abs(local_body[:, 1]) < hand.max_width / 2 + hand.finger_thickness)]
+    extent = 2 * float(np.max(np.abs(np.concatenate([held[:, 1], section[:, 1]]))))
     width = min(hand.max_width, extent + hand.margin)
     if extent + 0.004 > hand.max_width:
         return 0, 0.0
