@@ -704,6 +704,16 @@ class EpisodeRecorder:
 
     def close(self) -> None:
         """Write what is pending, the summary and the footer; idempotent."""
+        self._end(self._writer.finish)
+
+    def abandon(self, reason: str) -> None:
+        """Write what is pending and a last ``/log`` error line saying why, then close the
+        file without the summary and footer: the log stays "unfinished", as the episode
+        was, for ``maple-agent audit --recover``."""
+        self._end(self._writer.flush, reason)
+
+    def _end(self, last_write, reason: str | None = None) -> None:
+        """Close once: pending robot states, the last sim state and images, then ``last_write``."""
         with self._lock:
             if self._closed:
                 return
@@ -711,34 +721,17 @@ class EpisodeRecorder:
             _OPEN.discard(self)
             try:
                 if self._broken is None:
+                    if reason is not None:
+                        self._log(self._now(), "error", reason, __file__, 0)
                     if self._robots:
                         self._serialize_robots()
                     if self._pending_state is not None:
                         self._write_state(self._pending_state)
                         self._pending_state = None
                     self._drain(block=True)
-                    self._writer.finish()
+                    last_write()
             except OSError as error:
                 raise RecorderError(f"finishing the episode log {self.path} failed: {error}") from error
-            finally:
-                self._encoder.shutdown(wait=True)
-                self._file.close()
-                self.bytes_written = self.path.stat().st_size
-
-    def abandon(self, reason: str) -> None:
-        """Write what is pending and a last ``/log`` error line saying why, then close the
-        file without the summary and footer: the log stays "unfinished", as the episode
-        was, for ``maple-agent audit --recover``."""
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            _OPEN.discard(self)
-            try:
-                if self._broken is None:
-                    self._log(self._now(), "error", reason, __file__, 0)
-                    self._drain(block=True)
-                    self._writer.flush()
             finally:
                 self._encoder.shutdown(wait=True)
                 self._file.close()

@@ -48,10 +48,10 @@ def graspable_points(view: CameraView, grasp: Grasp2D, mask: np.ndarray | None =
     cv2.fillPoly(region, [np.round(grasp.corners()).astype(np.int32)], 1)
     raised = cloud[..., 2] > TABLE_Z + 0.003
     inside = region.astype(bool) & raised
-    body = raised if mask is None else raised & (np.asarray(mask) > 0.5)
-    if mask is not None:
-        inside &= body
-    return cloud[inside], cloud[body if mask is not None else inside], cloud[raised]
+    if mask is None:
+        return cloud[inside], cloud[inside], cloud[raised]
+    body = raised & (np.asarray(mask) > 0.5)
+    return cloud[inside & body], cloud[body], cloud[raised]
 
 
 def image_direction_to_world(view: CameraView, grasp: Grasp2D, depth: float) -> np.ndarray:
@@ -129,8 +129,9 @@ def _evaluate(rotation: np.ndarray, centre: np.ndarray, target: np.ndarray, body
     if len(held) == 0:
         return 0, 0.0
     local_body = (body - centre) @ rotation
+    # The body holds every graspable point, so its section is never empty where points are held.
     section = local_body[_in_closing_slab(local_body, hand) & (np.abs(local_body[:, 1]) < hand.max_width / 2 + hand.finger_thickness)]
-    extent = 2 * float(np.max(np.abs(np.concatenate([held[:, 1], section[:, 1]]))))
+    extent = 2 * float(np.max(np.abs(section[:, 1])))
     width = min(hand.max_width, extent + hand.margin)
     if extent + 0.004 > hand.max_width:
         return 0, 0.0
