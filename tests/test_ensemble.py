@@ -8,13 +8,15 @@ import pytest
 from maple_agent.agent.plan import load_plan, with_vars
 from maple_agent.agent.runner import Runner
 from maple_agent.bench.episodes import plan_for
-from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.data.refgrasp_sim import RefGraspShards, downsample, generate, grasp_targets
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import parse
-from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, regions, table_heights
+from maple_agent.perception.metrics import grasp_success, rects_to_grasps
+from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, regions, table_heights
+from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
@@ -148,6 +150,33 @@ def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geom
     assert choose_grasps(flat_view(), bar, [], config)[0][0].u == unsure[0].u  # no network grasp at all
     with pytest.raises(ToolInputError):
         EnsembleConfig(grasp_threshold=-0.1)
+
+
+@pytest.mark.parametrize("kind", ["bottle", "flask", "cone", "wedge", "box", "can", "dumbbell", "brick", "carton"])
+def test_geometric_grasp_closes_on_the_section_where_the_pads_meet_the_object(world, kind):
+    """Against the oracle's rectangles at the dataset's resolution: a bottle or flask by its
+    neck, not across its footprint (which fails the flask), a cone across its upper part,
+    a wedge across its length, not its slope."""
+    full, truth = build(world, (kind, "red", 0.5, 0.05))
+    frame = downsample(full)  # the resolution the metric is taken at, as in the dataset
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    rects, _ = grasp_targets(truth[0], frame.intrinsics, frame.camera)
+    grasp = geometric_grasps(view, view.instance_ids == truth[0].instance_id, 1)[0]
+    assert grasp_success(grasp, rects_to_grasps(rects))
+    if kind in ("bottle", "flask"):
+        vs, us = np.nonzero(view.instance_ids == truth[0].instance_id)
+        assert grasp.width < 0.8 * min(np.ptp(us), np.ptp(vs))  # the footprint's rectangle is 1.15 times it
+
+
+def test_a_strip_split_off_an_object_joins_it_and_a_lone_one_stays():
+    points = np.zeros((40, 60, 3))
+    points[..., 1], points[..., 0] = np.meshgrid(np.arange(60) * 0.002, np.arange(40) * 0.002)  # 2 mm pixels
+    labels = np.zeros((40, 60), np.int32)
+    labels[5:25, 5:25] = 1  # a 4 cm object
+    labels[5:25, 25:28] = 2  # a 6 mm strip on its side
+    labels[30:32, 40:58] = 3  # a 4 mm strip alone
+    absorbed = absorb_slivers(labels, points)
+    assert set(np.unique(absorbed[5:25, 5:28])) == {1} and set(np.unique(absorbed[30:32, 40:58])) == {3}
 
 
 def test_unread_names_are_the_unread_words_that_name_no_colour():

@@ -28,6 +28,7 @@ COLOUR_JUMP = 30.0  # ΔE (lightness at half weight) between neighbouring pixels
 SAME_COLOUR = 16.0  # ΔE between two touching pieces' median colours: one object
 ENCLOSED = 0.7  # fraction of a piece's outline on another piece: it is inside it (a bowl's floor)
 MIN_REGION_FRACTION = 3e-4  # of the image; smaller pieces are noise or slivers
+SLIVER = 0.015  # m: a region whose footprint is narrower is a strip cut off an object (half the thinnest one)
 
 
 @dataclass(frozen=True)
@@ -170,11 +171,30 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
     )
 
 
+def absorb_slivers(labels: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Join each region narrower than ``SLIVER`` on the table (a lit or shaded strip the
+    colour cut split off) to the touching region it shares most outline with."""
+    labels = labels.copy()
+    kernel = np.ones((3, 3), np.uint8)
+    for k in range(1, int(labels.max()) + 1):
+        own = labels == k
+        if own.sum() < 3:
+            continue
+        (_, _), sides, _ = cv2.minAreaRect(points[own][:, :2].astype(np.float32) * 1000.0)
+        if min(sides) / 1000.0 >= SLIVER:
+            continue
+        touching = labels[(cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own]
+        touching = touching[(touching > 0) & (touching != k)]
+        if touching.size:
+            labels[own] = np.bincount(touching).argmax()
+    return labels
+
+
 def regions(view: CameraView) -> list[Region]:
     """Every object region of the view with its attributes."""
     heights = table_heights(view)
-    labels = segment(view, heights)
     points = view.point_cloud()
+    labels = absorb_slivers(segment(view, heights), points)
     return [describe_region(view, labels == k, heights, points) for k in range(1, int(labels.max()) + 1) if (labels == k).any()]
 
 

@@ -1,10 +1,13 @@
 """The zero-shot baseline: the second source's best mask and a grasp from its geometry.
 
-The paper's Molmo + SAM2 + GraspNet baseline, with nothing learned: the region's
-minimum-area rectangle gives the centre and the narrow axis the jaws close along, the
-opening is the region's extent across that axis plus a margin, and the finger width is
-2 cm at the region's depth. Round regions also get the other closing directions, as
-further-ranked candidates.
+The paper's Molmo + SAM2 + GraspNet baseline, with nothing learned. The jaws close on
+the region's cross-section at the pads' height, a little below its top: for a solid
+standing on the table, seen from above, that section is the pixels whose surface is at
+least that high, so a bottle is taken by its neck and a cone across its upper part,
+not across the footprint. The section's minimum-area rectangle gives the centre and the
+narrow axis the jaws close along, the opening is its extent across that axis plus a
+margin, and the finger width is 2 cm at its depth. Round sections also get the other
+closing directions, as further-ranked candidates.
 """
 
 from __future__ import annotations
@@ -21,28 +24,51 @@ from maple_agent.types import CameraView, Grasp2D
 FINGER_WIDTH = 0.02  # m, the rectangle's short side
 OPENING_MARGIN = 1.15  # the opening, as a multiple of the region's narrow extent
 ROUND_ASPECT = 1.2  # long / short side below which a region counts as round
+PAD_DEPTH = 0.025  # m below the region's top where the pads close (half way down a shorter one)
+
+
+def closing_section(view: CameraView, mask: np.ndarray) -> np.ndarray:
+    """The region's pixels at least as high as the pads close: its cross-section there."""
+    heights = np.nan_to_num(view.point_cloud()[..., 2], nan=-np.inf)[mask]
+    top = float(np.percentile(heights[np.isfinite(heights)], 95)) if np.isfinite(heights).any() else 0.0
+    section = np.zeros_like(mask)
+    section[mask] = heights >= top - min(PAD_DEPTH, 0.5 * top)
+    return section if section.sum() >= 3 else mask
 
 
 def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Grasp2D]:
-    """Ranked rectangles across the region's narrow axis (then other angles for round ones)."""
+    """Ranked rectangles across the footprint's narrow axis (then other angles for round
+    footprints), each as wide as the closing section across it."""
+    mask = np.asarray(mask, bool)
     vs, us = np.nonzero(mask)
     if len(us) < 3:
         return []
-    (cu, cv), (w, h), angle = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
+    (_, _), (w, h), angle = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
     # cv2's angle turns the box's first side (length w) clockwise on screen from +u;
     # the jaws close along the shorter side, counter-clockwise from +u in Grasp2D.
     narrow, wide = (w, h) if w <= h else (h, w)
     theta = -np.deg2rad(angle if w <= h else angle + 90.0)
-    depth = float(np.median(view.depth[mask.astype(bool)]))
+    section = closing_section(view, mask)
+    sv, su = np.nonzero(section)
+    points = np.column_stack([su, sv]).astype(float)
+    depth = float(np.median(view.depth[section]))
     finger = FINGER_WIDTH * view.intrinsics.fx / max(depth, 1e-3)
+
+    def across(t: float) -> np.ndarray:
+        """Where the section's pixels lie along the closing direction ``t`` (v points down)."""
+        return points @ np.array([np.cos(t), -np.sin(t)])
+
+    along, beside = across(theta), across(theta + np.pi / 2)
+    middle = 0.5 * (along.min() + along.max()) * np.array([np.cos(theta), -np.sin(theta)])
+    middle += 0.5 * (beside.min() + beside.max()) * np.array([-np.sin(theta), -np.cos(theta)])
     round_ = wide / max(narrow, 1.0) < ROUND_ASPECT
     turns = (0.0, np.pi / 2, np.pi / 4, -np.pi / 4) if round_ else (0.0, np.pi / 2)
     grasps = []
     for rank, turn in enumerate(turns[:k]):
         t = (theta + turn + np.pi / 2) % np.pi - np.pi / 2  # into [-pi/2, pi/2)
         t = t if t > -np.pi / 2 + 1e-6 else t + np.pi
-        opening = (narrow if round_ or turn == 0.0 else wide) * OPENING_MARGIN
-        grasps.append(Grasp2D(float(cu), float(cv), float(t), float(max(opening, 1.0)), float(finger), 1.0 / (1 + rank)))
+        extent = np.ptp(across(t)) + 1.0
+        grasps.append(Grasp2D(float(middle[0]), float(middle[1]), float(t), float(extent * OPENING_MARGIN), float(finger), 1.0 / (1 + rank)))
     return grasps
 
 
