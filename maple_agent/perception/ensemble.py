@@ -21,9 +21,9 @@ The same rule for the grasp (``choose_grasps``): the network's grasps stand unle
 unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
 it never learnt (an unread word that is no colour name: "the dumbbell", a shape its grasp
 heads never saw); then the grasps come from the pooled mask's geometry, as the zero-shot
-baseline's do. On 300 fresh test-unseen samples, where the pooled mask was right (242),
-the network's best grasp succeeded 53 % of the time and the geometric one 87 %; on
-test-seen (272 of 300) 85 % against 76 %: the network keeps the grasp where it is sure.
+baseline's do. On 400 fresh test-unseen samples (seed 77), where the pooled mask was
+right (331), the network's best grasp succeeded 59 % of the time and the geometric one
+97 %; on test-seen (368 of 400) 90 % against 80 %: the network keeps the grasp where it is sure.
 τ_q is swept on val with τ: the largest whose val Top-1 stays within the sweep's
 ``GRASP_COST_BUDGET`` of the best, because val holds only seen shapes and can say what the
 rule costs there, not what it buys on shapes the network never saw.
