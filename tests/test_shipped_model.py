@@ -16,6 +16,7 @@ from maple_agent.training.evaluate import evaluate_shards
 # to carry those.
 TOP1_FLOOR = {"test-seen": 0.70, "test-unseen": 0.24}
 MASK_IOU_FLOOR = {"test-seen": 0.80, "test-unseen": 0.43}
+ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.771 (stage 8)
 
 
 @pytest.fixture(scope="module")
@@ -27,10 +28,30 @@ def detector():
     return MapleDetector(path)
 
 
+@pytest.fixture(scope="module")
+def fixed_set(tmp_path_factory):
+    """The fixed test set of a split, generated once per module."""
+    made = {}
+
+    def of(split: str) -> RefGraspShards:
+        if split not in made:
+            folder = tmp_path_factory.mktemp(split)
+            generate(split, 96, folder, seed=7, workers=1)
+            made[split] = RefGraspShards(folder, split)
+        return made[split]
+
+    return of
+
+
 @pytest.mark.parametrize("split", ["test-seen", "test-unseen"])
-def test_shipped_model_grasps_what_it_is_told(detector, split, tmp_path):
-    generate(split, 96, tmp_path, seed=7, workers=1)
-    figures = evaluate_shards(detector, RefGraspShards(tmp_path, split), progress=False)
+def test_shipped_model_grasps_what_it_is_told(detector, split, fixed_set):
+    figures = evaluate_shards(detector, fixed_set(split), progress=False)
     assert figures["n"] == 96
     assert figures["top1"] >= TOP1_FLOOR[split], figures
     assert figures["mask_iou"] >= MASK_IOU_FLOOR[split], figures
+
+
+def test_ensembling_carries_the_types_the_network_never_saw(detector, fixed_set):
+    figures = evaluate_shards(detector, fixed_set("test-unseen"), progress=False, method="maplegrasp+ensemble")
+    assert figures["top1"] >= ENSEMBLE_TOP1_FLOOR, figures
+    assert figures["top1"] > evaluate_shards(detector, fixed_set("test-unseen"), progress=False)["top1"] + 0.2, figures
