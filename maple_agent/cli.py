@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = evaluations.add_parser("ensemble-sweep", help="set the ensembling threshold τ on the val split and record it")
     sweep.add_argument("--split", default="val", choices=["val"])
-    sweep.add_argument("--n", type=int, default=400, help="val samples to generate and sweep on")
+    sweep.add_argument("--n", type=int, default=1000, help="val samples to generate and sweep on (1000: one sample is 0.1 point of the 1-point budget)")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
     sweep.add_argument("--data", help="sweep on these val shards instead of generating fresh ones")

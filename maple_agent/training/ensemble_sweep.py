@@ -7,7 +7,7 @@ then only decides, per sample, which of the two outcomes counts. The best Top-1 
 grasp threshold τ_q is swept the same way, each sample's geometric grasp computed once;
 the largest τ_q within ``GRASP_COST_BUDGET`` of the best Top-1 wins (why: ``ensemble``'s
 docstring). All is written with the checkpoint's sha256 to ``checkpoints/ensemble.json``; re-run it after shipping a new
-checkpoint: ``maple-agent eval ensemble-sweep --split val --n 400``.
+checkpoint: ``maple-agent eval ensemble-sweep --split val --n 1000``.
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def best_grasp_threshold(grasp_rows: list[dict], budget: float = GRASP_COST_BUDG
     return max((r for r in grasp_rows if r["top1"] >= top - budget - 1e-9), key=lambda r: r["grasp_threshold"])
 
 
-def run(split: str = "val", n: int = 400, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
+def run(split: str = "val", n: int = 1000, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
         data_dir: str | Path | None = None, seed: int = 0, workers: int = 2, progress: bool = True,
         command: str | None = None) -> dict:
     """Sweep, pick, and write the setting (with the whole table) to ``out``."""
