@@ -4,10 +4,10 @@ The paper's Molmo + SAM2 + GraspNet baseline, with nothing learned. The jaws clo
 the region's cross-section at the pads' height, a little below its top: for a solid
 standing on the table, seen from above, that section is the pixels whose surface is at
 least that high, so a bottle is taken by its neck and a cone across its upper part,
-not across the footprint. The section's minimum-area rectangle gives the centre and the
-narrow axis the jaws close along, the opening is its extent across that axis plus a
-margin, and the finger width is 2 cm at its depth. Round sections also get the other
-closing directions, as further-ranked candidates.
+not across the footprint. The footprint's minimum-area rectangle gives the narrow axis
+the jaws close along; the section gives the centre, the opening (its extent along that
+axis plus a margin) and the depth at which the fingers are 2 cm wide. Round footprints
+also get the other closing directions, as further-ranked candidates.
 """
 
 from __future__ import annotations
