@@ -424,7 +424,7 @@ class ZeroShotInput(ToolInput):
     ZeroShotInput,
     DetectGraspOutput,
     "Zero-shot baseline, nothing learned: the second mask source's best region for the query and grasps across its "
-    "narrow axis, each lifted to 6-DoF as a grasp handle.",
+    "narrow axis, as wide as its section where the fingers close (a bottle by its neck), each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
 )
 def zero_shot_grasp(ctx: SkillContext, args: ZeroShotInput) -> DetectGraspOutput:
