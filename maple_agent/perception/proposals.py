@@ -152,12 +152,17 @@ def segment(view: CameraView, heights: np.ndarray | None = None) -> np.ndarray:
     return labels.astype(np.int32)
 
 
+def footprint_sides(points: np.ndarray) -> tuple[float, float]:
+    """Long and short side (m) of the minimum-area rectangle around points' table positions."""
+    (_, _), (a, b), _ = cv2.minAreaRect(points[:, :2].astype(np.float32) * 1000.0)  # in mm: cv2 rounds
+    return float(max(a, b)) / 1000.0, float(min(a, b)) / 1000.0
+
+
 def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
     """Measure one region: colour of its upper half, footprint and height, fill in the image."""
     h = heights[mask]
     upper = mask & (heights >= np.median(h))
-    xy = points[mask][:, :2].astype(np.float32)
-    (_, _), (a, b), _ = cv2.minAreaRect(xy * 1000.0)
+    long_side, short_side = footprint_sides(points[mask])
     vs, us = np.nonzero(mask)
     (_, _), (ia, ib), _ = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
     return Region(
@@ -165,8 +170,8 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
         rgb=view.rgb[upper] if upper.sum() >= 3 else view.rgb[mask],
         centre=np.median(points[mask], axis=0),
         height=float(np.percentile(h, 95)),
-        long_side=float(max(a, b)) / 1000.0,
-        short_side=float(min(a, b)) / 1000.0,
+        long_side=long_side,
+        short_side=short_side,
         fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
     )
 
@@ -180,8 +185,7 @@ def absorb_slivers(labels: np.ndarray, points: np.ndarray) -> np.ndarray:
         own = labels == k
         if own.sum() < 3:
             continue
-        (_, _), sides, _ = cv2.minAreaRect(points[own][:, :2].astype(np.float32) * 1000.0)
-        if min(sides) / 1000.0 >= SLIVER:
+        if footprint_sides(points[own])[1] >= SLIVER:
             continue
         touching = labels[(cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own]
         touching = touching[(touching > 0) & (touching != k)]

@@ -29,11 +29,19 @@ PAD_DEPTH = 0.025  # m below the region's top where the pads close (half way dow
 
 def closing_section(view: CameraView, mask: np.ndarray) -> np.ndarray:
     """The region's pixels at least as high as the pads close: its cross-section there."""
-    heights = np.nan_to_num(view.point_cloud()[..., 2], nan=-np.inf)[mask]
-    top = float(np.percentile(heights[np.isfinite(heights)], 95)) if np.isfinite(heights).any() else 0.0
+    heights = view.point_cloud()[..., 2][mask]
+    valid = np.isfinite(heights)
+    if not valid.any():
+        return mask
+    top = float(np.percentile(heights[valid], 95))
     section = np.zeros_like(mask)
-    section[mask] = heights >= top - min(PAD_DEPTH, 0.5 * top)
+    section[mask] = heights >= top - min(PAD_DEPTH, 0.5 * top)  # invalid depth compares False
     return section if section.sum() >= 3 else mask
+
+
+def _direction(t: float) -> np.ndarray:
+    """The on-screen unit vector at angle ``t`` counter-clockwise from +u (v points down)."""
+    return np.array([np.cos(t), -np.sin(t)])
 
 
 def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Grasp2D]:
@@ -53,21 +61,17 @@ def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Gra
     points = np.column_stack([su, sv]).astype(float)
     depth = float(np.median(view.depth[section]))
     finger = FINGER_WIDTH * view.intrinsics.fx / max(depth, 1e-3)
-
-    def across(t: float) -> np.ndarray:
-        """Where the section's pixels lie along the closing direction ``t`` (v points down)."""
-        return points @ np.array([np.cos(t), -np.sin(t)])
-
-    along, beside = across(theta), across(theta + np.pi / 2)
-    middle = 0.5 * (along.min() + along.max()) * np.array([np.cos(theta), -np.sin(theta)])
-    middle += 0.5 * (beside.min() + beside.max()) * np.array([-np.sin(theta), -np.cos(theta)])
+    middle = np.zeros(2)
+    for t in (theta, theta + np.pi / 2):  # the section's middle along the closing axis and across it
+        spread = points @ _direction(t)
+        middle += 0.5 * (spread.min() + spread.max()) * _direction(t)
     round_ = wide / max(narrow, 1.0) < ROUND_ASPECT
     turns = (0.0, np.pi / 2, np.pi / 4, -np.pi / 4) if round_ else (0.0, np.pi / 2)
     grasps = []
     for rank, turn in enumerate(turns[:k]):
         t = (theta + turn + np.pi / 2) % np.pi - np.pi / 2  # into [-pi/2, pi/2)
         t = t if t > -np.pi / 2 + 1e-6 else t + np.pi
-        extent = np.ptp(across(t)) + 1.0
+        extent = np.ptp(points @ _direction(t)) + 1.0
         grasps.append(Grasp2D(float(middle[0]), float(middle[1]), float(t), float(extent * OPENING_MARGIN), float(finger), 1.0 / (1 + rank)))
     return grasps
 
