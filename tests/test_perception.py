@@ -211,6 +211,30 @@ def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
     assert "## Notes" not in write_model_card(tmp_path / "card2.md", meta, figures).read_text()
 
 
+def test_lost_top1_is_split_into_wrong_objects_and_wrong_grasps_by_type(tmp_path):
+    from maple_agent.training.evaluate import Scored
+    from maple_agent.training.model_card import write_model_card
+
+    mask = np.zeros((40, 60), np.uint8)
+    mask[10:20, 10:30] = 1
+    elsewhere = np.roll(mask, 30, axis=1).astype(bool)
+
+    def sample(kind):
+        return {"rects": np.array([[20.0, 15.0, 0.0, 12.0, 5.0]]), "mask": mask, "band": 1, "n_objects": 3, "target_type": kind}
+
+    right, crossed = Grasp2D(20, 15, 0.0, 12, 5, 1.0), Grasp2D(20, 15, np.pi / 2, 12, 5, 1.0)
+    scored = Scored()
+    scored.add(sample("wedge"), mask.astype(bool), [right])
+    scored.add(sample("wedge"), mask.astype(bool), [crossed])  # the right object, the jaws turned 90°
+    scored.add(sample("mug"), elsewhere, [])  # another object's mask
+    failures = scored.figures()["failures"]
+    assert failures["all"] == {"n": 3, "top1": 1 / 3, "wrong_object": 1, "wrong_grasp_on_right_object": 1}
+    assert failures["by_type"]["wedge"]["wrong_grasp_on_right_object"] == 1 and failures["by_type"]["mug"]["wrong_object"] == 1
+    figures = [{"split": "val", "latency_ms_median": 9.0, **scored.figures()}]
+    card = write_model_card(tmp_path / "card.md", {"train_config": {"data": []}}, figures).read_text()
+    assert "| val | 3 | 1 | 1 | wedge 1/2 |" in card
+
+
 def test_lifting_the_oracle_rectangle_recovers_a_6dof_grasp_on_the_object(world):
     world.reset(seed=2, split="seen", n_objects=6)
     view = world.observe(("overhead",)).view("overhead")

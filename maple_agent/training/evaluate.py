@@ -36,6 +36,7 @@ EVAL_SEED = 0  # the test splits' own seed range never meets train/val's
 
 METHODS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot")
 CLUTTER = {"few": (1, 4), "cluttered": (5, 10)}  # objects in the scene
+RIGHT_OBJECT_IOU = 0.5  # a mask at least this close to the referred object's found the right one
 
 
 def sample_view(sample: dict) -> CameraView:
@@ -57,6 +58,7 @@ class Scored:
     ious: list[float] = field(default_factory=list)
     bands: list[int] = field(default_factory=list)
     objects: list[int] = field(default_factory=list)
+    types: list[str] = field(default_factory=list)
     swapped: list[bool] = field(default_factory=list)
     geometric: list[bool] = field(default_factory=list)
 
@@ -68,8 +70,26 @@ class Scored:
         self.ious.append(mask_iou(mask, sample["mask"] > 0))
         self.bands.append(int(sample["band"]))
         self.objects.append(int(sample["n_objects"]))
+        self.types.append(str(sample["target_type"]))
         self.swapped.append(swapped)
         self.geometric.append(geometric)
+
+    def failures(self) -> dict:
+        """Where Top-1 is lost: grounding (the mask missed the referred object) or the grasp
+        (the mask found it and the best grasp still failed), overall and by target type."""
+        top1, types = np.array(self.top1, bool), np.array(self.types)
+        right = np.array(self.ious) >= RIGHT_OBJECT_IOU
+
+        def split(inside: np.ndarray) -> dict:
+            return {
+                "n": int(inside.sum()),
+                "top1": float(top1[inside].mean()),
+                "wrong_object": int((inside & ~right).sum()),
+                "wrong_grasp_on_right_object": int((inside & right & ~top1).sum()),
+            }
+
+        return {"right_object_iou": RIGHT_OBJECT_IOU, "all": split(np.ones_like(top1)),
+                "by_type": {t: split(types == t) for t in sorted(set(self.types))}}
 
     def figures(self) -> dict:
         bands, top1, objects = np.array(self.bands), np.array(self.top1), np.array(self.objects)
@@ -84,6 +104,7 @@ class Scored:
                 for name, (low, high) in CLUTTER.items()
                 for inside in [(objects >= low) & (objects <= high)]
             },
+            "failures": self.failures(),
             "ensembled_fraction": float(np.mean(self.swapped)),
             "geometric_grasp_fraction": float(np.mean(self.geometric)),
         }

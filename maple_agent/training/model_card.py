@@ -56,6 +56,23 @@ def config_notes(command: str) -> list[str]:
     return notes
 
 
+def _failure_lines(figures: list[dict]) -> list[str]:
+    """Each split's lost Top-1 split into grounding and grasp failures, with the types that lose most grasps."""
+    rows = [f for f in figures if "failures" in f]
+    if not rows:
+        return []
+    iou = rows[0]["failures"]["right_object_iou"]
+    lines = ["", f"## Where Top-1 is lost (a mask with IoU < {iou} found the wrong object)", "",
+             "| split | n | wrong object | wrong grasp on the right object | most grasp failures (failed / samples) |",
+             "|---|---|---|---|---|"]
+    for f in rows:
+        every, by_type = f["failures"]["all"], f["failures"]["by_type"]
+        worst = sorted(by_type.items(), key=lambda item: -item[1]["wrong_grasp_on_right_object"])[:3]
+        named = ", ".join(f"{t} {c['wrong_grasp_on_right_object']}/{c['n']}" for t, c in worst if c["wrong_grasp_on_right_object"])
+        lines.append(f"| {f['split']} | {every['n']} | {every['wrong_object']} | {every['wrong_grasp_on_right_object']} | {named or '—'} |")
+    return lines
+
+
 def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: list[dict] | None = None) -> Path:
     config = meta.get("train_config", {})
     lines = [
@@ -89,6 +106,7 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         lines.append(
             f"| {f['split']} | {f['n']} | {f['top1']:.3f} | {f['top5']:.3f} | {f['mask_iou']:.3f} | {band_cells} | {f['latency_ms_median']:.1f} |"
         )
+    lines += _failure_lines(figures)
     if curves:
         last = curves[-1]
         lines += ["", "## Last logged losses", "", "```", json.dumps(last), "```"]
