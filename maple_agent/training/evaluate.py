@@ -79,13 +79,14 @@ class Scored:
         (the mask found it and the best grasp still failed), overall and by target type."""
         top1, types = np.array(self.top1, bool), np.array(self.types)
         right = np.array(self.ious) >= RIGHT_OBJECT_IOU
+        lost = ~top1
 
         def split(inside: np.ndarray) -> dict:
             return {
                 "n": int(inside.sum()),
                 "top1": float(top1[inside].mean()),
-                "wrong_object": int((inside & ~right).sum()),
-                "wrong_grasp_on_right_object": int((inside & right & ~top1).sum()),
+                "wrong_object": int((inside & lost & ~right).sum()),
+                "wrong_grasp_on_right_object": int((inside & lost & right).sum()),
             }
 
         return {"right_object_iou": RIGHT_OBJECT_IOU, "all": split(np.ones_like(top1)),
