@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from maple_agent.data.expressions import (
     DENOTATIONS,
@@ -32,6 +33,7 @@ from maple_agent.data.refgrasp_sim import (
     scene_seed,
 )
 from maple_agent.errors import ToolInputError
+from maple_agent.training.train import TrainConfig, training_sampler
 from maple_agent.types import CameraIntrinsics, Pose
 from maple_agent.world.scene import SIZES, TYPES, UNSEEN_TYPES
 from maple_agent.world.world import ObjectState
@@ -317,6 +319,26 @@ def test_loader_reads_back_what_was_written(runs):
     assert data[-1]["text"] == str(shard["text"][-1])
     with pytest.raises(IndexError):
         data[24]
+
+
+def test_type_weights_draw_the_named_target_types_more_often(runs, tmp_path):
+    dirs, _ = runs
+    shards = [RefGraspShards(d, "train") for d in dirs[:2]]
+    types = [t for s in shards for t in s.target_types()]
+    assert types == [item["target_type"] for s in shards for item in s]
+    rare = min(set(types), key=types.count)
+    plain = list(training_sampler(shards, {}, torch.Generator().manual_seed(0)))
+    assert sorted(plain) == list(range(len(types)))  # an epoch: every sample once
+    drawn = list(training_sampler(shards, {rare: 100.0}, torch.Generator().manual_seed(0)))
+    assert len(drawn) == len(types)
+    assert sum(types[i] == rare for i in drawn) > 0.8 * len(drawn) > 2 * types.count(rare)
+    config = tmp_path / "c.yaml"
+    config.write_text("type_weights: {teapot: 2.0}\n")
+    with pytest.raises(ToolInputError, match="teapot"):
+        TrainConfig.from_file(config)
+    config.write_text("type_weights: {mug: 0}\n")
+    with pytest.raises(ToolInputError, match="positive"):
+        TrainConfig.from_file(config)
 
 
 def test_test_unseen_holds_only_unseen_types(tmp_path):

@@ -425,6 +425,14 @@ class RefGraspShards(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return self.ends[-1] if self.ends else 0
 
+    def target_types(self) -> list[str]:
+        """Each sample's target type, read without decompressing the images."""
+        types: list[str] = []
+        for file in self.files:
+            with np.load(file, allow_pickle=False) as shard:
+                types += [str(t) for t in shard["target_type"]]
+        return types
+
     def _shard(self, index: int) -> dict[str, np.ndarray]:
         if index in self._cache:
             self._cache.move_to_end(index)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 import yaml
-from torch.utils.data import ConcatDataset, DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, RandomSampler, Sampler, WeightedRandomSampler
 from tqdm import tqdm
 
 from maple_agent.data.expressions import VOCABULARY
@@ -28,6 +28,7 @@ from maple_agent.perception.grasp_maps import TWO_ANGLES, rects_to_maps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import VARIANTS, MapleGrasp, ModelConfig, normalise_input
 from maple_agent.perception.maplegrasp.text import Tokenizer
+from maple_agent.world.scene import TYPES
 
 
 @dataclass
@@ -45,6 +46,7 @@ class TrainConfig:
     grasp_weight: float = 10.0  # the grasp maps' loss against the mask's (their pixels are few)
     init_from: str | None = None  # warm start: the weights of an earlier run's checkpoint (those that still fit)
     head_dilations: tuple[int, ...] = (1, 1)  # the grasp head's blocks (see ModelConfig)
+    type_weights: dict[str, float] = field(default_factory=dict)  # draw weight per target type (others 1)
     threads: int = 2
     log_every: int = 50
     save_every: int = 500
@@ -66,6 +68,11 @@ class TrainConfig:
         config = cls(**values)
         if config.variant not in VARIANTS:
             raise ToolInputError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
+        unknown_types = set(config.type_weights) - set(TYPES)
+        if unknown_types:
+            raise ToolInputError(f"type_weights names unknown object types {sorted(unknown_types)}; known: {sorted(TYPES)}")
+        if any(not w > 0 for w in config.type_weights.values()):
+            raise ToolInputError(f"type_weights must be positive, got {config.type_weights}")
         return config
 
 
@@ -136,6 +143,15 @@ def _set_grasp_heads_trainable(model: MapleGrasp, trainable: bool) -> None:
         p.requires_grad_(trainable)
 
 
+def training_sampler(shards: list[RefGraspShards], type_weights: dict[str, float], generator: torch.Generator) -> Sampler:
+    """Shuffled epochs; with ``type_weights``, draws with replacement that favour the
+    target types which lose the most grasps (hard-example emphasis, test sets untouched)."""
+    if not type_weights:
+        return RandomSampler(range(sum(len(s) for s in shards)), generator=generator)
+    weights = [type_weights.get(t, 1.0) for s in shards for t in s.target_types()]
+    return WeightedRandomSampler(weights, num_samples=len(weights), replacement=True, generator=generator)
+
+
 def train(config: TrainConfig, progress: bool = True) -> Path:
     """Train (or resume) a run; returns the checkpoint path."""
     torch.manual_seed(config.seed)
@@ -146,7 +162,8 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     tokenizer = Tokenizer(VOCABULARY)
     # Shuffled access touches every shard: keep them all in RAM (~30 MB per 256 samples).
     folders = [config.data] if isinstance(config.data, str) else list(config.data)
-    train_set = ConcatDataset([MapleSamples(RefGraspShards(f, "train", cache_shards=1_000_000), tokenizer) for f in folders])
+    shards = [RefGraspShards(f, "train", cache_shards=1_000_000) for f in folders]
+    train_set = ConcatDataset([MapleSamples(s, tokenizer) for s in shards])
     model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant, head_dilations=config.head_dilations))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
@@ -164,7 +181,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         step, elapsed = int(state["step"]), float(state["elapsed"])
         torch.set_rng_state(state["torch_rng"])
     generator = torch.Generator().manual_seed(config.seed + step)
-    loader = DataLoader(train_set, batch_size=config.batch_size, shuffle=True, drop_last=True, generator=generator)
+    loader = DataLoader(train_set, batch_size=config.batch_size, drop_last=True, sampler=training_sampler(shards, config.type_weights, generator))
     stage1_steps = int(config.stage1_fraction * config.steps)
     log = (out / "curves.jsonl").open("a")
     bar = tqdm(total=config.steps, initial=step, desc=f"train {config.variant}", unit="step", disable=not progress)
