@@ -124,34 +124,6 @@ def test_ensemble_rule_on_constructed_masks():
         EnsembleConfig(threshold=2.0)
 
 
-def test_a_relation_can_have_its_own_threshold():
-    network = square(20, 20).astype(np.float32)
-    a = Candidate(square(22, 21), 1.0, "a")
-    config = EnsembleConfig(threshold=0.8, top_k=1, relation_thresholds={"next_to": 0.97})
-    assert config.threshold_for("the cup beside the blue box") == config.threshold_for("the cup next to the box") == 0.97
-    assert config.threshold_for("the leftmost cup") == config.threshold_for("the red cup") == 0.8
-    tau = config.threshold_for("the cup next to the box")
-    assert choose(network, 0.9, [a], config, threshold=tau).candidate is a  # 0.9 < 0.97: unsure of a "next to"
-    assert choose(network, 0.9, [a], config).mask is None  # 0.9 >= the global 0.8
-    with pytest.raises(ToolInputError, match="near"):
-        EnsembleConfig(relation_thresholds={"near": 0.9})
-    with pytest.raises(ToolInputError, match="lie in"):
-        EnsembleConfig(relation_thresholds={"between": 1.5})
-
-
-def test_a_relations_own_threshold_is_kept_only_when_it_wins_a_sign_test():
-    # 20 "next_to" samples: pooling the source's mask turns 12 right and 4 wrong, z = 8 / √16 = 2;
-    # 20 "none" samples: its one win and one loss are noise.
-    relations = np.array(["next_to"] * 20 + ["none"] * 20)
-    confidence = np.array([0.95] * 20 + [0.99] * 20)
-    swapped = np.array([1] * 16 + [0] * 4 + [1] * 18 + [0, 1])
-    network = np.array([1] * 4 + [0] * 12 + [1] * 4 + [1] * 18 + [1, 0])
-    rows = {r["relation"]: r for r in ensemble_sweep.relation_thresholds(relations, confidence, swapped, network, 0.9)}
-    assert rows["next_to"]["kept"] and rows["next_to"]["threshold"] > 0.95 and rows["next_to"]["top1"] == 0.8
-    assert rows["next_to"]["top1_global"] == 0.4 and rows["next_to"]["z"] == 2.0
-    assert not rows["none"]["kept"] and rows["none"]["n"] == 20
-
-
 def flat_view(shape=(60, 80)) -> CameraView:
     """A camera 0.5 m above an empty table: enough for geometric grasps on a given mask."""
     height, width = shape
@@ -226,9 +198,7 @@ def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoin
     written = json.loads((tmp_path / "e.json").read_text())
     assert {(r["top_k"], r["threshold"]) for r in written["table"]} == {(k, t) for k in ensemble_sweep.TOP_KS for t in ensemble_sweep.THRESHOLDS}
     assert all(r["ensembled_fraction"] == 0.0 for r in written["table"] if r["threshold"] == 0.0)
-    assert summary["val_top1_global_threshold"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
-    assert summary["val_top1_network_grasps"] >= summary["val_top1_global_threshold"]  # relations' own τ only where they win
-    assert {r["relation"] for r in written["relation_table"] if r["kept"]} == set(summary["relation_thresholds"])
+    assert summary["val_top1_network_grasps"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
     assert [r["grasp_threshold"] for r in written["grasp_table"]] == list(ensemble_sweep.GRASP_THRESHOLDS)
     assert written["grasp_table"][0]["geometric_fraction"] == 0.0
     assert written["grasp_table"][0]["top1"] == summary["val_top1_network_grasps"]  # τ_q = 0: the network's grasps, as in the τ table
@@ -236,7 +206,6 @@ def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoin
     assert (summary["grasp_threshold"], summary["val_top1"]) == (chosen["grasp_threshold"], chosen["top1"])
     loaded = EnsembleConfig.load(tmp_path / "e.json")
     assert (loaded.threshold, loaded.grasp_threshold) == (summary["threshold"], summary["grasp_threshold"])
-    assert dict(loaded.relation_thresholds) == summary["relation_thresholds"]
     assert summary["checkpoint_sha256"] == MapleDetector(checkpoint_path).sha256 and len(RefGraspShards(tmp_path / "val", "val")) == 12
 
 

@@ -17,14 +17,6 @@ because that mask was found without the words that pick the object out (measured
 queries with unseen colour words: overlap picked the wrong one of two cans). The val
 split has no such words, so the sweep is not affected by it.
 
-A second addition: τ may differ by the query's relation. The network's confidence does not
-mean the same across relations: on 1000 val samples with stage 9 its mask found the
-referred object for 16 % of "beside" and 47 % of "next to" queries at a median
-confidence of 0.90–0.94, against 96 % at 0.995 for queries without a relation, while the
-second source found it for 95 % and 74 %. So the sweep gives a relation its own τ where,
-on its own val samples, that τ beats the global one by a sign test (z ≥ 2), and keeps
-the global τ everywhere else.
-
 The same rule for the grasp (``choose_grasps``): the network's grasps stand unless it is
 unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
 it never learnt (an unread word that is no colour name: "the dumbbell", a shape its grasp
@@ -40,17 +32,15 @@ rule costs there, not what it buys on shapes the network never saw.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from maple_agent.data.expressions import RELATIONS, TRAINED_VOCABULARY
+from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.detector import Detection, MapleDetector
-from maple_agent.perception.grounding import parse
 from maple_agent.perception.maplegrasp.text import words
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource
@@ -58,12 +48,6 @@ from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.types import CameraView, Grasp2D
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
-NO_RELATION = "none"  # the relation key of queries without one
-
-
-def relation_of(query: str) -> str:
-    """The query's relation as ``grounding`` parses it (``NO_RELATION`` when it has none)."""
-    return parse(query).relation or NO_RELATION
 
 
 @dataclass(frozen=True)
@@ -73,7 +57,6 @@ class EnsembleConfig:
     grasp_threshold: float = 0.0  # τ_q: below this best-grasp quality the grasps come from the mask's geometry
     checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
     unknown_words_unsure: bool = True  # a query with words the network never read counts as unsure
-    relation_thresholds: Mapping[str, float] = field(default_factory=dict)  # τ of queries with these relations
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.threshold <= 1.01:
@@ -82,17 +65,6 @@ class EnsembleConfig:
             raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
         if not 0.0 <= self.grasp_threshold <= 1.01:
             raise ToolInputError(f"ensemble grasp_threshold must lie in [0, 1.01], got {self.grasp_threshold}")
-        unknown = set(self.relation_thresholds) - {*RELATIONS, NO_RELATION}
-        if unknown:
-            raise ToolInputError(f"relation_thresholds names unknown relations {sorted(unknown)}; known: {[*RELATIONS, NO_RELATION]}")
-        if not all(0.0 <= t <= 1.01 for t in self.relation_thresholds.values()):
-            raise ToolInputError(f"relation thresholds must lie in [0, 1.01], got {dict(self.relation_thresholds)}")
-
-    def threshold_for(self, query: str) -> float:
-        """τ for ``query``: its relation's own where the sweep set one, else the global τ."""
-        if not self.relation_thresholds:
-            return self.threshold
-        return self.relation_thresholds.get(relation_of(query), self.threshold)
 
     def unsure_words(self, query: str) -> list[str]:
         """The words of ``query`` outside what the network was trained to read (none when
@@ -116,8 +88,7 @@ class EnsembleConfig:
             return cls()
         data = json.loads(path.read_text(encoding="utf-8"))
         return cls(threshold=float(data["threshold"]), top_k=int(data["top_k"]), grasp_threshold=float(data.get("grasp_threshold", 0.0)),
-                   checkpoint_sha256=data.get("checkpoint_sha256"),
-                   relation_thresholds={str(k): float(v) for k, v in data.get("relation_thresholds", {}).items()})
+                   checkpoint_sha256=data.get("checkpoint_sha256"))
 
 
 @dataclass(frozen=True)
@@ -133,13 +104,11 @@ class Choice:
 
 
 def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candidate], config: EnsembleConfig,
-           force: bool = False, unread: list[str] | tuple[str, ...] = (), threshold: float | None = None) -> Choice:
+           force: bool = False, unread: list[str] | tuple[str, ...] = ()) -> Choice:
     """The paper's rule on one network mask and the source's ranked candidates; ``unread``:
-    the query's words the network never learnt (see ``EnsembleConfig.unsure_words``);
-    ``threshold``: the query's τ (``EnsembleConfig.threshold_for``; default the global τ)."""
-    tau = config.threshold if threshold is None else threshold
-    if confidence >= tau and not force and not unread:
-        return Choice(None, f"confidence {confidence:.2f} >= τ {tau:.2f}: the network's mask")
+    the query's words the network never learnt (see ``EnsembleConfig.unsure_words``)."""
+    if confidence >= config.threshold and not force and not unread:
+        return Choice(None, f"confidence {confidence:.2f} >= τ {config.threshold:.2f}: the network's mask")
     pool = candidates[: config.top_k]
     if not pool:
         return Choice(None, "the second source proposed nothing: the network's mask")
@@ -177,9 +146,9 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     pooled with the chosen one) and then to the grasps; the returned detection's mask is the
     one its grasps came from. ``network``: a detection already made of ``query`` on ``view``."""
     network = network or detector.detect(view, query, k=k)
-    unread, tau = config.unsure_words(query), config.threshold_for(query)
-    confident = network.confidence >= tau and not force and not unread
-    choice = choose(network.mask, network.confidence, [] if confident else source.propose(view, query), config, force, unread, tau)
+    unread = config.unsure_words(query)
+    confident = network.confidence >= config.threshold and not force and not unread
+    choice = choose(network.mask, network.confidence, [] if confident else source.propose(view, query), config, force, unread)
     if choice.mask is None:
         detection = network if network.grasps else detector.detect(view, query, k=k)
     else:

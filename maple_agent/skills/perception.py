@@ -358,7 +358,7 @@ class EnsembleInput(ToolInput):
 class EnsembleOutput(DetectGraspOutput):
     ensembled: bool = Field(description="whether the second source's mask was pooled (else the network's own)")
     reason: str = Field(description="why, by the rule: the confidence against τ, the chosen candidate's overlap")
-    threshold: float = Field(description="τ for this query (its relation's own where the sweep set one): below this network confidence the second source's mask is pooled")
+    threshold: float = Field(description="τ: below this network confidence the second source's mask is pooled")
     geometric_grasps: bool = Field(description="whether the grasps came from the mask's geometry (else from the network's grasp heads)")
     grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, or names the network never learnt")
     grasp_threshold: float = Field(description="τ_q: below this best-grasp quality the grasps come from the mask's geometry")
@@ -398,7 +398,7 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         **found.model_dump(),
         ensembled=choice.mask is not None,
         reason=choice.reason,
-        threshold=config.threshold_for(args.query),
+        threshold=config.threshold,
         geometric_grasps=choice.geometric,
         grasp_reason=choice.grasp_reason,
         grasp_threshold=config.grasp_threshold,

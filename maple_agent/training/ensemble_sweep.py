@@ -3,9 +3,7 @@
 Every val sample is run once through the network and once through the second source;
 for each candidate count the chosen mask's pooled grasps are computed once, and each τ
 then only decides, per sample, which of the two outcomes counts. The best Top-1 wins
-(ties: the smaller τ, which changes the network's answer least). Then each relation's
-val samples pick their own τ, kept only where it beats the global τ on them by a sign
-test (``RELATION_Z``; why: ``ensemble``'s docstring). With those the
+(ties: the smaller τ, which changes the network's answer least). At that (top_k, τ) the
 grasp threshold τ_q is swept the same way, each sample's geometric grasp computed once;
 the largest τ_q within ``GRASP_COST_BUDGET`` of the best Top-1 wins (why: ``ensemble``'s
 docstring). All is written with the checkpoint's sha256 to ``checkpoints/ensemble.json``; re-run it after shipping a new
@@ -24,7 +22,7 @@ from tqdm import tqdm
 
 from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.perception.detector import MapleDetector
-from maple_agent.perception.ensemble import SHIPPED, EnsembleConfig, choose, relation_of
+from maple_agent.perception.ensemble import SHIPPED, EnsembleConfig, choose
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
@@ -38,7 +36,6 @@ TOP_KS = (1, 2, 3, 5)
 
 GRASP_THRESHOLDS = tuple(np.round(np.arange(0.0, 0.9001, 0.05), 3).tolist())
 GRASP_COST_BUDGET = 0.01  # the val Top-1 τ_q may cost against its best (the issue's budget on seen objects)
-RELATION_Z = 2.0  # sign-test z a relation's own τ must reach against the global τ on its val samples
 
 
 @dataclass(frozen=True)
@@ -62,15 +59,14 @@ def _outcome(sample: dict, mask: np.ndarray, ranked: list) -> Outcome:
 
 
 def sweep(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, thresholds=THRESHOLDS, top_ks=TOP_KS,
-          grasp_thresholds=GRASP_THRESHOLDS, batch_size: int = 32, progress: bool = True) -> tuple[list[dict], list[dict], list[dict]]:
+          grasp_thresholds=GRASP_THRESHOLDS, batch_size: int = 32, progress: bool = True) -> tuple[list[dict], list[dict]]:
     """Top-1 and mask IoU for every (top_k, τ) with the network's grasps; then, at the best
-    (top_k, τ), each relation's τ (``relation_thresholds``); with those, Top-1 for every τ_q."""
-    confidence, network, swapped, relations = [], [], {k: [] for k in top_ks}, []
+    (top_k, τ), Top-1 for every τ_q."""
+    confidence, network, swapped = [], [], {k: [] for k in top_ks}
     for start in tqdm(range(0, len(shards), batch_size), desc="sweep", unit="batch", disable=not progress):
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
         for sample, mask, maps, conf in zip(samples, *network_outputs(detector, samples)):
             confidence.append(float(conf))
-            relations.append(relation_of(str(sample["text"])))
             network.append(_outcome(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
             candidates = source.propose(sample_view(sample), str(sample["text"]))
             outcomes: dict[int, Outcome] = {}
@@ -100,11 +96,7 @@ def sweep(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, t
                 "ensembled_fraction": float(swap.mean()),
             })
     chosen = best(rows)
-    relation_rows = relation_thresholds(np.array(relations), confidence, column(swapped[chosen["top_k"]], "network_hit"),
-                                        column(network, "network_hit"), chosen["threshold"], thresholds)
-    own = {r["relation"]: r["threshold"] for r in relation_rows if r["kept"]}
-    taus = np.array([own.get(r, chosen["threshold"]) for r in relations])
-    used = [s if c < t else n for s, n, c, t in zip(swapped[chosen["top_k"]], network, confidence, taus)]
+    used = [s if c < chosen["threshold"] else n for s, n, c in zip(swapped[chosen["top_k"]], network, confidence)]
     grasp_rows = []
     for tau_q in grasp_thresholds:
         geometric = column(used, "best_quality") < tau_q
@@ -113,25 +105,7 @@ def sweep(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, t
             "top1": float(np.where(geometric, column(used, "geometric_hit"), column(used, "network_hit")).mean()),
             "geometric_fraction": float(geometric.mean()),
         })
-    return rows, relation_rows, grasp_rows
-
-
-def relation_thresholds(relations: np.ndarray, confidence: np.ndarray, swapped_hits: np.ndarray, network_hits: np.ndarray,
-                        tau: float, thresholds=THRESHOLDS, z_min: float = RELATION_Z) -> list[dict]:
-    """Per relation, the τ with the best Top-1 on its samples (ties: the nearest to the
-    global ``tau``), ``kept`` only where it wins against ``tau`` by a sign test at ``z_min``:
-    (samples it turns right − samples it turns wrong) / √(samples it changes)."""
-    rows = []
-    for relation in sorted(set(relations.tolist())):
-        inside = relations == relation
-        hits = {float(t): np.where(confidence[inside] < t, swapped_hits[inside], network_hits[inside]).astype(int) for t in thresholds}
-        hits.setdefault(float(tau), np.where(confidence[inside] < tau, swapped_hits[inside], network_hits[inside]).astype(int))
-        own = max(hits, key=lambda t: (hits[t].sum(), -abs(t - tau)))
-        change = hits[own] - hits[float(tau)]
-        z = float(change.sum() / np.sqrt(np.count_nonzero(change))) if change.any() else 0.0
-        rows.append({"relation": relation, "n": int(inside.sum()), "top1_global": float(hits[float(tau)].mean()),
-                     "threshold": own, "top1": float(hits[own].mean()), "z": round(z, 2), "kept": bool(z >= z_min)})
-    return rows
+    return rows, grasp_rows
 
 
 def best(rows: list[dict]) -> dict:
@@ -155,17 +129,15 @@ def run(split: str = "val", n: int = 1000, checkpoint_path: str | Path | None = 
             generate(split, n, tmp, seed=seed, workers=workers)
             data_dir = tmp
         shards = RefGraspShards(data_dir, split)
-        rows, relation_rows, grasp_rows = sweep(detector, shards, ProposalSource(), progress=progress)
+        rows, grasp_rows = sweep(detector, shards, ProposalSource(), progress=progress)
         n = len(shards)
     chosen, grasp = best(rows), best_grasp_threshold(grasp_rows)
     result = {
         "threshold": chosen["threshold"],
-        "relation_thresholds": {r["relation"]: r["threshold"] for r in relation_rows if r["kept"]},
         "top_k": chosen["top_k"],
         "grasp_threshold": grasp["grasp_threshold"],
         "val_top1": grasp["top1"],
-        "val_top1_network_grasps": grasp_rows[0]["top1"],
-        "val_top1_global_threshold": chosen["top1"],
+        "val_top1_network_grasps": chosen["top1"],
         "grasp_cost_budget": GRASP_COST_BUDGET,
         "checkpoint": path.name,
         "checkpoint_sha256": detector.sha256,
@@ -175,8 +147,7 @@ def run(split: str = "val", n: int = 1000, checkpoint_path: str | Path | None = 
         "val_top1_network_alone": next(r["top1"] for r in rows if r["threshold"] == 0.0),
         "command": command,
         "table": rows,
-        "relation_table": relation_rows,
         "grasp_table": grasp_rows,
     }
     Path(out).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
-    return {k: v for k, v in result.items() if k not in ("table", "relation_table", "grasp_table")}
+    return {k: v for k, v in result.items() if k not in ("table", "grasp_table")}

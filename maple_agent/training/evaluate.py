@@ -153,10 +153,10 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
                 scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
                 continue
             text, view = str(sample["text"]), sample_view(sample)
-            unread, tau = config.unsure_words(text), config.threshold_for(text)
+            unread = config.unsure_words(text)
             choice = None
-            if confidence < tau or unread:
-                choice = choose(mask, float(confidence), source.propose(view, text), config, unread=unread, threshold=tau)
+            if confidence < config.threshold or unread:
+                choice = choose(mask, float(confidence), source.propose(view, text), config, unread=unread)
             swapped = choice is not None and choice.mask is not None
             if swapped:
                 mask, ranked = choice.mask, pooled_grasps(detector, sample, choice.mask)
@@ -233,8 +233,7 @@ def evaluate(
         }
     )
     if method == "maplegrasp+ensemble":
-        figures["ensemble"] = {"threshold": config.threshold, "relation_thresholds": dict(config.relation_thresholds),
-                               "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
+        figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
     return figures
 
 
@@ -346,8 +345,7 @@ def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_
     counts = " · ".join(f"{s} {c}: {rows[0][s]['by_clutter'][c]['n']}" for s, c in columns)
     lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
               f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
-              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}"
-              + "".join(f", {r} {t}" for r, t in config.relation_thresholds.items()) + f", top_k = {config.top_k}, "
+              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}, "
               f"τ_q = {config.grasp_threshold}"
               + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
     (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
