@@ -1,8 +1,9 @@
-# Stage II continued from the shipped stage 9 on a train folder it never saw (seed 8), with
-# the target types that lose the most grasps on val (wedge, bottle, mug; `eval perception
-# --split val --n 1000 --json`, under failures.by_type) drawn two to three times as often.
+# Stage II continued from stage 9 on a train folder it never saw (seed 8), with the target
+# types that lose the most grasps on val (wedge, bottle, mug; `eval perception --split val
+# --n 1000 --json`, under failures.by_type) drawn two to three times as often. The chain
+# is stage 9's (configs/maplegrasp-stage9.yaml), then:
 #   maple-agent data generate --split train --n 32768 --out data/refgrasp-s8 --seed 8 --workers 2
-#   maple-agent train --config configs/maplegrasp-stage11.yaml
+#   maple-agent train --config configs/maplegrasp-stage11.yaml --ship
 data: [data/refgrasp-s8]
 out: runs/maplegrasp-stage11
 variant: maplegrasp

@@ -207,6 +207,9 @@ def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
     card = write_model_card(tmp_path / "card.md", meta, figures).read_text()
     assert "Why this run: the labels changed." in card and "maple-agent data generate ..." in card
     assert "not a note" not in card and "| test-seen | 4 | 0.500 |" in card
+    assert "more often" not in card
+    meta["train_config"]["type_weights"] = {"wedge": 3.0}
+    assert "these target types more often: {'wedge': 3.0}" in write_model_card(tmp_path / "card3.md", meta, figures).read_text()
     config.unlink()  # a card written where the config is gone has no notes, and no error
     assert "## Notes" not in write_model_card(tmp_path / "card2.md", meta, figures).read_text()
 

@@ -89,6 +89,7 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         f"- command: `{config.get('command') or 'maple-agent train --config ...'}`",
         f"- seed {config.get('seed')}, {config.get('steps')} steps × batch {config.get('batch_size')}, lr {config.get('lr')}, "
         f"stage I (mask only) for the first {config.get('stage1_fraction')} of steps, alpha {config.get('alpha')}",
+        *([f"- samples drawn with replacement, these target types more often: {config['type_weights']}"] if config.get("type_weights") else []),
         f"- wall time {meta.get('train_seconds', '?')} s on {config.get('threads')} CPU threads, torch {meta.get('torch')}",
         *_warm_start_lines(meta.get("warm_start")),
         f"- grasp loss: weighted smooth L1, w = 1 + alpha·Q_gt (standard L1: w = 1 for variant standard-l1), weight {config.get('grasp_weight')}",
