@@ -66,8 +66,9 @@ def _cmd_eval_perception(args: argparse.Namespace) -> int:
 def _cmd_eval_sweep(args: argparse.Namespace) -> int:
     from maple_agent.training.ensemble_sweep import run
 
-    figures = run(split=args.split, n=args.n, checkpoint_path=args.checkpoint, out=args.out, data_dir=args.data,
-                  seed=args.seed, command="maple-agent " + " ".join(sys.argv[1:]))
+    data = {split: path for split, path in (("val", args.data), ("val-unseen", args.unseen_data)) if path}
+    figures = run(n=args.n, checkpoint_path=args.checkpoint, out=args.out, data_dirs=data, seed=args.seed,
+                  command="maple-agent " + " ".join(sys.argv[1:]))
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
@@ -128,12 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     perception.set_defaults(func=_cmd_eval_perception)
     from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
 
-    sweep = evaluations.add_parser("ensemble-sweep", help="set the ensembling threshold τ on the val split and record it")
-    sweep.add_argument("--split", default="val", choices=["val"])
-    sweep.add_argument("--n", type=int, default=1000, help="val samples to generate and sweep on (1000: one sample is 0.1 point of the 1-point budget)")
+    sweep = evaluations.add_parser("ensemble-sweep", help="set ensembling's τ, top_k and τ_q on val and val-unseen and record them")
+    sweep.add_argument("--n", type=int, default=1000, help="samples per split to generate and sweep on (1000: one sample is 0.1 point of the 1-point budget)")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
     sweep.add_argument("--data", help="sweep on these val shards instead of generating fresh ones")
+    sweep.add_argument("--unseen-data", help="sweep on these val-unseen shards instead of generating fresh ones")
     sweep.add_argument("--out", default=str(ENSEMBLE_FILE), help="where the setting goes (default: the shipped file)")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_cmd_eval_sweep)
@@ -157,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.bench.planners import add_planner_bench
 
     add_planner_bench(benches)
+    from maple_agent.bench.latency import add_latency_bench
+
+    add_latency_bench(benches)
     return parser
 
 

@@ -220,8 +220,8 @@ def test_seed_ranges_never_overlap_between_splits():
 def test_composed_scenes_keep_to_their_split_and_share_attributes():
     shared = 0
     for seed in range(60):
-        unseen = compose_scene("test-unseen", seed)
-        assert {o.type_name for o in unseen.objects} <= UNSEEN_TYPES | {"plate"}
+        for split in ("test-unseen", "val-unseen"):
+            assert {o.type_name for o in compose_scene(split, seed).objects} <= UNSEEN_TYPES | {"plate"}
         train = compose_scene("train", seed).objects
         assert 1 <= len(train) <= 10 and not {o.type_name for o in train} & UNSEEN_TYPES
         labels = [(o.type_name, o.colour) for o in train]

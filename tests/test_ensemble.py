@@ -1,6 +1,7 @@
 """The second mask source, mask ensembling and the zero-shot baseline, on real renders."""
 
 import json
+from itertools import product
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
+from maple_agent.training.evaluate import evaluate_shards
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Pose
 from maple_agent.world.scene import ObjectSpec, SceneSpec
 
@@ -186,27 +188,38 @@ def test_unread_names_are_the_unread_words_that_name_no_colour():
     assert EnsembleConfig(unknown_words_unsure=False).unread_names("the dumbbell") == []
 
 
-def test_the_grasp_threshold_is_the_largest_within_the_budget_of_the_best():
-    rows = [{"grasp_threshold": t, "top1": v} for t, v in ((0.0, 0.80), (0.2, 0.81), (0.4, 0.805), (0.6, 0.79), (0.8, 0.70))]
-    assert ensemble_sweep.best_grasp_threshold(rows, budget=0.01)["grasp_threshold"] == 0.4  # 0.6 costs 2 points
-    assert ensemble_sweep.best_grasp_threshold(rows, budget=0.0)["grasp_threshold"] == 0.2
+def test_the_sweep_picks_the_best_unseen_setting_within_the_budget_on_seen():
+    def row(tau, seen, unseen):
+        return {"top_k": 1, "threshold": tau, "grasp_threshold": 0.0, "top1": seen, "unseen_top1": unseen}
+
+    rows = [row(0.0, 0.85, 0.60), row(0.9, 0.86, 0.70), row(0.95, 0.852, 0.78), row(1.01, 0.83, 0.90)]
+    assert ensemble_sweep.best(rows, budget=0.01)["threshold"] == 0.95  # 1.01 costs 3 points on seen
+    assert ensemble_sweep.best(rows, budget=0.0)["threshold"] == 0.9
+    assert ensemble_sweep.best(rows + [row(0.97, 0.855, 0.78)], budget=0.01)["threshold"] == 0.97  # tie: more seen
 
 
-def test_sweep_scores_every_threshold_and_writes_the_setting(tmp_path, checkpoint_path):
-    generate("val", 12, tmp_path / "val", seed=1, workers=1)
-    summary = ensemble_sweep.run(data_dir=tmp_path / "val", checkpoint_path=checkpoint_path, out=tmp_path / "e.json", progress=False)
+def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(tmp_path, checkpoint_path):
+    dirs = {split: tmp_path / split for split in ensemble_sweep.SPLITS}
+    for split, directory in dirs.items():
+        generate(split, 12, directory, seed=1, workers=1)
+    summary = ensemble_sweep.run(data_dirs=dirs, checkpoint_path=checkpoint_path, out=tmp_path / "e.json", progress=False)
     written = json.loads((tmp_path / "e.json").read_text())
-    assert {(r["top_k"], r["threshold"]) for r in written["table"]} == {(k, t) for k in ensemble_sweep.TOP_KS for t in ensemble_sweep.THRESHOLDS}
-    assert all(r["ensembled_fraction"] == 0.0 for r in written["table"] if r["threshold"] == 0.0)
-    assert summary["val_top1_network_grasps"] == max(r["top1"] for r in written["table"]) >= summary["val_top1_network_alone"]
+    setting = (summary["top_k"], summary["threshold"], summary["grasp_threshold"])
+    assert {(r["top_k"], r["threshold"]) for r in written["mask_table"]} == set(product(ensemble_sweep.TOP_KS, ensemble_sweep.THRESHOLDS))
     assert [r["grasp_threshold"] for r in written["grasp_table"]] == list(ensemble_sweep.GRASP_THRESHOLDS)
-    assert written["grasp_table"][0]["geometric_fraction"] == 0.0
-    assert written["grasp_table"][0]["top1"] == summary["val_top1_network_grasps"]  # τ_q = 0: the network's grasps, as in the τ table
-    chosen = ensemble_sweep.best_grasp_threshold(written["grasp_table"])
-    assert (summary["grasp_threshold"], summary["val_top1"]) == (chosen["grasp_threshold"], chosen["top1"])
+    assert {(r["top_k"], r["threshold"], r["grasp_threshold"]) for r in written["mask_table"] + written["grasp_table"]} >= {setting}
+    assert summary["val_top1"] >= summary["val_top1_best"] - ensemble_sweep.COST_BUDGET >= summary["val_top1_network_alone"] - ensemble_sweep.COST_BUDGET
+    # at τ = 0 only unread words make the rule step in: never on val, on val-unseen for every query naming an unseen thing
+    unseen = RefGraspShards(dirs["val-unseen"], "val-unseen")
+    unread = np.mean([bool(EnsembleConfig().unsure_words(str(unseen[i]["text"]))) for i in range(len(unseen))])
+    alone = [r for r in written["mask_table"] if r["threshold"] == 0.0]
+    assert all(r["ensembled_fraction"] == 0.0 and r["unseen_ensembled_fraction"] == pytest.approx(unread) for r in alone) and unread > 0
+    # the sweep's figures are the evaluated rule's: the same Top-1 on the same samples
     loaded = EnsembleConfig.load(tmp_path / "e.json")
-    assert (loaded.threshold, loaded.grasp_threshold) == (summary["threshold"], summary["grasp_threshold"])
-    assert summary["checkpoint_sha256"] == MapleDetector(checkpoint_path).sha256 and len(RefGraspShards(tmp_path / "val", "val")) == 12
+    assert (loaded.top_k, loaded.threshold, loaded.grasp_threshold) == setting
+    detector = MapleDetector(checkpoint_path)
+    assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=loaded, progress=False)["top1"] == pytest.approx(summary["val_unseen_top1"])
+    assert summary["checkpoint_sha256"] == detector.sha256 and summary["n"] == {"val": 12, "val-unseen": 12}
 
 
 # -- a plugged-in source, end to end ---------------------------------------------------------------------

@@ -2,7 +2,9 @@
 
 import pytest
 
+from maple_agent.bench import latency
 from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.errors import ToolInputError
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
@@ -55,3 +57,16 @@ def test_ensembling_carries_the_types_the_network_never_saw(detector, fixed_set)
     figures = evaluate_shards(detector, fixed_set("test-unseen"), progress=False, method="maplegrasp+ensemble")
     assert figures["top1"] >= ENSEMBLE_TOP1_FLOOR, figures
     assert figures["top1"] > evaluate_shards(detector, fixed_set("test-unseen"), progress=False)["top1"] + 0.2, figures
+
+
+def test_the_latency_bench_times_both_layouts_and_they_rank_the_same_grasps(tmp_path, checkpoint_path):
+    figures = latency.run(frames=4, scenes=2, checkpoint=checkpoint_path, out_dir=tmp_path, progress=False)
+    assert set(figures["layouts"]) == {"channels-last", "contiguous"} and figures["same_top_grasp"] == "4/4"
+    assert figures["layouts"]["contiguous"]["speedup"] == pytest.approx(1.0)
+    assert all(f["median_ms"] > 0 for f in figures["layouts"].values())
+    assert {p.name for p in tmp_path.iterdir()} == {"latency.md", "latency.png", "latency.json"}
+    assert "channels-last" in (tmp_path / "latency.md").read_text()
+    with pytest.raises(ToolInputError, match="at least 1"):
+        latency.run(frames=0, out_dir=None)
+    with pytest.raises(ToolInputError, match="memory format"):
+        MapleDetector(checkpoint_path, memory_format="nhwc")

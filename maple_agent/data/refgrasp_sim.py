@@ -50,9 +50,12 @@ from maple_agent.world.scene import (
 )
 from maple_agent.world.world import ObjectState, World
 
-SPLITS = ("train", "val", "test-seen", "test-unseen")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "test-seen": "seen", "test-unseen": "unseen"}
-SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10}
+# val-unseen: the unseen types on their own seeds, for choosing settings (ensembling's) that
+# must hold on shapes the network never saw, without looking at test-unseen.
+SPLITS = ("train", "val", "val-unseen", "test-seen", "test-unseen")
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "unseen", "test-seen": "seen", "test-unseen": "unseen"}
+SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
+                     "val-unseen": 5 * 10**10}
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes
 SHARD_STRIDE = 1000  # most scenes one shard may use
 MAX_SEED = 1000  # seed * SEED_STRIDE stays below the next split's offset

@@ -21,6 +21,9 @@ from maple_agent.perception.maplegrasp.model import normalise_input
 from maple_agent.types import CameraView, Grasp2D
 
 NETWORK_SIZE = (160, 120)  # (width, height) the network sees
+# The network's tensor layout at inference: channels-last runs oneDNN's depthwise
+# convolutions faster at batch 1 on a CPU, with the same outputs (``maple-agent bench latency``).
+MEMORY_FORMATS = {"channels-last": torch.channels_last, "contiguous": torch.contiguous_format}
 
 
 @dataclass(frozen=True)
@@ -54,9 +57,14 @@ def scale_grasp(grasp: Grasp2D, scale: float) -> Grasp2D:
 class MapleDetector:
     """The MapleGrasp network behind ``detect(view, query)``."""
 
-    def __init__(self, checkpoint_path: str | Path | None = None, threads: int | None = None) -> None:
+    def __init__(self, checkpoint_path: str | Path | None = None, threads: int | None = None,
+                 memory_format: str = "channels-last") -> None:
+        if memory_format not in MEMORY_FORMATS:
+            raise ToolInputError(f"unknown memory format {memory_format!r}; choose one of {', '.join(MEMORY_FORMATS)}")
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
         self.model, self.tokenizer, self.meta = checkpoint.load(self.checkpoint_path)
+        self.memory_format = MEMORY_FORMATS[memory_format]
+        self.model.to(memory_format=self.memory_format)
         self.sha256 = checkpoint.sha256(self.checkpoint_path)
         if threads:
             torch.set_num_threads(threads)
@@ -75,7 +83,7 @@ class MapleDetector:
             if features is None:
                 ids = self.tokenizer.encode([query])
                 image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
-                features = self.model.features(image, ids)
+                features = self.model.features(image.contiguous(memory_format=self.memory_format), ids)
             out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool)
         return out.mask[0, 0].numpy(), out.grasp_maps[0].numpy(), float(out.confidence[0]), features
 

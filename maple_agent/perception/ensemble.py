@@ -5,8 +5,9 @@ highest IoU with the network's mask (or, when none overlaps, the source's best) 
 the pooling mask: the network's features are pooled with it before the grasp heads, so
 grasps come from the network and the object's extent from the second source. τ, how
 many of the source's ranked candidates take part, and the grasp half's τ_q (below) are
-set by ``maple-agent eval ensemble-sweep`` on the val split and shipped in
-``checkpoints/ensemble.json``, with the checkpoint they were swept for.
+set by ``maple-agent eval ensemble-sweep`` on the val splits (seen types, and unseen types
+on seeds of their own) and shipped in ``checkpoints/ensemble.json``, with the checkpoint
+they were swept for.
 
 One addition to the paper's rule: a query with words the network never learnt (they reach
 it as <unk>, "the crimson can", or as the never-trained embedding of an unseen type's
@@ -14,8 +15,8 @@ noun, "the dumbbell") counts as unsure whatever its confidence, because the netw
 confidence says how sure it is of *some* object, not that it understood which; and then
 the source's best candidate is pooled, not the one overlapping the network's mask most,
 because that mask was found without the words that pick the object out (measured on
-queries with unseen colour words: overlap picked the wrong one of two cans). The val
-split has no such words, so the sweep is not affected by it.
+queries with unseen colour words: overlap picked the wrong one of two cans). The sweep
+scores the rule with this part in it: val-unseen's queries name unseen things.
 
 The same rule for the grasp (``choose_grasps``): the network's grasps stand unless it is
 unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
@@ -24,9 +25,8 @@ heads never saw); then the grasps come from the pooled mask's geometry, as the z
 baseline's do. On 400 fresh test-unseen samples (seed 77), where the pooled mask was
 right (331), the network's best grasp succeeded 59 % of the time and the geometric one
 97 %; on test-seen (368 of 400) 90 % against 80 %: the network keeps the grasp where it is sure.
-τ_q is swept on val with τ: the largest whose val Top-1 stays within the sweep's
-``GRASP_COST_BUDGET`` of the best, because val holds only seen shapes and can say what the
-rule costs there, not what it buys on shapes the network never saw.
+τ_q is swept with τ: val says what the rule costs on seen shapes, val-unseen what it buys
+on shapes the network never saw (``ensemble_sweep``).
 """
 
 from __future__ import annotations

@@ -1,13 +1,17 @@
-"""Set the ensembling threshold τ (and how many candidates take part) on the val split.
+"""Set mask ensembling's τ, candidate count and τ_q on the val splits, seen and unseen.
 
-Every val sample is run once through the network and once through the second source;
-for each candidate count the chosen mask's pooled grasps are computed once, and each τ
-then only decides, per sample, which of the two outcomes counts. The best Top-1 wins
-(ties: the smaller τ, which changes the network's answer least). At that (top_k, τ) the
-grasp threshold τ_q is swept the same way, each sample's geometric grasp computed once;
-the largest τ_q within ``GRASP_COST_BUDGET`` of the best Top-1 wins (why: ``ensemble``'s
-docstring). All is written with the checkpoint's sha256 to ``checkpoints/ensemble.json``; re-run it after shipping a new
-checkpoint: ``maple-agent eval ensemble-sweep --split val --n 1000``.
+Every sample of ``val`` (seen types) and ``val-unseen`` (the held-out types, on their own
+seeds: never test-unseen's) is run once through the network and once through the second
+source; for each candidate count the chosen mask's pooled grasps and geometric grasp are
+computed once, so each setting (top_k, τ, τ_q) then only decides, per sample, which
+outcome counts, under the whole rule (``ensemble.choose``/``choose_grasps``, unread words
+included). Of the settings whose val Top-1 is within ``COST_BUDGET`` of the best val
+Top-1, the one with the best val-unseen Top-1 wins (ties: higher val Top-1, then the
+smaller τ, τ_q and top_k, which change the network's answer least): the rule is there for
+what the network never saw, and may cost the seen objects at most the budget. Written,
+with the checkpoint's sha256 and two slices of the grid through the chosen setting, to
+``checkpoints/ensemble.json``; re-run it after shipping a new checkpoint:
+``maple-agent eval ensemble-sweep --n 1000``.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import json
 import tempfile
 from dataclasses import dataclass
+from itertools import product
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +37,9 @@ from maple_agent.training.evaluate import network_outputs, pooled_grasps, sample
 
 THRESHOLDS = (0.0, *np.round(np.arange(0.50, 1.0001, 0.025), 3).tolist(), 1.01)  # 0: network alone; 1.01: always ensemble
 TOP_KS = (1, 2, 3, 5)
-
-
 GRASP_THRESHOLDS = tuple(np.round(np.arange(0.0, 0.9001, 0.05), 3).tolist())
-GRASP_COST_BUDGET = 0.01  # the val Top-1 τ_q may cost against its best (the issue's budget on seen objects)
+COST_BUDGET = 0.01  # the val Top-1 a setting may cost against the best (the issue's budget on seen objects)
+SPLITS = ("val", "val-unseen")
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,30 @@ class Outcome:
     iou: float
 
 
+@dataclass(frozen=True)
+class SplitOutcomes:
+    """Every sample's outcome under each choice the rule can make, on one split."""
+
+    confidence: np.ndarray
+    unread: np.ndarray  # words the network never read: the source's mask, whatever the confidence
+    names: np.ndarray  # names of things it never learnt: geometric grasps, whatever their quality
+    network: list[Outcome]
+    swapped: dict[int, list[Outcome]]  # per top_k: the outcome with the rule's chosen candidate
+
+    def score(self, top_k: int, threshold: float, grasp_threshold: float) -> dict:
+        """Top-1, mask IoU and how often each half of the rule stepped in, at one setting."""
+        swap = (self.confidence < threshold) | self.unread
+        used = [s if w else n for s, n, w in zip(self.swapped[top_k], self.network, swap)]
+        geometric = (_column(used, "best_quality") < grasp_threshold) | self.names
+        hits = np.where(geometric, _column(used, "geometric_hit"), _column(used, "network_hit"))
+        return {"top1": float(hits.mean()), "mask_iou": float(_column(used, "iou").mean()),
+                "ensembled_fraction": float(swap.mean()), "geometric_fraction": float(geometric.mean())}
+
+
+def _column(outcomes: list[Outcome], name: str) -> np.ndarray:
+    return np.array([getattr(o, name) for o in outcomes])
+
+
 def _hit(sample: dict, ranked: list) -> bool:
     return bool(ranked) and grasp_success(ranked[0], rects_to_grasps(sample["rects"]))
 
@@ -58,20 +86,23 @@ def _outcome(sample: dict, mask: np.ndarray, ranked: list) -> Outcome:
                    mask_iou(mask, sample["mask"] > 0))
 
 
-def sweep(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, thresholds=THRESHOLDS, top_ks=TOP_KS,
-          grasp_thresholds=GRASP_THRESHOLDS, batch_size: int = 32, progress: bool = True) -> tuple[list[dict], list[dict]]:
-    """Top-1 and mask IoU for every (top_k, τ) with the network's grasps; then, at the best
-    (top_k, τ), Top-1 for every τ_q."""
-    confidence, network, swapped = [], [], {k: [] for k in top_ks}
+def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, top_ks=TOP_KS, batch_size: int = 32,
+            progress: bool = True) -> SplitOutcomes:
+    """Run every sample through the network and the source once, and score each outcome."""
+    rule = EnsembleConfig()  # only for which words it never read; the setting is what is swept
+    confidence, unread, names, network, swapped = [], [], [], [], {k: [] for k in top_ks}
     for start in tqdm(range(0, len(shards), batch_size), desc="sweep", unit="batch", disable=not progress):
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
         for sample, mask, maps, conf in zip(samples, *network_outputs(detector, samples)):
+            text = str(sample["text"])
             confidence.append(float(conf))
+            unread.append(bool(rule.unsure_words(text)))
+            names.append(bool(rule.unread_names(text)))
             network.append(_outcome(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
-            candidates = source.propose(sample_view(sample), str(sample["text"]))
+            candidates = source.propose(sample_view(sample), text)
             outcomes: dict[int, Outcome] = {}
             for k in top_ks:
-                choice = choose(mask, float(conf), candidates, EnsembleConfig(top_k=k), force=True)
+                choice = choose(mask, float(conf), candidates, EnsembleConfig(top_k=k), force=True, unread=rule.unsure_words(text))
                 if choice.mask is None:
                     swapped[k].append(network[-1])
                     continue
@@ -79,75 +110,64 @@ def sweep(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, t
                 if key not in outcomes:
                     outcomes[key] = _outcome(sample, choice.mask, pooled_grasps(detector, sample, choice.mask))
                 swapped[k].append(outcomes[key])
-    confidence = np.array(confidence)
+    return SplitOutcomes(np.array(confidence), np.array(unread, bool), np.array(names, bool), network, swapped)
 
-    def column(outcomes: list[Outcome], name: str) -> np.ndarray:
-        return np.array([getattr(o, name) for o in outcomes])
 
+def grid(seen: SplitOutcomes, unseen: SplitOutcomes, top_ks=TOP_KS, thresholds=THRESHOLDS,
+         grasp_thresholds=GRASP_THRESHOLDS) -> list[dict]:
+    """Both splits' figures at every (top_k, τ, τ_q)."""
     rows = []
-    for k in top_ks:
-        for tau in thresholds:
-            swap = confidence < tau
-            rows.append({
-                "top_k": k,
-                "threshold": float(tau),
-                "top1": float(np.where(swap, column(swapped[k], "network_hit"), column(network, "network_hit")).mean()),
-                "mask_iou": float(np.where(swap, column(swapped[k], "iou"), column(network, "iou")).mean()),
-                "ensembled_fraction": float(swap.mean()),
-            })
-    chosen = best(rows)
-    used = [s if c < chosen["threshold"] else n for s, n, c in zip(swapped[chosen["top_k"]], network, confidence)]
-    grasp_rows = []
-    for tau_q in grasp_thresholds:
-        geometric = column(used, "best_quality") < tau_q
-        grasp_rows.append({
-            "grasp_threshold": float(tau_q),
-            "top1": float(np.where(geometric, column(used, "geometric_hit"), column(used, "network_hit")).mean()),
-            "geometric_fraction": float(geometric.mean()),
-        })
-    return rows, grasp_rows
+    for k, tau, tau_q in product(top_ks, thresholds, grasp_thresholds):
+        row = {"top_k": k, "threshold": float(tau), "grasp_threshold": float(tau_q)}
+        for prefix, outcomes in (("", seen), ("unseen_", unseen)):
+            row |= {prefix + name: value for name, value in outcomes.score(k, tau, tau_q).items()}
+        rows.append(row)
+    return rows
 
 
-def best(rows: list[dict]) -> dict:
-    return max(rows, key=lambda r: (round(r["top1"], 6), -r["threshold"], -r["top_k"]))
+def best(rows: list[dict], budget: float = COST_BUDGET) -> dict:
+    """The best val-unseen Top-1 among the settings within ``budget`` of the best val Top-1."""
+    top = max(r["top1"] for r in rows)
+    allowed = [r for r in rows if r["top1"] >= top - budget - 1e-9]
+    return max(allowed, key=lambda r: (round(r["unseen_top1"], 6), round(r["top1"], 6), -r["threshold"], -r["grasp_threshold"], -r["top_k"]))
 
 
-def best_grasp_threshold(grasp_rows: list[dict], budget: float = GRASP_COST_BUDGET) -> dict:
-    """The largest τ_q whose Top-1 is within ``budget`` of the best."""
-    top = max(r["top1"] for r in grasp_rows)
-    return max((r for r in grasp_rows if r["top1"] >= top - budget - 1e-9), key=lambda r: r["grasp_threshold"])
-
-
-def run(split: str = "val", n: int = 1000, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
-        data_dir: str | Path | None = None, seed: int = 0, workers: int = 2, progress: bool = True,
+def run(n: int = 1000, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
+        data_dirs: dict[str, str | Path] | None = None, seed: int = 0, workers: int = 2, progress: bool = True,
         command: str | None = None) -> dict:
-    """Sweep, pick, and write the setting (with the whole table) to ``out``."""
+    """Sweep both val splits, pick, and write the setting (with two slices of the grid) to ``out``;
+    ``data_dirs``: shards to use per split instead of generating ``n`` fresh samples."""
     path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
-    detector = MapleDetector(path)
+    detector, source = MapleDetector(path), ProposalSource()
+    outcomes, sizes = {}, {}
     with tempfile.TemporaryDirectory(prefix="maple-sweep-") as tmp:
-        if data_dir is None:
-            generate(split, n, tmp, seed=seed, workers=workers)
-            data_dir = tmp
-        shards = RefGraspShards(data_dir, split)
-        rows, grasp_rows = sweep(detector, shards, ProposalSource(), progress=progress)
-        n = len(shards)
-    chosen, grasp = best(rows), best_grasp_threshold(grasp_rows)
+        for split in SPLITS:
+            directory = (data_dirs or {}).get(split)
+            if directory is None:
+                directory = Path(tmp) / split
+                generate(split, n, directory, seed=seed, workers=workers)
+            shards = RefGraspShards(directory, split)
+            outcomes[split], sizes[split] = collect(detector, shards, source, progress=progress), len(shards)
+    rows = grid(outcomes["val"], outcomes["val-unseen"])
+    chosen = best(rows)
+    alone = next(r for r in rows if r["threshold"] == 0.0 and r["grasp_threshold"] == 0.0)
     result = {
         "threshold": chosen["threshold"],
         "top_k": chosen["top_k"],
-        "grasp_threshold": grasp["grasp_threshold"],
-        "val_top1": grasp["top1"],
-        "val_top1_network_grasps": chosen["top1"],
-        "grasp_cost_budget": GRASP_COST_BUDGET,
+        "grasp_threshold": chosen["grasp_threshold"],
+        "val_top1": chosen["top1"],
+        "val_unseen_top1": chosen["unseen_top1"],
+        "val_top1_best": max(r["top1"] for r in rows),
+        "val_top1_network_alone": alone["top1"],
+        "val_unseen_top1_unread_rule_only": alone["unseen_top1"],  # τ = τ_q = 0: only unread words step in
+        "cost_budget": COST_BUDGET,
         "checkpoint": path.name,
         "checkpoint_sha256": detector.sha256,
-        "split": split,
-        "n": n,
+        "n": sizes,
         "seed": seed,
-        "val_top1_network_alone": next(r["top1"] for r in rows if r["threshold"] == 0.0),
         "command": command,
-        "table": rows,
-        "grasp_table": grasp_rows,
+        "mask_table": [r for r in rows if r["grasp_threshold"] == chosen["grasp_threshold"]],
+        "grasp_table": [r for r in rows if (r["top_k"], r["threshold"]) == (chosen["top_k"], chosen["threshold"])],
     }
     Path(out).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
-    return {k: v for k, v in result.items() if k not in ("table", "grasp_table")}
+    return {k: v for k, v in result.items() if not k.endswith("_table")}

@@ -117,7 +117,7 @@ def network_outputs(detector: MapleDetector, samples: list[dict]):
     depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
     ids = detector.tokenizer.encode([str(s["text"]) for s in samples])
     with torch.inference_mode():
-        out = detector.model(normalise_input(rgb, depth), ids)
+        out = detector.model(normalise_input(rgb, depth).contiguous(memory_format=detector.memory_format), ids)
     return out.mask[:, 0].numpy(), out.grasp_maps.numpy(), out.confidence.numpy()
 
 
