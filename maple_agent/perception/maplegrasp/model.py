@@ -169,7 +169,9 @@ class MapleGrasp(nn.Module):
             else:
                 pool = F.interpolate(pooling_mask.float(), size=f.shape[-2:], mode="bilinear", align_corners=False)
             pooled = f * pool
-        raw = F.interpolate(self.grasp_head(pooled), size=size, mode="bilinear", align_corners=False)
+        # Four maps: upsampled and squashed map by map, so laid out map by map (contiguous);
+        # a channels-last tensor here makes tanh on its angle channels 15× slower on a CPU.
+        raw = F.interpolate(self.grasp_head(pooled).contiguous(), size=size, mode="bilinear", align_corners=False)
         # Quality and width stay linear while training: a sigmoid or softplus there saturates
         # at the all-zero map most pixels want, its gradient vanishes and the head dies.
         quality, width = raw[:, :1], raw[:, 3:]
