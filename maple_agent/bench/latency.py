@@ -2,7 +2,8 @@
 
 The shipped detector runs the network channels-last; the baseline is the same checkpoint
 in PyTorch's default (contiguous) layout. Both detect on the same seeded scenes and
-queries, alternating call by call so that a machine's drift falls on both alike; the
+queries, alternating in blocks of ``BLOCK`` calls so that a machine's drift falls on both
+alike while each runs as a user's single detector would, its weights warm in cache; the
 figures are the medians, the speed-up is baseline median / layout median, and the grasps
 each layout ranks first are compared, since a faster layout must not change the answer.
 Goal (issue 3): ≤ 40 ms on 2 CPU cores.
@@ -25,6 +26,7 @@ from maple_agent.perception.detector import MEMORY_FORMATS, MapleDetector
 from maple_agent.world.world import World
 
 GOAL_MS = 40.0
+BLOCK = 10  # frames a layout runs in a row: alternating every call would keep neither network's weights in cache
 BASELINE = "contiguous"
 QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug", "hand me the small object next to the bowl")
 
@@ -44,19 +46,18 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
     for detector in detectors.values():  # warm-up: first calls allocate
         detector.detect(views[0], QUERIES[0])
     times = {name: [] for name in detectors}
-    same_grasp = 0
-    for k in tqdm(range(frames), desc="latency", unit="frame", disable=not progress):
-        view, query = views[k % scenes], QUERIES[k % len(QUERIES)]
-        first = {}
-        order = list(detectors) if k % 2 == 0 else list(reversed(detectors))
-        for name in order:
-            start = time.perf_counter()
-            detection = detectors[name].detect(view, query)
-            times[name].append((time.perf_counter() - start) * 1000)
-            first[name] = detection.grasps[0] if detection.grasps else None
-        a, b = first.values()
-        same_grasp += (a is None and b is None) or (a is not None and b is not None and np.allclose(
-            [a.u, a.v, a.theta, a.width], [b.u, b.v, b.theta, b.width], atol=1e-3))
+    firsts = {name: [] for name in detectors}
+    with tqdm(total=frames, desc="latency", unit="frame", disable=not progress) as bar:
+        for block, start in enumerate(range(0, frames, BLOCK)):
+            frame_ids = range(start, min(start + BLOCK, frames))
+            for name in (list(detectors) if block % 2 == 0 else list(reversed(detectors))):
+                for k in frame_ids:
+                    began = time.perf_counter()
+                    detection = detectors[name].detect(views[k % scenes], QUERIES[k % len(QUERIES)])
+                    times[name].append((time.perf_counter() - began) * 1000)
+                    firsts[name].append(detection.grasps[0] if detection.grasps else None)
+            bar.update(len(frame_ids))
+    same_grasp = sum(_same(a, b) for a, b in zip(*firsts.values()))
     base = float(np.median(times[BASELINE]))
     layouts = {
         name: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "mean_ms": float(np.mean(t)),
@@ -71,6 +72,13 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
     return figures
 
 
+def _same(a, b) -> bool:
+    """Two top grasps (or two empty answers) that are the same to a thousandth of a pixel and radian."""
+    if a is None or b is None:
+        return a is b
+    return bool(np.allclose([a.u, a.v, a.theta, a.width], [b.u, b.v, b.theta, b.width], atol=1e-3))
+
+
 def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) -> None:
     import matplotlib
 
@@ -81,7 +89,7 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
     lines = ["| layout | median ms | p90 ms | mean ms | speed-up vs contiguous | ≤ 40 ms |", "|---|---|---|---|---|---|"]
     for name, f in figures["layouts"].items():
         lines.append(f"| {name} | {f['median_ms']:.1f} | {f['p90_ms']:.1f} | {f['mean_ms']:.1f} | {f['speedup']:.2f}× | {'yes' if f['meets_goal'] else 'no'} |")
-    lines += ["", f"{figures['frames']} detections per layout, alternating, batch 1, from an observed view to ranked grasps; "
+    lines += ["", f"{figures['frames']} detections per layout, alternating in blocks of {BLOCK}, batch 1, from an observed view to ranked grasps; "
               f"the same top grasp in {figures['same_top_grasp']} frames."]
     (out_dir / "latency.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out_dir / "latency.json").write_text(json.dumps(figures | {"times_ms": times}, indent=1) + "\n", encoding="utf-8")

@@ -18,7 +18,7 @@ import torch
 from tqdm import tqdm
 
 from maple_agent.data.expressions import UNSEEN_COLOUR_WORDS, with_unseen_colour_words
-from maple_agent.data.refgrasp_sim import RefGraspShards, generate
+from maple_agent.data.refgrasp_sim import CATALOG_SPLIT, RefGraspShards, generate
 from maple_agent.errors import TargetNotFound, ToolInputError
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.grasp_maps import extract_grasps
@@ -172,7 +172,7 @@ def latency_ms(detect, split: str, frames: int = 20, seed: int = 0) -> float:
     from maple_agent.world.world import World
 
     world = World()
-    world.reset(seed=seed, split="unseen" if split == "test-unseen" else "seen", n_objects=6)
+    world.reset(seed=seed, split=CATALOG_SPLIT[split], n_objects=6)
     view = world.observe(("overhead",)).view("overhead")
     detect(view, "the red object")  # warm-up
     times = []
