@@ -14,7 +14,7 @@ from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
-from maple_agent.perception.grounding import parse
+from maple_agent.perception.grounding import CENTRE_DROPS, parse
 from maple_agent.perception.metrics import grasp_success, rects_to_grasps
 from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, regions, table_heights
 from maple_agent.perception.zero_shot import geometric_grasps
@@ -23,6 +23,7 @@ from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
 from maple_agent.training.evaluate import evaluate_shards
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Pose
+from maple_agent.world import profiles
 from maple_agent.world.scene import ObjectSpec, SceneSpec
 
 
@@ -99,6 +100,17 @@ ROW = (("block", "yellow", 0.50, 0.16), ("block", "yellow", 0.50, 0.0), ("block"
 def test_relations_pick_the_right_region(world, query, meant):
     view, truth = build(world, *ROW)
     assert picked(view, query) == truth[meant].instance_id
+
+
+def test_an_open_cup_is_told_from_a_jar_and_a_can_of_its_size_by_its_centre_drop(world):
+    for kind in ("cup", "jar"):  # the shipped table is what rendering each type alone measures
+        assert profiles.measure(world, kind) == pytest.approx(CENTRE_DROPS[kind], abs=0.05)
+    view, truth = build(world, ("cup", "white", 0.50, 0.12), ("jar", "white", 0.50, -0.12), ("can", "white", 0.62, 0.0))
+    for kind in ("cup", "jar", "can"):
+        assert picked(view, f"grasp the {kind}") == ids_of(truth, f"white {kind}"), kind
+    found = regions(view)
+    cup = max(found, key=lambda r: (r.mask & (view.instance_ids == ids_of(truth, "white cup"))).sum())
+    assert cup.centre_drop > 0.7 and all(r.centre_drop < 0.1 for r in found if r is not cup)
 
 
 # -- the rule ----------------------------------------------------------------------------------------

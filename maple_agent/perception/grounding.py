@@ -4,7 +4,7 @@ The parser reads the RefGraspNet grammar (noun, colour, size, shape, and one rel
 leftmost / rightmost / nearest / furthest, left of / right of / behind / in front of /
 next to X, between X and Y) but takes any colour of the lexicon, so it reads "the
 crimson can" as readily as "the red can". A noun or shape word is grounded by geometry
-alone: each catalog type's footprint, height and roundness at its possible scales gives
+alone: each catalog type's footprint, height, roundness and centre drop at its possible scales gives
 a likelihood, and a word's score is the posterior of the types it denotes. Spatial words
 are world-frame facts seen from the robot: left = +y, behind = +x.
 """
@@ -42,6 +42,34 @@ FILL_SIGMA = 0.12
 ROUND_FILL, SQUARE_FILL = 0.80, 0.95
 COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e of its score
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
+DROP_SIGMA = 0.08  # spread of the centre drop around a type's (0.3–0.5 for flasks in clutter)
+# Each type's centre drop (``proposals.centre_drop``) alone under the overhead camera:
+# ``python -m maple_agent.world.profiles``. It tells an open cup from a jar or a can.
+CENTRE_DROPS = {
+    "box": 0.0,
+    "block": 0.0,
+    "brick": 0.0,
+    "book": 0.0,
+    "carton": 0.0,
+    "can": 0.0,
+    "tin": 0.0,
+    "puck": 0.0,
+    "jar": 0.0,
+    "ball": 0.02,
+    "golf ball": 0.03,
+    "mug": 0.88,
+    "cup": 0.9,
+    "bottle": 0.18,
+    "flask": 0.4,
+    "bowl": 0.71,
+    "cone": 0.22,
+    "pyramid": 0.26,
+    "hexagon": 0.0,
+    "wedge": 0.45,
+    "pill": 0.01,
+    "dumbbell": 0.03,
+    "plate": 0.0,
+}
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
 SIZE_SCALE = 0.08  # scale above (below) 1 at which "large" ("small") holds to 1/(1+e^-1)
 
@@ -139,14 +167,15 @@ def parse(query: str) -> ParsedQuery:
 # -- geometry → catalog types ------------------------------------------------------------------
 @lru_cache(maxsize=1)
 def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
-    """Per type and scale: log (long, short, height) and expected fill; and the scale."""
+    """Per type and scale: log (long, short, height), expected fill and centre drop; and the scale."""
     names, features, scales = [], [], []
     for kind in CATALOG:
         for wanted in SIZES.values():
             s = fit_scale(kind, wanted)
             sx, sy, sz = (d * s for d in kind.size)
             names.append(kind.name)
-            features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz), ROUND_FILL if kind.round else SQUARE_FILL])
+            features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz), ROUND_FILL if kind.round else SQUARE_FILL,
+                             CENTRE_DROPS[kind.name]])
             scales.append(s)
     return names, np.array(features), np.array(scales)
 
@@ -155,10 +184,10 @@ def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.nd
     """(types, P(type | region) of shape (R, T), each region's scale under each type (R, T))."""
     names, protos, scales = _prototypes()
     types = list(dict.fromkeys(names))
-    measured = np.array([[np.log(max(r.long_side, 1e-3)), np.log(max(r.short_side, 1e-3)), np.log(max(r.height, 1e-3)), r.fill]
-                         for r in regions])
+    measured = np.array([[np.log(max(r.long_side, 1e-3)), np.log(max(r.short_side, 1e-3)), np.log(max(r.height, 1e-3)), r.fill,
+                          r.centre_drop] for r in regions])
     d = measured[:, None, :] - protos[None]
-    z2 = (d[..., :3] ** 2).sum(-1) / LOG_SIGMA**2 + d[..., 3] ** 2 / FILL_SIGMA**2
+    z2 = (d[..., :3] ** 2).sum(-1) / LOG_SIGMA**2 + d[..., 3] ** 2 / FILL_SIGMA**2 + d[..., 4] ** 2 / DROP_SIGMA**2
     like = np.exp(-0.5 * (z2 - z2.min(axis=1, keepdims=True)))
     posterior = np.zeros((len(regions), len(types)))
     scale = np.zeros((len(regions), len(types)))

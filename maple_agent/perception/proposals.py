@@ -62,6 +62,7 @@ class Region:
     long_side: float  # m, footprint's minimum-area rectangle
     short_side: float
     fill: float  # region pixels / their minimum-area rectangle in the image (circle ≈ 0.79, box ≈ 1)
+    centre_drop: float = 0.0  # how far its middle sits below its top, as a fraction of its height (a cup ≈ 0.9)
 
 
 def table_heights(view: CameraView) -> np.ndarray:
@@ -158,6 +159,18 @@ def footprint_sides(points: np.ndarray) -> tuple[float, float]:
     return float(max(a, b)) / 1000.0, float(min(a, b)) / 1000.0
 
 
+def centre_drop(mask: np.ndarray, heights: np.ndarray) -> float:
+    """1 − the median height of a region's inner half (the pixels at least half as far from
+    its outline as its deepest one) over its top (95th percentile): 0 for a lid or a flat
+    top, ≈ 0.03 for a dome, ≈ 0.9 for an open cup whose floor the camera sees."""
+    depth_in = cv2.distanceTransform(np.asarray(mask, np.uint8), cv2.DIST_L2, 3)
+    inner = mask & (depth_in >= 0.5 * depth_in.max())
+    top = np.nanpercentile(heights[mask], 95)
+    if not np.isfinite(top) or top <= 0 or not inner.any():
+        return 0.0
+    return float(np.clip(1.0 - np.nanmedian(heights[inner]) / top, 0.0, 1.0))
+
+
 def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
     """Measure one region: colour of its upper half, footprint and height, fill in the image."""
     h = heights[mask]
@@ -173,6 +186,7 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
         long_side=long_side,
         short_side=short_side,
         fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
+        centre_drop=centre_drop(mask, heights),
     )
 
 
