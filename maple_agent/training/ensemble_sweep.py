@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from itertools import product
 from pathlib import Path
 
@@ -54,26 +54,27 @@ class Outcome:
 
 @dataclass(frozen=True)
 class SplitOutcomes:
-    """Every sample's outcome under each choice the rule can make, on one split."""
+    """Every sample's outcome under each choice the rule can make, on one split, as columns
+    (``Outcome``'s fields), so that scoring a setting is array selection only."""
 
     confidence: np.ndarray
     unread: np.ndarray  # words the network never read: the source's mask, whatever the confidence
     names: np.ndarray  # names of things it never learnt: geometric grasps, whatever their quality
-    network: list[Outcome]
-    swapped: dict[int, list[Outcome]]  # per top_k: the outcome with the rule's chosen candidate
+    network: dict[str, np.ndarray]  # with the network's own mask
+    swapped: dict[int, dict[str, np.ndarray]]  # per top_k: with the rule's chosen candidate
 
     def score(self, top_k: int, threshold: float, grasp_threshold: float) -> dict:
         """Top-1, mask IoU and how often each half of the rule stepped in, at one setting."""
         swap = (self.confidence < threshold) | self.unread
-        used = [s if w else n for s, n, w in zip(self.swapped[top_k], self.network, swap)]
-        geometric = (_column(used, "best_quality") < grasp_threshold) | self.names
-        hits = np.where(geometric, _column(used, "geometric_hit"), _column(used, "network_hit"))
-        return {"top1": float(hits.mean()), "mask_iou": float(_column(used, "iou").mean()),
+        used = {name: np.where(swap, chosen, self.network[name]) for name, chosen in self.swapped[top_k].items()}
+        geometric = (used["best_quality"] < grasp_threshold) | self.names
+        hits = np.where(geometric, used["geometric_hit"], used["network_hit"])
+        return {"top1": float(hits.mean()), "mask_iou": float(used["iou"].mean()),
                 "ensembled_fraction": float(swap.mean()), "geometric_fraction": float(geometric.mean())}
 
 
-def _column(outcomes: list[Outcome], name: str) -> np.ndarray:
-    return np.array([getattr(o, name) for o in outcomes])
+def _columns(outcomes: list[Outcome]) -> dict[str, np.ndarray]:
+    return {f.name: np.array([getattr(o, f.name) for o in outcomes]) for f in fields(Outcome)}
 
 
 def _hit(sample: dict, ranked: list) -> bool:
@@ -95,14 +96,15 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
         for sample, mask, maps, conf in zip(samples, *network_outputs(detector, samples)):
             text = str(sample["text"])
+            unread_words = rule.unsure_words(text)
             confidence.append(float(conf))
-            unread.append(bool(rule.unsure_words(text)))
+            unread.append(bool(unread_words))
             names.append(bool(rule.unread_names(text)))
             network.append(_outcome(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
             candidates = source.propose(sample_view(sample), text)
             outcomes: dict[int, Outcome] = {}
             for k in top_ks:
-                choice = choose(mask, float(conf), candidates, EnsembleConfig(top_k=k), force=True, unread=rule.unsure_words(text))
+                choice = choose(mask, float(conf), candidates, EnsembleConfig(top_k=k), force=True, unread=unread_words)
                 if choice.mask is None:
                     swapped[k].append(network[-1])
                     continue
@@ -110,7 +112,8 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
                 if key not in outcomes:
                     outcomes[key] = _outcome(sample, choice.mask, pooled_grasps(detector, sample, choice.mask))
                 swapped[k].append(outcomes[key])
-    return SplitOutcomes(np.array(confidence), np.array(unread, bool), np.array(names, bool), network, swapped)
+    return SplitOutcomes(np.array(confidence), np.array(unread, bool), np.array(names, bool), _columns(network),
+                         {k: _columns(v) for k, v in swapped.items()})
 
 
 def grid(seen: SplitOutcomes, unseen: SplitOutcomes, top_ks=TOP_KS, thresholds=THRESHOLDS,
