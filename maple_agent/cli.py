@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     perception.set_defaults(func=_cmd_eval_perception)
     from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
 
-    sweep = evaluations.add_parser("ensemble-sweep", help="set ensembling's τ, top_k and τ_q on val and val-unseen and record them")
+    sweep = evaluations.add_parser("ensemble-sweep", help="set ensembling's τ, top_k, τ_q and geometric types on val and val-unseen and record them")
     sweep.add_argument("--n", type=int, default=1000, help="samples per split to generate and sweep on (1000: one sample is 0.1 point of the 1-point budget)")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")

@@ -1,6 +1,7 @@
 """The second mask source, mask ensembling and the zero-shot baseline, on real renders."""
 
 import json
+from dataclasses import replace
 from itertools import product
 
 import numpy as np
@@ -16,7 +17,7 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import CENTRE_DROPS, parse
 from maple_agent.perception.metrics import grasp_success, rects_to_grasps
-from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, regions, table_heights
+from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, looks_like, regions, table_heights
 from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
@@ -24,7 +25,7 @@ from maple_agent.training import ensemble_sweep
 from maple_agent.training.evaluate import evaluate_shards
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Pose
 from maple_agent.world import profiles
-from maple_agent.world.scene import ObjectSpec, SceneSpec
+from maple_agent.world.scene import CATALOG, ObjectSpec, SceneSpec
 
 
 def build(world, *objects: tuple[str, str, float, float]):
@@ -166,6 +167,24 @@ def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geom
         EnsembleConfig(grasp_threshold=-0.1)
 
 
+def test_a_mask_reads_as_the_type_it_looks_like_and_the_table_sends_those_grasps_to_geometry(world):
+    view, truth = build(world, ("bottle", "red", 0.5, 0.15), ("can", "blue", 0.5, -0.12), ("flask", "green", 0.62, 0.0))
+    masks = {o.label.split()[-1]: view.instance_ids == o.instance_id for o in truth}
+    assert {kind: looks_like(view, mask) for kind, mask in masks.items()} == {"bottle": "bottle", "can": "can", "flask": "flask"}
+    assert looks_like(view, np.zeros_like(masks["can"])) is None  # nothing above the table to measure
+    network = [Grasp2D(10.0, 10.0, 0.0, 12.0, 4.0, 0.9)]  # confident: only the table can overrule it
+    config = EnsembleConfig(geometric_types=("bottle", "flask"))
+    for kind, mask in masks.items():
+        grasps, why = choose_grasps(view, mask.astype(np.float32), network, config)
+        if kind == "can":
+            assert grasps is network
+        else:
+            assert grasps[0] == geometric_grasps(view, mask, 1)[0] and f"looks like a {kind}" in why
+    assert choose_grasps(view, masks["bottle"].astype(np.float32), network, EnsembleConfig())[0] is network  # no table
+    with pytest.raises(ToolInputError):
+        EnsembleConfig(geometric_types=("teapot",))
+
+
 @pytest.mark.parametrize("kind", ["bottle", "flask", "cone", "wedge", "box", "can", "dumbbell", "brick", "carton"])
 def test_geometric_grasp_closes_on_the_section_where_the_pads_meet_the_object(world, kind):
     """Against the oracle's rectangles at the dataset's resolution: a bottle or flask by its
@@ -200,14 +219,21 @@ def test_unread_names_are_the_unread_words_that_name_no_colour():
     assert EnsembleConfig(unknown_words_unsure=False).unread_names("the dumbbell") == []
 
 
-def test_the_sweep_picks_the_best_unseen_setting_within_the_budget_on_seen():
+def test_the_sweep_picks_the_best_mean_of_both_splits_within_the_budget_on_seen():
     def row(tau, seen, unseen):
         return {"top_k": 1, "threshold": tau, "grasp_threshold": 0.0, "top1": seen, "unseen_top1": unseen}
 
     rows = [row(0.0, 0.85, 0.60), row(0.9, 0.86, 0.70), row(0.95, 0.852, 0.78), row(1.01, 0.83, 0.90)]
-    assert ensemble_sweep.best(rows, budget=0.01)["threshold"] == 0.95  # 1.01 costs 3 points on seen
+    assert ensemble_sweep.best(rows, budget=0.01)["threshold"] == 0.95  # 1.01 has the best mean but costs 3 points on seen
     assert ensemble_sweep.best(rows, budget=0.0)["threshold"] == 0.9
-    assert ensemble_sweep.best(rows + [row(0.97, 0.855, 0.78)], budget=0.01)["threshold"] == 0.97  # tie: more seen
+    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776)], budget=0.01)["threshold"] == 0.97  # less unseen, better mean
+    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776), row(0.99, 0.858, 0.774)], budget=0.01)["threshold"] == 0.99  # tie: more seen
+
+
+def test_a_type_joins_the_geometric_table_only_when_geometry_wins_it_beyond_chance():
+    duels = {"bottle": np.array([11, 1]), "wedge": np.array([10, 4]), "pill": np.array([10, 0]), "cup": np.array([12, 42]),
+             "jar": np.array([0, 0]), "carton": np.array([1, 0])}
+    assert ensemble_sweep.geometric_types(duels) == ("bottle", "pill")  # wedge's +6 of 14 is under 2·√14; one win is chance
 
 
 def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(tmp_path, checkpoint_path):
@@ -231,6 +257,9 @@ def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(t
     assert (loaded.top_k, loaded.threshold, loaded.grasp_threshold) == setting
     detector = MapleDetector(checkpoint_path)
     assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=loaded, progress=False)["top1"] == pytest.approx(summary["val_unseen_top1"])
+    every = tuple(kind.name for kind in CATALOG)  # and with a type table that sends every grasp to geometry
+    swept = ensemble_sweep.collect(detector, unseen, ProposalSource(), progress=False).score(*setting, every)["top1"]
+    assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=replace(loaded, geometric_types=every), progress=False)["top1"] == pytest.approx(swept)
     assert summary["checkpoint_sha256"] == detector.sha256 and summary["n"] == {"val": 12, "val-unseen": 12}
 
 

@@ -27,6 +27,13 @@ right (331), the network's best grasp succeeded 59 % of the time and the geometr
 97 %; on test-seen (368 of 400) 90 % against 80 %: the network keeps the grasp where it is sure.
 τ_q is swept with τ: val says what the rule costs on seen shapes, val-unseen what it buys
 on shapes the network never saw (``ensemble_sweep``).
+
+And by what the pooled mask looks like: its geometry read as a catalog type (footprint,
+height, fill, centre drop: ``proposals.looks_like``, no words needed), the grasps come from
+geometry for the types in ``geometric_types``. The network's grasp heads are weakest on
+some shapes whatever their quality says (a bottle's neck, a wedge's slope), and an unseen
+thing that looks like a brick is grasped like one. The sweep keeps a type only where
+geometry beats the network on val and val-unseen together by a sign test.
 """
 
 from __future__ import annotations
@@ -43,9 +50,10 @@ from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.perception.maplegrasp.text import words
 from maple_agent.perception.metrics import mask_iou
-from maple_agent.perception.proposals import Candidate, MaskSource
+from maple_agent.perception.proposals import Candidate, MaskSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.types import CameraView, Grasp2D
+from maple_agent.world.scene import CATALOG
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
 
@@ -55,6 +63,7 @@ class EnsembleConfig:
     threshold: float = 0.9  # τ: below this mask confidence the second source's mask is pooled
     top_k: int = 3  # how many of the source's ranked candidates may be chosen
     grasp_threshold: float = 0.0  # τ_q: below this best-grasp quality the grasps come from the mask's geometry
+    geometric_types: tuple[str, ...] = ()  # what the pooled mask looks like when its grasps come from its geometry
     checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
     unknown_words_unsure: bool = True  # a query with words the network never read counts as unsure
 
@@ -65,6 +74,9 @@ class EnsembleConfig:
             raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
         if not 0.0 <= self.grasp_threshold <= 1.01:
             raise ToolInputError(f"ensemble grasp_threshold must lie in [0, 1.01], got {self.grasp_threshold}")
+        unknown = sorted(set(self.geometric_types) - {kind.name for kind in CATALOG})
+        if unknown:
+            raise ToolInputError(f"ensemble geometric_types names no catalog type: {', '.join(unknown)}")
 
     def unsure_words(self, query: str) -> list[str]:
         """The words of ``query`` outside what the network was trained to read (none when
@@ -88,7 +100,7 @@ class EnsembleConfig:
             return cls()
         data = json.loads(path.read_text(encoding="utf-8"))
         return cls(threshold=float(data["threshold"]), top_k=int(data["top_k"]), grasp_threshold=float(data.get("grasp_threshold", 0.0)),
-                   checkpoint_sha256=data.get("checkpoint_sha256"))
+                   geometric_types=tuple(data.get("geometric_types", ())), checkpoint_sha256=data.get("checkpoint_sha256"))
 
 
 @dataclass(frozen=True)
@@ -125,13 +137,16 @@ def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candida
 def choose_grasps(view: CameraView, mask: np.ndarray, network: list[Grasp2D], config: EnsembleConfig,
                   names: list[str] | tuple[str, ...] = (), k: int = 5) -> tuple[list[Grasp2D], str]:
     """The rule's grasp half on the pooled ``mask`` (view resolution): the network's ranked
-    grasps, or the mask's geometric ones when the best is below τ_q or ``names`` (see
-    ``EnsembleConfig.unread_names``) are given; returns the grasps and why."""
+    grasps, or the mask's geometric ones when the best is below τ_q, ``names`` (see
+    ``EnsembleConfig.unread_names``) are given, or the mask looks like one of
+    ``geometric_types``; returns the grasps and why."""
     best = network[0].quality if network else 0.0
     if names:
         why = f"names the network never learnt ({', '.join(names)})"
     elif best < config.grasp_threshold:
         why = f"best grasp quality {best:.2f} < τ_q {config.grasp_threshold:.2f}"
+    elif config.geometric_types and (looks := looks_like(view, mask)) in config.geometric_types:
+        why = f"the mask looks like a {looks}, whose grasps the network gets wrong more often than geometry"
     else:
         return network, f"best grasp quality {best:.2f} >= τ_q {config.grasp_threshold:.2f}: the network's grasps"
     geometric = geometric_grasps(view, np.asarray(mask) > 0.5, k)

@@ -19,7 +19,7 @@ import numpy as np
 
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import LIGHTNESS_WEIGHT, rgb8_to_lab
-from maple_agent.perception.grounding import ground
+from maple_agent.perception.grounding import ground, type_posteriors
 from maple_agent.types import CameraView
 
 ABOVE_TABLE = 0.006  # m: a point this far above the fitted plane belongs to an object
@@ -188,6 +188,19 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
         fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
         centre_drop=centre_drop(mask, heights),
     )
+
+
+def looks_like(view: CameraView, mask: np.ndarray, heights: np.ndarray | None = None) -> str | None:
+    """The catalog type a given mask's region (a network's, say) most resembles by its
+    geometry alone, the way ``grounding`` reads the source's own regions; None when too
+    little of it stands above the table to measure."""
+    heights = table_heights(view) if heights is None else heights
+    mask = (np.asarray(mask) > 0.5) & (np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE)  # the object, not the table it bleeds onto
+    if mask.sum() < 3:
+        return None
+    region = describe_region(view, mask, heights, view.point_cloud())
+    types, posterior, _ = type_posteriors([region])
+    return types[int(np.argmax(posterior[0]))]
 
 
 def absorb_slivers(labels: np.ndarray, points: np.ndarray) -> np.ndarray:
