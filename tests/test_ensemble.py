@@ -4,6 +4,7 @@ import json
 from dataclasses import replace
 from itertools import product
 
+import cv2
 import numpy as np
 import pytest
 
@@ -16,9 +17,9 @@ from maple_agent.perception.colour_names import colour, find_colour_words, neare
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import CENTRE_DROPS, parse
-from maple_agent.perception.metrics import grasp_success, rects_to_grasps
+from maple_agent.perception.metrics import angle_difference, grasp_success, rects_to_grasps
 from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, looks_like, regions, table_heights
-from maple_agent.perception.zero_shot import geometric_grasps
+from maple_agent.perception.zero_shot import footprint_axis, geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
@@ -201,6 +202,24 @@ def test_geometric_grasp_closes_on_the_section_where_the_pads_meet_the_object(wo
         assert grasp.width < 0.8 * min(np.ptp(us), np.ptp(vs))  # the footprint's rectangle is 1.15 times it
 
 
+@pytest.mark.parametrize("x, y", [(0.6, -0.15), (0.68, 0.15)])
+def test_the_jaws_close_across_the_footprint_on_the_table_not_its_outline_in_perspective(world, x, y):
+    """Far off the camera's axis a wedge's high end looms: its outline's narrow axis in the
+    image is turned by 90° from its footprint's, which the jaws must close along."""
+    full, truth = build(world, ("wedge", "red", x, y))
+    frame = downsample(full)
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    truths = rects_to_grasps(grasp_targets(truth[0], frame.intrinsics, frame.camera)[0])
+    mask = view.instance_ids == truth[0].instance_id
+    vs, us = np.nonzero(mask)
+    (_, _), (a, b), angle = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
+    outline = -np.deg2rad(angle if a <= b else angle + 90.0)
+    assert min(angle_difference(outline, t.theta) for t in truths) > np.deg2rad(60)  # the image would mislead
+    theta, _ = footprint_axis(view, mask)
+    assert min(angle_difference(theta, t.theta) for t in truths) < np.deg2rad(5)
+    assert grasp_success(geometric_grasps(view, mask, 1)[0], truths)
+
+
 def test_a_strip_split_off_an_object_joins_it_and_a_lone_one_stays():
     points = np.zeros((40, 60, 3))
     points[..., 1], points[..., 0] = np.meshgrid(np.arange(60) * 0.002, np.arange(40) * 0.002)  # 2 mm pixels
@@ -271,8 +290,6 @@ class TallestSource:
 
     def propose(self, view, query):
         heights = np.nan_to_num(table_heights(view), nan=0.0)
-        import cv2
-
         n, labels = cv2.connectedComponents((heights > 0.01).astype(np.uint8))
         found = [labels == k for k in range(1, n) if (labels == k).sum() > 20]
         found.sort(key=lambda m: -np.percentile(heights[m], 95))

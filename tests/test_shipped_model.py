@@ -18,7 +18,7 @@ from maple_agent.training.evaluate import evaluate_shards
 # to carry those.
 TOP1_FLOOR = {"test-seen": 0.70, "test-unseen": 0.24}
 MASK_IOU_FLOOR = {"test-seen": 0.80, "test-unseen": 0.43}
-ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.760 (stage 11, centre drops, swept on val + val-unseen; 0.750 before both)
+ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.833 (stage 11, with the table of geometric types; 0.760 before it)
 
 
 @pytest.fixture(scope="module")

@@ -4,10 +4,11 @@ The paper's Molmo + SAM2 + GraspNet baseline, with nothing learned. The jaws clo
 the region's cross-section at the pads' height, a little below its top: for a solid
 standing on the table, seen from above, that section is the pixels whose surface is at
 least that high, so a bottle is taken by its neck and a cone across its upper part,
-not across the footprint. The footprint's minimum-area rectangle gives the narrow axis
-the jaws close along; the section gives the centre, the opening (its extent along that
-axis plus a margin) and the depth at which the fingers are 2 cm wide. Round footprints
-also get the other closing directions, as further-ranked candidates.
+not across the footprint. The footprint's minimum-area rectangle, taken on the table from
+the region's points, gives the narrow axis the jaws close along; the section gives the
+centre, the opening (its extent along that axis plus a margin) and the depth at which the
+fingers are 2 cm wide. Round footprints also get the other closing directions, as
+further-ranked candidates.
 """
 
 from __future__ import annotations
@@ -44,18 +45,30 @@ def _direction(t: float) -> np.ndarray:
     return np.array([np.cos(t), -np.sin(t)])
 
 
+def footprint_axis(view: CameraView, mask: np.ndarray) -> tuple[float, float] | None:
+    """(on-screen angle of the footprint's narrow axis, long / short side) from the region's
+    points on the table, not its pixels: seen in perspective a tall object shows a side, and
+    a wedge's high end looms, so the image's outline can turn the narrow axis by 90°."""
+    points = view.point_cloud()[mask & (view.depth > 0)]
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) < 3:
+        return None
+    (cx, cy), (a, b), angle = cv2.minAreaRect(points[:, :2].astype(np.float32) * 1000.0)  # in mm: cv2 rounds
+    turn = np.deg2rad(angle if a <= b else angle + 90.0)  # the first side (length a) turns by ``angle`` from +x
+    centre = np.array([cx / 1000.0, cy / 1000.0, float(np.median(points[:, 2]))])
+    ends = view.project_world(np.stack([centre, centre + 0.01 * np.array([np.cos(turn), np.sin(turn), 0.0])]))
+    du, dv = ends[1] - ends[0]
+    return float(np.arctan2(-dv, du)), max(a, b) / max(min(a, b), 1e-6)
+
+
 def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Grasp2D]:
     """Ranked rectangles across the footprint's narrow axis (then other angles for round
     footprints), each as wide as the closing section across it."""
     mask = np.asarray(mask, bool)
-    vs, us = np.nonzero(mask)
-    if len(us) < 3:
+    axis = footprint_axis(view, mask) if mask.sum() >= 3 else None
+    if axis is None:
         return []
-    (_, _), (w, h), angle = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
-    # cv2's angle turns the box's first side (length w) clockwise on screen from +u;
-    # the jaws close along the shorter side, counter-clockwise from +u in Grasp2D.
-    narrow, wide = (w, h) if w <= h else (h, w)
-    theta = -np.deg2rad(angle if w <= h else angle + 90.0)
+    theta, aspect = axis
     section = closing_section(view, mask)
     sv, su = np.nonzero(section)
     points = np.column_stack([su, sv]).astype(float)
@@ -65,7 +78,7 @@ def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Gra
     for t in (theta, theta + np.pi / 2):  # the section's middle along the closing axis and across it
         spread = points @ _direction(t)
         middle += 0.5 * (spread.min() + spread.max()) * _direction(t)
-    round_ = wide / max(narrow, 1.0) < ROUND_ASPECT
+    round_ = aspect < ROUND_ASPECT
     turns = (0.0, np.pi / 2, np.pi / 4, -np.pi / 4) if round_ else (0.0, np.pi / 2)
     grasps = []
     for rank, turn in enumerate(turns[:k]):

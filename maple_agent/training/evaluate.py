@@ -346,7 +346,7 @@ def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_
     lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
               f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
               f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}, "
-              f"τ_q = {config.grasp_threshold}"
+              f"τ_q = {config.grasp_threshold}, geometric types = {', '.join(config.geometric_types) or 'none'}"
               + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
     (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     fig, ax = plt.subplots(figsize=(8, 3.5))
