@@ -303,6 +303,8 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
     with Toolbox(world, log_dir=None, checkpoint=checkpoint_path, mask_source=TallestSource()) as toolbox:
         result = toolbox.call("ensemble_masks", {"query": "the orange puck", "force": True})
         assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest"
+        assert result["geometric_types"] == list(EnsembleConfig.load().geometric_types) and "carton" in result["geometric_types"]
+        assert result["geometric_grasps"] and "looks like a carton" in result["grasp_reason"]  # the tallest thing, read by its geometry
         record = toolbox.store.mask(result["mask_id"])
         view = toolbox.store.view(result["observation_id"], "overhead")
         assert record.source == "tallest" and np.median(view.instance_ids[record.binary]) == carton

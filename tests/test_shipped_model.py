@@ -59,14 +59,18 @@ def test_ensembling_carries_the_types_the_network_never_saw(detector, fixed_set)
     assert figures["top1"] > evaluate_shards(detector, fixed_set("test-unseen"), progress=False)["top1"] + 0.2, figures
 
 
-def test_the_latency_bench_times_both_layouts_and_they_rank_the_same_grasps(tmp_path, checkpoint_path):
+def test_the_latency_bench_times_two_pipelines_and_the_two_layouts_rank_the_same_grasps(tmp_path, checkpoint_path):
     figures = latency.run(frames=4, scenes=2, checkpoint=checkpoint_path, out_dir=tmp_path, progress=False)
-    assert set(figures["layouts"]) == {"channels-last", "contiguous"} and figures["same_top_grasp"] == "4/4"
-    assert figures["layouts"]["contiguous"]["speedup"] == pytest.approx(1.0)
-    assert all(f["median_ms"] > 0 for f in figures["layouts"].values())
+    assert set(figures["pipelines"]) == {"channels-last", "contiguous"} and figures["same_top_grasp"] == "4/4"
+    assert figures["pipelines"]["contiguous"]["speedup"] == pytest.approx(1.0)
+    assert all(f["median_ms"] > 0 for f in figures["pipelines"].values())
     assert {p.name for p in tmp_path.iterdir()} == {"latency.md", "latency.png", "latency.json"}
     assert "channels-last" in (tmp_path / "latency.md").read_text()
+    ensembling = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="ensembling")
+    assert set(ensembling["pipelines"]) == {"ensembling", "without geometric types"} and ensembling["baseline"] == "without geometric types"
     with pytest.raises(ToolInputError, match="at least 1"):
         latency.run(frames=0, out_dir=None)
+    with pytest.raises(ToolInputError, match="unknown comparison"):
+        latency.run(frames=1, out_dir=None, compare="fastest")
     with pytest.raises(ToolInputError, match="memory format"):
         MapleDetector(checkpoint_path, memory_format="nhwc")

@@ -1,14 +1,17 @@
-"""Benchmark: MapleGrasp's batch-1 latency, from an observed view to ranked grasps, per tensor layout.
+"""Benchmark: batch-1 latency, from an observed view to ranked grasps, of two pipelines.
 
-The shipped detector runs the network channels-last; the baseline is the same checkpoint
-in PyTorch's default (contiguous) layout. Both detect on the same seeded scenes and
-queries, alternating in blocks of ``BLOCK`` calls so that a machine's drift falls on both
-alike while each runs as a user's single detector would, its weights warm in cache; the
-figures are the medians, the speed-up is baseline median / layout median, and the grasps
-each layout ranks first are compared, since a faster layout must not change the answer.
-Goal (issue 3): ≤ 40 ms on 2 CPU cores.
+``layouts`` (the default): the shipped detector runs the network channels-last; the
+baseline is the same checkpoint in PyTorch's default (contiguous) layout. ``ensembling``:
+``ensemble_masks`` as shipped against the same rule without its table of geometric types,
+which reads what the pooled mask looks like on every call. Both pipelines detect on the
+same seeded scenes and queries, alternating in blocks of ``BLOCK`` calls so that a
+machine's drift falls on both alike while each runs as a user's would, its weights warm
+in cache; the figures are the medians, the speed-up is baseline median / pipeline median,
+and the grasps each ranks first are compared (a faster layout must not change the answer;
+the type table is there to change some). Goal (issue 3): ≤ 40 ms on 2 CPU cores, for the
+network.
 
-``maple-agent bench latency --frames 60 --json``
+``maple-agent bench latency --frames 60 --json``, ``… --compare ensembling``
 """
 
 from __future__ import annotations
@@ -16,35 +19,57 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.detector import MEMORY_FORMATS, MapleDetector
+from maple_agent.perception.detector import MEMORY_FORMATS, Detection, MapleDetector
+from maple_agent.perception.ensemble import EnsembleConfig, ensemble_detect
+from maple_agent.perception.maplegrasp.checkpoint import sha256, shipped_checkpoint
+from maple_agent.perception.proposals import ProposalSource
+from maple_agent.types import CameraView
 from maple_agent.world.world import World
 
 GOAL_MS = 40.0
 BLOCK = 10  # frames a layout runs in a row: alternating every call would keep neither network's weights in cache
-BASELINE = "contiguous"
+COMPARISONS = ("layouts", "ensembling")
 QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug", "hand me the small object next to the bowl")
 
 
+Detect = Callable[[CameraView, str], Detection]
+
+
+def pipelines(compare: str, checkpoint: str | None = None) -> tuple[dict[str, Detect], str, str]:
+    """(the pipelines by name, the baseline's name, the shipped one's) of one comparison."""
+    if compare == "layouts":
+        detectors = {name: MapleDetector(checkpoint, memory_format=name) for name in MEMORY_FORMATS}
+        return {name: d.detect for name, d in detectors.items()}, "contiguous", "channels-last"
+    if compare == "ensembling":
+        detector, source, shipped = MapleDetector(checkpoint), ProposalSource(), EnsembleConfig.load()
+        configs = {"ensembling": shipped, "without geometric types": replace(shipped, geometric_types=())}
+        return ({name: (lambda view, query, c=c: ensemble_detect(detector, source, view, query, c)[0]) for name, c in configs.items()},
+                "without geometric types", "ensembling")
+    raise ToolInputError(f"unknown comparison {compare!r}; choose one of {', '.join(COMPARISONS)}")
+
+
 def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None = None, out_dir: str | Path | None = "bench_out",
-        progress: bool = True) -> dict:
-    """Time ``frames`` detections per layout; returns the figures (and writes a table and plot)."""
+        progress: bool = True, compare: str = "layouts") -> dict:
+    """Time ``frames`` detections per pipeline; returns the figures (and writes a table and plot)."""
     if frames < 1 or scenes < 1:
         raise ToolInputError(f"frames and scenes must be at least 1, got {frames} and {scenes}")
-    detectors = {name: MapleDetector(checkpoint, memory_format=name) for name in MEMORY_FORMATS}
+    detectors, baseline, shipped = pipelines(compare, checkpoint)
     world = World()
     views = []
     for k in range(scenes):
         world.reset(seed=seed + k, split="seen", n_objects=6)
         views.append(world.observe(("overhead",)).view("overhead"))
     world.close()
-    for detector in detectors.values():  # warm-up: first calls allocate
-        detector.detect(views[0], QUERIES[0])
+    for detect in detectors.values():  # warm-up: first calls allocate
+        detect(views[0], QUERIES[0])
     times = {name: [] for name in detectors}
     firsts = {name: [] for name in detectors}
     with tqdm(total=frames, desc="latency", unit="frame", disable=not progress) as bar:
@@ -53,20 +78,20 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
             for name in (list(detectors) if block % 2 == 0 else list(reversed(detectors))):
                 for k in frame_ids:
                     began = time.perf_counter()
-                    detection = detectors[name].detect(views[k % scenes], QUERIES[k % len(QUERIES)])
+                    detection = detectors[name](views[k % scenes], QUERIES[k % len(QUERIES)])
                     times[name].append((time.perf_counter() - began) * 1000)
                     firsts[name].append(detection.grasps[0] if detection.grasps else None)
             bar.update(len(frame_ids))
     same_grasp = sum(_same(a, b) for a, b in zip(*firsts.values()))
-    base = float(np.median(times[BASELINE]))
-    layouts = {
+    base = float(np.median(times[baseline]))
+    measured = {
         name: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "mean_ms": float(np.mean(t)),
                "speedup": base / float(np.median(t)), "meets_goal": float(np.median(t)) <= GOAL_MS}
         for name, t in times.items()
     }
-    figures = {"frames": frames, "scenes": scenes, "seed": seed, "goal_ms": GOAL_MS, "baseline": BASELINE,
-               "shipped": "channels-last", "layouts": layouts, "same_top_grasp": f"{same_grasp}/{frames}",
-               "checkpoint_sha256": detectors[BASELINE].sha256}
+    figures = {"compare": compare, "frames": frames, "scenes": scenes, "seed": seed, "goal_ms": GOAL_MS, "baseline": baseline,
+               "shipped": shipped, "pipelines": measured, "same_top_grasp": f"{same_grasp}/{frames}",
+               "checkpoint_sha256": sha256(Path(checkpoint) if checkpoint else shipped_checkpoint())}
     if out_dir is not None:
         write_report(Path(out_dir), figures, times)
     return figures
@@ -86,10 +111,11 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = ["| layout | median ms | p90 ms | mean ms | speed-up vs contiguous | ≤ 40 ms |", "|---|---|---|---|---|---|"]
-    for name, f in figures["layouts"].items():
+    lines = [f"| {figures['compare'].removesuffix('s')} | median ms | p90 ms | mean ms | speed-up vs {figures['baseline']} | ≤ 40 ms |",
+             "|---|---|---|---|---|---|"]
+    for name, f in figures["pipelines"].items():
         lines.append(f"| {name} | {f['median_ms']:.1f} | {f['p90_ms']:.1f} | {f['mean_ms']:.1f} | {f['speedup']:.2f}× | {'yes' if f['meets_goal'] else 'no'} |")
-    lines += ["", f"{figures['frames']} detections per layout, alternating in blocks of {BLOCK}, batch 1, from an observed view to ranked grasps; "
+    lines += ["", f"{figures['frames']} detections each, alternating in blocks of {BLOCK}, batch 1, from an observed view to ranked grasps; "
               f"the same top grasp in {figures['same_top_grasp']} frames."]
     (out_dir / "latency.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out_dir / "latency.json").write_text(json.dumps(figures | {"times_ms": times}, indent=1) + "\n", encoding="utf-8")
@@ -97,7 +123,7 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
     ax.boxplot(list(times.values()), tick_labels=list(times), orientation="horizontal", showfliers=False)
     ax.axvline(GOAL_MS, color="tab:red", linestyle="--", label=f"goal {GOAL_MS:.0f} ms")
     ax.set_xlabel("ms per detection (batch 1)")
-    ax.set_title("MapleGrasp latency by tensor layout")
+    ax.set_title(f"Latency: {figures['shipped']} against {figures['baseline']}")
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(out_dir / "latency.png", dpi=110)
@@ -105,15 +131,16 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    figures = run(frames=args.frames, scenes=args.scenes, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out)
+    figures = run(frames=args.frames, scenes=args.scenes, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, compare=args.compare)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
 
 def add_latency_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     """Add ``bench latency`` to the CLI's ``bench`` subparsers."""
-    bench = bench_subparsers.add_parser("latency", help="MapleGrasp batch-1 latency, shipped layout vs the default one")
-    bench.add_argument("--frames", type=int, default=60, help="detections per layout")
+    bench = bench_subparsers.add_parser("latency", help="batch-1 latency: the shipped layout vs the default one, or ensembling's type table vs none")
+    bench.add_argument("--compare", default="layouts", choices=list(COMPARISONS), help="which two pipelines to time")
+    bench.add_argument("--frames", type=int, default=60, help="detections per pipeline")
     bench.add_argument("--scenes", type=int, default=3)
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")

@@ -360,8 +360,11 @@ class EnsembleOutput(DetectGraspOutput):
     reason: str = Field(description="why, by the rule: the confidence against τ, the chosen candidate's overlap")
     threshold: float = Field(description="τ: below this network confidence the second source's mask is pooled")
     geometric_grasps: bool = Field(description="whether the grasps came from the mask's geometry (else from the network's grasp heads)")
-    grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, or names the network never learnt")
+    grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, names the network never learnt, "
+                                          "or the type the mask looks like")
     grasp_threshold: float = Field(description="τ_q: below this best-grasp quality the grasps come from the mask's geometry")
+    geometric_types: list[str] = Field(description="the types a mask may look like for its grasps to come from its geometry "
+                                                   "(the sweep's table: where geometry beat the network's grasp heads)")
     mask_source: str = Field(description="the second mask source's name")
     candidate_score: float | None = Field(default=None, description="the source's score of the pooled candidate")
 
@@ -372,7 +375,8 @@ class EnsembleOutput(DetectGraspOutput):
     "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the best-overlapping "
     "mask of a second, open-vocabulary source (its best one when the query has words MapleGrasp never learnt, such as "
     "'crimson' or an unseen object's name); propose ranked grasps on it, from MapleGrasp's heads, or from the mask's "
-    "geometry when their quality is low or the query names a thing MapleGrasp never learnt; each lifted to 6-DoF as a grasp handle.",
+    "geometry when their quality is low, the query names a thing MapleGrasp never learnt, or the mask looks like a type whose "
+    "grasps geometry gets right more often (a bottle, a flask); each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
 )
 def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
@@ -402,6 +406,7 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         geometric_grasps=choice.geometric,
         grasp_reason=choice.grasp_reason,
         grasp_threshold=config.grasp_threshold,
+        geometric_types=list(config.geometric_types),
         mask_source=ctx.mask_source.name,
         candidate_score=choice.candidate.score if choice.candidate is not None else None,
     )
