@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
 
     sweep = evaluations.add_parser("ensemble-sweep", help="set ensembling's τ, top_k, τ_q and geometric types on val and val-unseen and record them")
-    sweep.add_argument("--n", type=int, default=1000, help="samples per split to generate and sweep on (1000: one sample is 0.1 point of the 1-point budget)")
+    sweep.add_argument("--n", type=int, default=2000, help="samples per split to generate and sweep on")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
     sweep.add_argument("--data", help="sweep on these val shards instead of generating fresh ones")

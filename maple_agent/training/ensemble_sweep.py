@@ -15,7 +15,7 @@ the seen may lose at most the budget. (Taking the best val-unseen Top-1 within t
 instead, as before, spent the whole budget for 0.3 points on val-unseen.) Written,
 with the checkpoint's sha256 and two slices of the grid through the chosen setting, to
 ``checkpoints/ensemble.json``; re-run it after shipping a new checkpoint:
-``maple-agent eval ensemble-sweep --n 1000``.
+``maple-agent eval ensemble-sweep --n 2000``.
 """
 
 from __future__ import annotations
@@ -175,7 +175,7 @@ def best(rows: list[dict], budget: float = COST_BUDGET) -> dict:
                                        -r["grasp_threshold"], -r["top_k"]))
 
 
-def run(n: int = 1000, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
+def run(n: int = 2000, checkpoint_path: str | Path | None = None, out: str | Path = SHIPPED,
         data_dirs: dict[str, str | Path] | None = None, seed: int = 0, workers: int = 2, progress: bool = True,
         command: str | None = None) -> dict:
     """Sweep both val splits, pick, and write the setting (with two slices of the grid) to ``out``;
