@@ -73,11 +73,12 @@ def table_heights(view: CameraView) -> np.ndarray:
     if valid.sum() < 100:
         raise ToolInputError("the depth image has too few valid pixels to find the table")
     xyz = points[valid]
+    design = np.column_stack([xyz[:, 0], xyz[:, 1], np.ones(len(xyz))])
     near = np.abs(xyz[:, 2] - np.median(xyz[:, 2])) < 0.01
-    for _ in range(3):
-        design = np.column_stack([xyz[near, 0], xyz[near, 1], np.ones(near.sum())])
-        plane, *_ = np.linalg.lstsq(design, xyz[near, 2], rcond=None)
-        residual = xyz[:, 2] - np.column_stack([xyz[:, 0], xyz[:, 1], np.ones(len(xyz))]) @ plane
+    for _ in range(3):  # normal equations: three unknowns, so a 3×3 solve instead of an SVD of the whole image
+        chosen = design[near]
+        plane = np.linalg.solve(chosen.T @ chosen, chosen.T @ xyz[near, 2])
+        residual = xyz[:, 2] - design @ plane
         near = np.abs(residual) < 0.004
     heights = np.full(view.depth.shape, np.nan)
     heights[valid] = residual
