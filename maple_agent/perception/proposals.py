@@ -154,10 +154,17 @@ def segment(view: CameraView, heights: np.ndarray | None = None) -> np.ndarray:
     return labels.astype(np.int32)
 
 
+def footprint_rect(points: np.ndarray) -> tuple[tuple[float, float], tuple[float, float], float]:
+    """cv2's minimum-area rectangle around points' table positions: centre and sides in
+    metres, and the angle (degrees) its first side turns from +x."""
+    (cx, cy), (a, b), angle = cv2.minAreaRect(points[:, :2].astype(np.float32) * 1000.0)  # in mm: cv2 rounds
+    return (cx / 1000.0, cy / 1000.0), (a / 1000.0, b / 1000.0), float(angle)
+
+
 def footprint_sides(points: np.ndarray) -> tuple[float, float]:
     """Long and short side (m) of the minimum-area rectangle around points' table positions."""
-    (_, _), (a, b), _ = cv2.minAreaRect(points[:, :2].astype(np.float32) * 1000.0)  # in mm: cv2 rounds
-    return float(max(a, b)) / 1000.0, float(min(a, b)) / 1000.0
+    _, (a, b), _ = footprint_rect(points)
+    return float(max(a, b)), float(min(a, b))
 
 
 def centre_drop(mask: np.ndarray, heights: np.ndarray) -> float:

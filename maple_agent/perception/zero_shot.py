@@ -13,13 +13,12 @@ further-ranked candidates.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from maple_agent.errors import TargetNotFound
 from maple_agent.perception.detector import Detection
 from maple_agent.perception.grasp_maps import rects_to_maps
-from maple_agent.perception.proposals import MaskSource
+from maple_agent.perception.proposals import MaskSource, footprint_rect
 from maple_agent.types import CameraView, Grasp2D
 
 FINGER_WIDTH = 0.02  # m, the rectangle's short side
@@ -53,19 +52,19 @@ def footprint_axis(view: CameraView, mask: np.ndarray) -> tuple[float, float] | 
     points = points[np.isfinite(points).all(axis=1)]
     if len(points) < 3:
         return None
-    (cx, cy), (a, b), angle = cv2.minAreaRect(points[:, :2].astype(np.float32) * 1000.0)  # in mm: cv2 rounds
+    (cx, cy), (a, b), angle = footprint_rect(points)
     turn = np.deg2rad(angle if a <= b else angle + 90.0)  # the first side (length a) turns by ``angle`` from +x
-    centre = np.array([cx / 1000.0, cy / 1000.0, float(np.median(points[:, 2]))])
+    centre = np.array([cx, cy, float(np.median(points[:, 2]))])
     ends = view.project_world(np.stack([centre, centre + 0.01 * np.array([np.cos(turn), np.sin(turn), 0.0])]))
     du, dv = ends[1] - ends[0]
-    return float(np.arctan2(-dv, du)), max(a, b) / max(min(a, b), 1e-6)
+    return float(np.arctan2(-dv, du)), max(a, b) / max(min(a, b), 1e-9)
 
 
 def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Grasp2D]:
     """Ranked rectangles across the footprint's narrow axis (then other angles for round
     footprints), each as wide as the closing section across it."""
     mask = np.asarray(mask, bool)
-    axis = footprint_axis(view, mask) if mask.sum() >= 3 else None
+    axis = footprint_axis(view, mask)
     if axis is None:
         return []
     theta, aspect = axis
