@@ -8,6 +8,7 @@ Cameras use the OpenCV convention (x right, y down, z forward).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,6 +117,10 @@ class CameraIntrinsics:
         return np.stack([u, v], axis=-1)
 
 
+def _world_points(view: CameraView) -> np.ndarray:
+    return view.intrinsics.deproject(view.depth) @ view.pose.rotation.T + view.pose.position
+
+
 @dataclass(frozen=True)
 class CameraView:
     """One camera's RGB-D frame, with where the camera was.
@@ -131,12 +136,23 @@ class CameraView:
     instance_ids: np.ndarray  # (H, W) int32
     intrinsics: CameraIntrinsics
     pose: Pose  # camera-to-world, OpenCV axes
+    _derived: dict[str, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def derived(self, name: str, compute: Callable[[CameraView], np.ndarray]) -> np.ndarray:
+        """``compute(self)`` once per view, read-only: one detection reads the point cloud and
+        the table's heights in several places (the source, the rule, the geometric grasp)."""
+        if name not in self._derived:
+            value = compute(self)
+            value.setflags(write=False)
+            self._derived[name] = value
+        return self._derived[name]
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_derived": {}}  # a view sent to another process carries its frame, not what was derived from it
 
     def point_cloud(self, stride: int = 1) -> np.ndarray:
-        """World-frame points (H/stride, W/stride, 3) from the depth image."""
-        points = self.intrinsics.deproject(self.depth)[::stride, ::stride]
-        rotation, translation = self.pose.rotation, self.pose.position
-        return points @ rotation.T + translation
+        """World-frame points (H/stride, W/stride, 3) from the depth image (read-only)."""
+        return self.derived("point_cloud", _world_points)[::stride, ::stride]
 
     def project_world(self, points_world: np.ndarray) -> np.ndarray:
         """World points (N, 3) to pixel coordinates (N, 2)."""

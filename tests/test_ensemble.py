@@ -1,6 +1,7 @@
 """The second mask source, mask ensembling and the zero-shot baseline, on real renders."""
 
 import json
+import pickle
 from dataclasses import replace
 from itertools import product
 
@@ -77,6 +78,20 @@ def test_regions_cover_each_object_once_without_instance_ids(world):
         assert abs(best.height - obj.dims[2]) < 0.01
     assert np.nanmedian(np.abs(table_heights(view)[view.instance_ids == 0])) < 0.002
     assert len(ProposalSource().propose(view, "the small round block")) == len(truth)  # no type is both: all still ranked
+
+
+def test_a_views_point_cloud_and_table_heights_are_derived_once_read_only_and_stay_behind_when_it_is_sent(world):
+    view, _ = build(world, *COLOURED)
+    heights, cloud = table_heights(view), view.point_cloud()
+    assert table_heights(view) is heights and np.shares_memory(view.point_cloud(), cloud)  # the source, the rule and the grasp share them
+    np.testing.assert_array_equal(view.point_cloud(2), cloud[::2, ::2])
+    with pytest.raises(ValueError, match="read-only"):
+        heights[0, 0] = 1.0  # a caller cannot spoil them for the next
+    sent = pickle.loads(pickle.dumps(view))  # as to the log's writer process: the frame, not what was derived from it
+    assert sent._derived == {} and len(pickle.dumps(view)) < cloud.nbytes
+    np.testing.assert_array_equal(table_heights(sent), heights)
+    moved = replace(view, depth=view.depth + 0.01)  # another frame: derived afresh
+    assert not np.shares_memory(moved.point_cloud(), cloud) and moved.point_cloud()[..., 2].mean() < cloud[..., 2].mean()
 
 
 # -- relations on hand-built scenes ---------------------------------------------------------------------

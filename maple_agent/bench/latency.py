@@ -77,8 +77,9 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
             frame_ids = range(start, min(start + BLOCK, frames))
             for name in (list(detectors) if block % 2 == 0 else list(reversed(detectors))):
                 for k in frame_ids:
+                    view = replace(views[k % scenes])  # a new frame each time, as from a camera: nothing derived from it yet
                     began = time.perf_counter()
-                    detection = detectors[name](views[k % scenes], QUERIES[k % len(QUERIES)])
+                    detection = detectors[name](view, QUERIES[k % len(QUERIES)])
                     times[name].append((time.perf_counter() - began) * 1000)
                     firsts[name].append(detection.grasps[0] if detection.grasps else None)
             bar.update(len(frame_ids))

@@ -67,7 +67,12 @@ class Region:
 
 def table_heights(view: CameraView) -> np.ndarray:
     """Height (m) of every pixel's point above the table plane fitted to the depth image
-    (least squares on points near the median height, refined twice; NaN where depth is invalid)."""
+    (least squares on points near the median height, refined twice; NaN where depth is
+    invalid); fitted once per view (read-only)."""
+    return view.derived("table_heights", _fit_table_heights)
+
+
+def _fit_table_heights(view: CameraView) -> np.ndarray:
     points = view.point_cloud()
     valid = np.isfinite(points).all(axis=-1) & (view.depth > 0)
     if valid.sum() < 100:
@@ -119,9 +124,9 @@ class _Pieces:
         self.parent[self.find(i)] = self.find(j)
 
 
-def segment(view: CameraView, heights: np.ndarray | None = None) -> np.ndarray:
+def segment(view: CameraView) -> np.ndarray:
     """(H, W) int32 labels of object regions (0 = table or background)."""
-    heights = table_heights(view) if heights is None else heights
+    heights = table_heights(view)
     foreground = np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE
     lab = rgb8_to_lab(view.rgb)
     cut = _jumps(np.nan_to_num(view.depth), DEPTH_JUMP) | _jumps(lab, COLOUR_JUMP, _colour_step)
@@ -198,11 +203,11 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
     )
 
 
-def looks_like(view: CameraView, mask: np.ndarray, heights: np.ndarray | None = None) -> str | None:
+def looks_like(view: CameraView, mask: np.ndarray) -> str | None:
     """The catalog type a given mask's region (a network's, say) most resembles by its
     geometry alone, the way ``grounding`` reads the source's own regions; None when too
     little of it stands above the table to measure."""
-    heights = table_heights(view) if heights is None else heights
+    heights = table_heights(view)
     mask = (np.asarray(mask) > 0.5) & (np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE)  # the object, not the table it bleeds onto
     if mask.sum() < 3:
         return None
@@ -233,7 +238,7 @@ def regions(view: CameraView) -> list[Region]:
     """Every object region of the view with its attributes."""
     heights = table_heights(view)
     points = view.point_cloud()
-    labels = absorb_slivers(segment(view, heights), points)
+    labels = absorb_slivers(segment(view), points)
     return [describe_region(view, labels == k, heights, points) for k in range(1, int(labels.max()) + 1) if (labels == k).any()]
 
 

@@ -35,7 +35,7 @@ from maple_agent.perception.ensemble import SHIPPED, EnsembleConfig, choose
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
-from maple_agent.perception.proposals import MaskSource, ProposalSource, looks_like, table_heights
+from maple_agent.perception.proposals import MaskSource, ProposalSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.training.evaluate import network_outputs, pooled_grasps, sample_view
 from maple_agent.types import CameraView
@@ -118,10 +118,10 @@ def _hit(sample: dict, ranked: list) -> bool:
     return bool(ranked) and grasp_success(ranked[0], rects_to_grasps(sample["rects"]))
 
 
-def _outcome(sample: dict, view: CameraView, heights: np.ndarray, mask: np.ndarray, ranked: list) -> Outcome:
+def _outcome(sample: dict, view: CameraView, mask: np.ndarray, ranked: list) -> Outcome:
     geometric = geometric_grasps(view, mask > 0.5, 1)
     return Outcome(_hit(sample, ranked), _hit(sample, geometric), ranked[0].quality if ranked else 0.0,
-                   mask_iou(mask, sample["mask"] > 0), looks_like(view, mask, heights) or "")
+                   mask_iou(mask, sample["mask"] > 0), looks_like(view, mask) or "")
 
 
 def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, top_ks=TOP_KS, batch_size: int = 32,
@@ -133,12 +133,11 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
         for sample, mask, maps, conf in zip(samples, *network_outputs(detector, samples)):
             text, view = str(sample["text"]), sample_view(sample)
-            heights = table_heights(view)
             unread_words = rule.unsure_words(text)
             confidence.append(float(conf))
             unread.append(bool(unread_words))
             names.append(bool(rule.unread_names(text)))
-            network.append(_outcome(sample, view, heights, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
+            network.append(_outcome(sample, view, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
             candidates = source.propose(view, text)
             outcomes: dict[int, Outcome] = {}
             for k in top_ks:
@@ -148,7 +147,7 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
                     continue
                 key = id(choice.candidate)
                 if key not in outcomes:
-                    outcomes[key] = _outcome(sample, view, heights, choice.mask, pooled_grasps(detector, sample, choice.mask))
+                    outcomes[key] = _outcome(sample, view, choice.mask, pooled_grasps(detector, sample, choice.mask))
                 swapped[k].append(outcomes[key])
     return SplitOutcomes(np.array(confidence), np.array(unread, bool), np.array(names, bool), _columns(network),
                          {k: _columns(v) for k, v in swapped.items()})
