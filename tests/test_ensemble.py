@@ -17,10 +17,11 @@ from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
-from maple_agent.perception.grounding import CENTRE_DROPS, parse
+from maple_agent.perception.grounding import CENTRE_DROPS, TOP_OFFSETS, parse
 from maple_agent.perception.metrics import angle_difference, grasp_success, rects_to_grasps
-from maple_agent.perception.proposals import Candidate, MaskSource, ProposalSource, absorb_slivers, looks_like, regions, table_heights
-from maple_agent.perception.zero_shot import footprint_axis, geometric_grasps
+from maple_agent.perception.proposals import (ABOVE_TABLE, Candidate, MaskSource, ProposalSource, absorb_slivers, footprint_rect, looks_like, regions,
+                                              table_heights, top_offset)
+from maple_agent.perception.zero_shot import RAMP_OFFSET, footprint_axis, geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.training import ensemble_sweep
@@ -120,8 +121,10 @@ def test_relations_pick_the_right_region(world, query, meant):
 
 
 def test_an_open_cup_is_told_from_a_jar_and_a_can_of_its_size_by_its_centre_drop(world):
-    for kind in ("cup", "jar"):  # the shipped table is what rendering each type alone measures
-        assert profiles.measure(world, kind) == pytest.approx(CENTRE_DROPS[kind], abs=0.05)
+    for kind in ("cup", "jar", "wedge"):  # the shipped tables are what rendering each type alone measures
+        measured = profiles.measure(world, kind)
+        assert measured["centre_drop"] == pytest.approx(CENTRE_DROPS[kind], abs=0.05)
+        assert measured["top_offset"] == pytest.approx(TOP_OFFSETS[kind], abs=0.05)
     view, truth = build(world, ("cup", "white", 0.50, 0.12), ("jar", "white", 0.50, -0.12), ("can", "white", 0.62, 0.0))
     for kind in ("cup", "jar", "can"):
         assert picked(view, f"grasp the {kind}") == ids_of(truth, f"white {kind}"), kind
@@ -233,6 +236,30 @@ def test_the_jaws_close_across_the_footprint_on_the_table_not_its_outline_in_per
     theta, _ = footprint_axis(view, mask)
     assert min(angle_difference(theta, t.theta) for t in truths) < np.deg2rad(5)
     assert grasp_success(geometric_grasps(view, mask, 1)[0], truths)
+
+
+@pytest.mark.parametrize("yaw", [0.4, 1.3, 2.2])
+def test_a_ramp_closes_along_its_ridge_even_when_its_mask_misses_its_thin_low_end(world, yaw):
+    """A network's mask often misses a wedge's low tip: what is left is shorter along the
+    slope than along the ridge, so its footprint's narrow axis turns by 90°. Its top sits at
+    one end (a pyramid's in its middle), which says it is a ramp and which way its ridge runs."""
+    spec = SceneSpec("all", 0, (ObjectSpec("wedge", "red", "medium", 1.0, 0.5, 0.05, yaw), ObjectSpec("pyramid", "blue", "medium", 1.0, 0.5, -0.15, yaw)))
+    world.reset(seed=0, scene=spec)
+    wedge, pyramid = world.ground_truth()
+    frame = downsample(world.observe(("overhead",)).view("overhead"))
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    heights = np.nan_to_num(table_heights(view), nan=0.0)
+    masks = {o.label.split()[-1]: (view.instance_ids == o.instance_id) & (heights > ABOVE_TABLE) for o in (wedge, pyramid)}
+    offsets = {kind: top_offset(view.point_cloud()[m], heights[m]) for kind, m in masks.items()}
+    assert offsets["wedge"][1] > RAMP_OFFSET > 0.3 > offsets["pyramid"][1]
+    assert looks_like(view, masks["wedge"]) == "wedge" and looks_like(view, masks["pyramid"]) != "wedge"
+    cut = masks["wedge"] & (heights > 0.015)
+    (_, _), (a, b), angle = footprint_rect(view.point_cloud()[cut])
+    narrow = np.deg2rad(angle if a <= b else angle + 90.0)
+    slope = offsets["wedge"][0] / np.linalg.norm(offsets["wedge"][0])
+    assert abs(np.cos(narrow) * slope[0] + np.sin(narrow) * slope[1]) > 0.9  # the cut footprint's narrow axis runs down the slope
+    truths = rects_to_grasps(grasp_targets(wedge, frame.intrinsics, frame.camera)[0])
+    assert grasp_success(geometric_grasps(view, cut, 1)[0], truths)
 
 
 def test_a_strip_split_off_an_object_joins_it_and_a_lone_one_stays():

@@ -4,9 +4,9 @@ The parser reads the RefGraspNet grammar (noun, colour, size, shape, and one rel
 leftmost / rightmost / nearest / furthest, left of / right of / behind / in front of /
 next to X, between X and Y) but takes any colour of the lexicon, so it reads "the
 crimson can" as readily as "the red can". A noun or shape word is grounded by geometry
-alone: each catalog type's footprint, height, roundness and centre drop at its possible scales gives
-a likelihood, and a word's score is the posterior of the types it denotes. Spatial words
-are world-frame facts seen from the robot: left = +y, behind = +x.
+alone: each catalog type's footprint, height, roundness, centre drop and top offset at its
+possible scales gives a likelihood, and a word's score is the posterior of the types it
+denotes. Spatial words are world-frame facts seen from the robot: left = +y, behind = +x.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e 
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
 DROP_SIGMA = 0.08  # spread of the centre drop around a type's (0.3–0.5 for flasks in clutter)
 # Each type's centre drop (``proposals.centre_drop``) alone under the overhead camera:
-# ``python -m maple_agent.world.profiles``. It tells an open cup from a jar or a can.
+# ``python -m maple_agent.world.profiles`` (its first table). It tells an open cup from a jar or a can.
 CENTRE_DROPS = {
     "box": 0.0,
     "block": 0.0,
@@ -68,6 +68,35 @@ CENTRE_DROPS = {
     "wedge": 0.45,
     "pill": 0.01,
     "dumbbell": 0.03,
+    "plate": 0.0,
+}
+OFFSET_SIGMA = 0.15  # spread of the top offset around a type's
+# Each type's top offset (``proposals.top_offset``) alone under the overhead camera, by the
+# same command (its second table): a wedge's ridge lies along its edge, every other top
+# near its middle.
+TOP_OFFSETS = {
+    "box": 0.01,
+    "block": 0.06,
+    "brick": 0.01,
+    "book": 0.0,
+    "carton": 0.03,
+    "can": 0.03,
+    "tin": 0.0,
+    "puck": 0.01,
+    "jar": 0.03,
+    "ball": 0.02,
+    "golf ball": 0.0,
+    "mug": 0.09,
+    "cup": 0.1,
+    "bottle": 0.04,
+    "flask": 0.09,
+    "bowl": 0.04,
+    "cone": 0.03,
+    "pyramid": 0.02,
+    "hexagon": 0.02,
+    "wedge": 0.81,
+    "pill": 0.01,
+    "dumbbell": 0.0,
     "plate": 0.0,
 }
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
@@ -167,7 +196,7 @@ def parse(query: str) -> ParsedQuery:
 # -- geometry → catalog types ------------------------------------------------------------------
 @lru_cache(maxsize=1)
 def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
-    """Per type and scale: log (long, short, height), expected fill and centre drop; and the scale."""
+    """Per type and scale: log (long, short, height), expected fill, centre drop and top offset; and the scale."""
     names, features, scales = [], [], []
     for kind in CATALOG:
         for wanted in SIZES.values():
@@ -175,7 +204,7 @@ def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
             sx, sy, sz = (d * s for d in kind.size)
             names.append(kind.name)
             features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz), ROUND_FILL if kind.round else SQUARE_FILL,
-                             CENTRE_DROPS[kind.name]])
+                             CENTRE_DROPS[kind.name], TOP_OFFSETS[kind.name]])
             scales.append(s)
     return names, np.array(features), np.array(scales)
 
@@ -185,9 +214,10 @@ def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.nd
     names, protos, scales = _prototypes()
     types = list(dict.fromkeys(names))
     measured = np.array([[np.log(max(r.long_side, 1e-3)), np.log(max(r.short_side, 1e-3)), np.log(max(r.height, 1e-3)), r.fill,
-                          r.centre_drop] for r in regions])
+                          r.centre_drop, r.top_offset] for r in regions])
     d = measured[:, None, :] - protos[None]
-    z2 = (d[..., :3] ** 2).sum(-1) / LOG_SIGMA**2 + d[..., 3] ** 2 / FILL_SIGMA**2 + d[..., 4] ** 2 / DROP_SIGMA**2
+    z2 = ((d[..., :3] ** 2).sum(-1) / LOG_SIGMA**2 + d[..., 3] ** 2 / FILL_SIGMA**2 + d[..., 4] ** 2 / DROP_SIGMA**2
+          + d[..., 5] ** 2 / OFFSET_SIGMA**2)
     like = np.exp(-0.5 * (z2 - z2.min(axis=1, keepdims=True)))
     posterior = np.zeros((len(regions), len(types)))
     scale = np.zeros((len(regions), len(types)))

@@ -27,6 +27,7 @@ DEPTH_JUMP = 0.015  # m between neighbouring pixels: a boundary
 COLOUR_JUMP = 30.0  # ΔE (lightness at half weight) between neighbouring pixels: a boundary
 SAME_COLOUR = 16.0  # ΔE between two touching pieces' median colours: one object
 ENCLOSED = 0.7  # fraction of a piece's outline on another piece: it is inside it (a bowl's floor)
+TOP_FRACTION = 0.85  # of a region's height (95th percentile): its top, for ``top_offset``
 MIN_REGION_FRACTION = 3e-4  # of the image; smaller pieces are noise or slivers
 SLIVER = 0.015  # m: a region whose footprint is narrower is a strip cut off an object (half the thinnest one)
 
@@ -63,6 +64,7 @@ class Region:
     short_side: float
     fill: float  # region pixels / their minimum-area rectangle in the image (circle ≈ 0.79, box ≈ 1)
     centre_drop: float = 0.0  # how far its middle sits below its top, as a fraction of its height (a cup ≈ 0.9)
+    top_offset: float = 0.0  # how far its top sits from its footprint's middle, as a fraction of half its length (a wedge ≈ 0.8)
 
 
 def table_heights(view: CameraView) -> np.ndarray:
@@ -184,6 +186,20 @@ def centre_drop(mask: np.ndarray, heights: np.ndarray) -> float:
     return float(np.clip(1.0 - np.nanmedian(heights[inner]) / top, 0.0, 1.0))
 
 
+def top_offset(points: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, float]:
+    """Where a region's top (its points at least ``TOP_FRACTION`` of its height) sits on the
+    table: the vector (m) from its footprint's centre to the top's, and its length over half
+    the footprint's long side. A wedge's ridge runs along its edge (≈ 0.8); every other
+    catalog type's top is near its middle (< 0.3), tall ones seen in perspective included,
+    since both are taken from the points, not the pixels."""
+    (cx, cy), (a, b), _ = footprint_rect(points)
+    high = heights >= TOP_FRACTION * np.nanpercentile(heights, 95)
+    if not high.any():
+        return np.zeros(2), 0.0
+    offset = points[high, :2].mean(axis=0) - (cx, cy)
+    return offset, float(np.linalg.norm(offset) / max(0.5 * max(a, b), 1e-9))
+
+
 def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
     """Measure one region: colour of its upper half, footprint and height, fill in the image."""
     h = heights[mask]
@@ -200,6 +216,7 @@ def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, poi
         short_side=short_side,
         fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
         centre_drop=centre_drop(mask, heights),
+        top_offset=top_offset(points[mask], h)[1],
     )
 
 

@@ -5,9 +5,9 @@ the region's cross-section at the pads' height, a little below its top: for a so
 standing on the table, seen from above, that section is the pixels whose surface is at
 least that high, so a bottle is taken by its neck and a cone across its upper part,
 not across the footprint. The footprint's minimum-area rectangle, taken on the table from
-the region's points, gives the narrow axis the jaws close along; the section gives the
-centre, the opening (its extent along that axis plus a margin) and the depth at which the
-fingers are 2 cm wide. Round footprints also get the other closing directions, as
+the region's points, gives the narrow axis the jaws close along (a ramp closes along its
+ridge); the section gives the centre, the opening (its extent along that axis plus a
+margin) and the depth at which the fingers are 2 cm wide. Round footprints also get the other closing directions, as
 further-ranked candidates.
 """
 
@@ -18,12 +18,13 @@ import numpy as np
 from maple_agent.errors import TargetNotFound
 from maple_agent.perception.detector import Detection
 from maple_agent.perception.grasp_maps import rects_to_maps
-from maple_agent.perception.proposals import MaskSource, footprint_rect
+from maple_agent.perception.proposals import ABOVE_TABLE, MaskSource, footprint_rect, table_heights, top_offset
 from maple_agent.types import CameraView, Grasp2D
 
 FINGER_WIDTH = 0.02  # m, the rectangle's short side
 OPENING_MARGIN = 1.15  # the opening, as a multiple of the region's narrow extent
 ROUND_ASPECT = 1.2  # long / short side below which a region counts as round
+RAMP_OFFSET = 0.5  # top offset from which a region is a ramp (a wedge ≈ 0.8; every other catalog type < 0.3)
 PAD_DEPTH = 0.025  # m below the region's top where the pads close (half way down a shorter one)
 
 
@@ -47,13 +48,23 @@ def _direction(t: float) -> np.ndarray:
 def footprint_axis(view: CameraView, mask: np.ndarray) -> tuple[float, float] | None:
     """(on-screen angle of the footprint's narrow axis, long / short side) from the region's
     points on the table, not its pixels: seen in perspective a tall object shows a side, and
-    a wedge's high end looms, so the image's outline can turn the narrow axis by 90°."""
-    points = view.point_cloud()[mask & (view.depth > 0)]
-    points = points[np.isfinite(points).all(axis=1)]
+    a wedge's high end looms, so the image's outline can turn the narrow axis by 90°. A ramp
+    (its top at one end: ``top_offset`` ≥ ``RAMP_OFFSET``) is closed along its ridge, on
+    its two upright ends: its footprint is near square, and the low tip, too thin to stand
+    above the table, shortens the side along its slope, so the narrow axis is no guide."""
+    selected = mask & (view.depth > 0)
+    points, heights = view.point_cloud()[selected], table_heights(view)[selected]
+    finite = np.isfinite(points).all(axis=1)
+    points, heights = points[finite], heights[finite]
     if len(points) < 3:
         return None
     (cx, cy), (a, b), angle = footprint_rect(points)
     turn = np.deg2rad(angle if a <= b else angle + 90.0)  # the first side (length a) turns by ``angle`` from +x
+    raised = heights > ABOVE_TABLE
+    if raised.sum() >= 3:
+        offset, fraction = top_offset(points[raised], heights[raised])
+        if fraction >= RAMP_OFFSET:
+            turn = float(np.arctan2(offset[1], offset[0])) + np.pi / 2  # across the slope: along the ridge
     centre = np.array([cx, cy, float(np.median(points[:, 2]))])
     ends = view.project_world(np.stack([centre, centre + 0.01 * np.array([np.cos(turn), np.sin(turn), 0.0])]))
     du, dv = ends[1] - ends[0]
