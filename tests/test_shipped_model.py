@@ -9,16 +9,16 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# On this fixed set (96 samples, seed 7) the shipped model (stage 11) measured Top-1 0.812 /
-# mask IoU 0.851 on test-seen and 0.292 / 0.459 on test-unseen when it was installed (stage 9:
-# 0.781 / 0.861 and 0.281 / 0.465; 96 samples move by ±4 points, n=500 says 0.854 -> 0.856). The floors sit a
+# On this fixed set (96 samples, seed 7) the shipped model (stage 12) measured Top-1 0.823 /
+# mask IoU 0.875 on test-seen and 0.302 / 0.452 on test-unseen when it was installed (stage 11:
+# 0.812 / 0.851 and 0.292 / 0.459; 96 samples move by ±4 points, n=500 says 0.856 -> 0.854). The floors sit a
 # little below, so the test catches a broken checkpoint, loader or pipeline, not noise; the
 # test-seen floor is the goal for this test (Top-1 >= 0.7). Test-unseen's nouns are
 # words the network never learnt (see the model card): ensembling, not the network, is meant
 # to carry those.
 TOP1_FLOOR = {"test-seen": 0.70, "test-unseen": 0.24}
 MASK_IOU_FLOOR = {"test-seen": 0.80, "test-unseen": 0.43}
-ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.833 (stage 11, with the table of geometric types; 0.760 before it)
+ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.854 (stage 12, ramps closed along their ridge; stage 11: 0.833)
 
 
 @pytest.fixture(scope="module")
