@@ -44,7 +44,8 @@ COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e 
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
 DROP_SIGMA = 0.08  # spread of the centre drop around a type's (0.3–0.5 for flasks in clutter)
 # Each type's centre drop (``proposals.centre_drop``) alone under the overhead camera:
-# ``python -m maple_agent.world.profiles`` (its first table). It tells an open cup from a jar or a can.
+# ``python -m maple_agent.world.profiles`` (its first table). It tells an open cup from a
+# jar or a can.
 CENTRE_DROPS = {
     "box": 0.0,
     "block": 0.0,

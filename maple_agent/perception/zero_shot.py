@@ -7,8 +7,8 @@ least that high, so a bottle is taken by its neck and a cone across its upper pa
 not across the footprint. The footprint's minimum-area rectangle, taken on the table from
 the region's points, gives the narrow axis the jaws close along (a ramp closes along its
 ridge); the section gives the centre, the opening (its extent along that axis plus a
-margin) and the depth at which the fingers are 2 cm wide. Round footprints also get the other closing directions, as
-further-ranked candidates.
+margin) and the depth at which the fingers are 2 cm wide. Round footprints also get the
+other closing directions, as further-ranked candidates.
 """
 
 from __future__ import annotations
