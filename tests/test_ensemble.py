@@ -14,13 +14,13 @@ from maple_agent.agent.runner import Runner
 from maple_agent.bench.episodes import plan_for
 from maple_agent.data.refgrasp_sim import RefGraspShards, downsample, generate, grasp_targets
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name
+from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name, rgb8_to_lab
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import CENTRE_DROPS, TOP_OFFSETS, parse
 from maple_agent.perception.metrics import angle_difference, grasp_success, rects_to_grasps
-from maple_agent.perception.proposals import (ABOVE_TABLE, Candidate, MaskSource, ProposalSource, absorb_slivers, footprint_rect, looks_like, regions,
-                                              table_heights, top_offset)
+from maple_agent.perception.proposals import (ABOVE_TABLE, Candidate, MaskSource, ProposalSource, absorb_slivers, centre_drop, describe_region,
+                                              footprint_rect, looks_like, regions, table_heights, top_offset)
 from maple_agent.perception.zero_shot import RAMP_OFFSET, footprint_axis, geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
@@ -53,8 +53,18 @@ def ids_of(truth, label: str) -> int:
 def test_lexicon_reads_multi_word_and_unusual_colour_names():
     assert [w.name for *_, w in find_colour_words("the burnt orange and navy blue mug".split())] == ["burnt orange", "navy blue"]
     assert nearest_name(np.full((5, 3), (220, 20, 60)), ("red", "blue", "green")) == "red"  # crimson's sRGB
+    assert nearest_name(np.full((5, 3), (0, 0, 128))) == "blue"  # navy, in the eleven basic terms a log's label uses
     with pytest.raises(ToolInputError):
         colour("not a colour")
+
+
+def test_an_8_bit_image_converts_to_cielab_as_its_float_values_do():
+    rgb = np.random.default_rng(0).integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    fast = rgb8_to_lab(rgb)  # the table of 256 linear values, float32
+    assert fast.dtype == np.float32 and fast.shape == rgb.shape
+    np.testing.assert_allclose(fast, rgb8_to_lab(rgb.astype(float)), atol=1e-3)
+    np.testing.assert_allclose(rgb8_to_lab(np.array([[255, 255, 255], [0, 0, 0], [255, 0, 0]], np.uint8)),
+                               [[100.0, 0.0, 0.0], [0.0, 0.0, 0.0], [53.24, 80.09, 67.20]], atol=0.05)  # textbook Lab; the matrix has 4 decimals
 
 
 COLOURED = (("block", "red", 0.45, 0.18), ("block", "blue", 0.45, 0.0), ("block", "cyan", 0.45, -0.18),
@@ -79,6 +89,21 @@ def test_regions_cover_each_object_once_without_instance_ids(world):
         assert abs(best.height - obj.dims[2]) < 0.01
     assert np.nanmedian(np.abs(table_heights(view)[view.instance_ids == 0])) < 0.002
     assert len(ProposalSource().propose(view, "the small round block")) == len(truth)  # no type is both: all still ranked
+    for word in ("red", "blue", "black", "green"):
+        assert ProposalSource().propose(view, f"the {word} block")[0].label.startswith(f"{word} ")  # what a log calls it
+
+
+@pytest.mark.parametrize("centre", [(5, 5), (120, 160)])
+def test_a_regions_measures_are_those_of_the_whole_image_also_where_the_image_cuts_it(world, centre):
+    view, _ = build(world, *COLOURED)  # its colours and points; the heights are made up
+    vs, us = np.mgrid[: view.depth.shape[0], : view.depth.shape[1]]
+    r = np.hypot(vs - centre[0], us - centre[1])
+    mask = r < 30
+    cup = np.where(mask, np.where(r < 24, 0.02, 0.08), np.nan)  # a rim around a lower floor; at (5, 5) cut by the image's corner
+    region = describe_region(view, mask, cup, view.point_cloud())
+    assert region.centre_drop == pytest.approx(centre_drop(mask, cup)) and region.centre_drop > 0.5
+    assert region.top_offset == pytest.approx(top_offset(view.point_cloud()[mask], cup[mask])[1])
+    assert region.height == pytest.approx(np.percentile(cup[mask], 95)) and region.mask is mask
 
 
 def test_a_views_point_cloud_and_table_heights_are_derived_once_read_only_and_stay_behind_when_it_is_sent(world):
@@ -344,7 +369,7 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
     carton = ids_of(world.ground_truth(), "green carton")
     with Toolbox(world, log_dir=None, checkpoint=checkpoint_path, mask_source=TallestSource()) as toolbox:
         result = toolbox.call("ensemble_masks", {"query": "the orange puck", "force": True})
-        assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest"
+        assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest" and result["candidate_label"] == "tall"
         assert result["geometric_types"] == list(EnsembleConfig.load().geometric_types) and "carton" in result["geometric_types"]
         assert result["geometric_grasps"] and "looks like a carton" in result["grasp_reason"]  # the tallest thing, read by its geometry
         record = toolbox.store.mask(result["mask_id"])

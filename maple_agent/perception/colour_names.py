@@ -18,6 +18,7 @@ import re
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 from maple_agent.errors import ToolInputError
@@ -35,17 +36,30 @@ def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
 
 _RGB_TO_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
 _WHITE = _RGB_TO_XYZ.sum(axis=1)  # D65
+_LINEAR_TO_WHITE_XYZ = _RGB_TO_XYZ / _WHITE[:, None]  # XYZ over the white point's
+_F_TO_LAB = np.array([[0.0, 116.0, 0.0, -16.0], [500.0, -500.0, 0.0, 0.0], [0.0, 200.0, -200.0, 0.0]])  # (f(X), f(Y), f(Z), 1) → Lab
+_LINEAR_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)  # each 8-bit sRGB value's linear one
 
 
 def linear_to_lab(linear: np.ndarray) -> np.ndarray:
-    """Linear RGB (..., 3), clipped to [0, 1] as a sensor saturates → CIELAB (..., 3)."""
-    xyz = np.clip(linear, 0.0, 1.0) @ _RGB_TO_XYZ.T / _WHITE
-    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
-    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+    """Linear RGB (..., 3), clipped to [0, 1] as a sensor saturates → CIELAB (..., 3), in
+    float32 for float32 input (a camera image: cv2's per-pixel transforms, ~10× numpy's)."""
+    linear = np.asarray(linear)
+    dtype = np.float32 if linear.dtype == np.float32 else np.float64
+    flat = np.clip(linear, 0.0, 1.0).astype(dtype, copy=False).reshape(-1, 1, 3)
+    xyz = cv2.transform(flat, _LINEAR_TO_WHITE_XYZ.astype(dtype))
+    f = cv2.pow(xyz, 1.0 / 3.0)  # xyz >= 0: the cube root
+    small = xyz <= (6 / 29) ** 3
+    f[small] = xyz[small] / (3 * (6 / 29) ** 2) + 4 / 29
+    return cv2.transform(f, _F_TO_LAB.astype(dtype)).reshape(linear.shape)
 
 
 def rgb8_to_lab(rgb: np.ndarray) -> np.ndarray:
-    return linear_to_lab(srgb_to_linear(np.asarray(rgb, dtype=float) / 255.0))
+    """sRGB in 0–255 → CIELAB; an 8-bit image goes through a table of the 256 linear values (float32)."""
+    rgb = np.asarray(rgb)
+    if rgb.dtype == np.uint8:
+        return linear_to_lab(_LINEAR_BYTES[rgb])
+    return linear_to_lab(srgb_to_linear(rgb.astype(float) / 255.0))
 
 
 def delta_e(lab: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -117,16 +131,11 @@ def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray) -> np.ndarra
     return cost.min(axis=0)
 
 
-@lru_cache(maxsize=1)
-def _lexicon_table() -> tuple[list[str], np.ndarray]:
-    words = list(lexicon().values())
-    return [w.name for w in words], np.stack([w.lab for w in words])
+BASIC_NAMES = ("black", "white", "red", "green", "yellow", "blue", "brown", "purple", "pink", "orange", "grey")
+# Berlin and Kay's eleven basic colour terms: what a reader of a log calls a patch's colour
 
 
-def nearest_name(rgb_pixels: np.ndarray, names: tuple[str, ...] | None = None) -> str:
-    """The lexicon name (or one of ``names``) that fits a patch best."""
-    if names:
-        labels, labs = list(names), np.stack([colour(n).lab for n in names])
-    else:
-        labels, labs = _lexicon_table()
-    return labels[int(np.argmin(patch_distances(rgb_pixels, labs)))]
+def nearest_name(rgb_pixels: np.ndarray, names: tuple[str, ...] = BASIC_NAMES) -> str:
+    """The one of ``names`` (lexicon names) that fits a patch best."""
+    labs = np.stack([colour(n).lab for n in names])
+    return names[int(np.argmin(patch_distances(rgb_pixels, labs)))]

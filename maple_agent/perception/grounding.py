@@ -281,7 +281,8 @@ def relation_truth(relation: str, xy: np.ndarray, radius: np.ndarray, anchors: l
 
 
 def ground(query: str | ParsedQuery, regions: list[Region]) -> list[tuple[int, float, str]]:
-    """(region index, score, label), best first, for every region."""
+    """(region index, score, label), best first, for every region; the label names its
+    colour in basic terms and the type it looks like, "red can"."""
     parsed = parse(query) if isinstance(query, str) else query
     if not regions:
         return []

@@ -29,6 +29,7 @@ SAME_COLOUR = 16.0  # ΔE between two touching pieces' median colours: one objec
 ENCLOSED = 0.7  # fraction of a piece's outline on another piece: it is inside it (a bowl's floor)
 TOP_FRACTION = 0.85  # of a region's height (95th percentile): its top, for ``top_offset``
 MIN_REGION_FRACTION = 3e-4  # of the image; smaller pieces are noise or slivers
+FIT_STRIDE = 4  # the table plane is fitted to every 4th row and column's points: three unknowns need few
 SLIVER = 0.015  # m: a region whose footprint is narrower is a strip cut off an object (half the thinnest one)
 
 
@@ -76,19 +77,19 @@ def table_heights(view: CameraView) -> np.ndarray:
 
 def _fit_table_heights(view: CameraView) -> np.ndarray:
     points = view.point_cloud()
-    valid = np.isfinite(points).all(axis=-1) & (view.depth > 0)
+    valid = np.isfinite(view.depth) & (view.depth > 0)
     if valid.sum() < 100:
         raise ToolInputError("the depth image has too few valid pixels to find the table")
-    xyz = points[valid]
+    xyz = points[::FIT_STRIDE, ::FIT_STRIDE][valid[::FIT_STRIDE, ::FIT_STRIDE]]
     design = np.column_stack([xyz[:, 0], xyz[:, 1], np.ones(len(xyz))])
     near = np.abs(xyz[:, 2] - np.median(xyz[:, 2])) < 0.01
-    for _ in range(3):  # normal equations: three unknowns, so a 3×3 solve instead of an SVD of the whole image
+    for _ in range(3):  # normal equations: three unknowns, so a 3×3 solve instead of an SVD
         chosen = design[near]
         plane = np.linalg.solve(chosen.T @ chosen, chosen.T @ xyz[near, 2])
-        residual = xyz[:, 2] - design @ plane
-        near = np.abs(residual) < 0.004
-    heights = np.full(view.depth.shape, np.nan)
-    heights[valid] = residual
+        near = np.abs(xyz[:, 2] - design @ plane) < 0.004
+    with np.errstate(invalid="ignore"):
+        heights = points[..., 2] - (plane[0] * points[..., 0] + plane[1] * points[..., 1] + plane[2])
+    heights[~valid] = np.nan
     return heights
 
 
@@ -126,34 +127,51 @@ class _Pieces:
         self.parent[self.find(i)] = self.find(j)
 
 
+def _window(top: int, left: int, height: int, width: int, pad: int, shape: tuple[int, ...]) -> tuple[slice, slice]:
+    """A box grown by ``pad`` pixels, clipped to the image: where a local operation on a
+    piece (a dilation that reaches ``pad``) can see everything it would on the whole image."""
+    return (slice(max(top - pad, 0), min(top + height + pad, shape[0])), slice(max(left - pad, 0), min(left + width + pad, shape[1])))
+
+
+def _mask_window(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
+    """``_window`` around a mask's pixels."""
+    left, top, width, height = cv2.boundingRect(np.asarray(mask, bool).view(np.uint8))
+    return _window(top, left, height, width, pad, mask.shape)
+
+
 def segment(view: CameraView) -> np.ndarray:
     """(H, W) int32 labels of object regions (0 = table or background)."""
     heights = table_heights(view)
     foreground = np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE
     lab = rgb8_to_lab(view.rgb)
     cut = _jumps(np.nan_to_num(view.depth), DEPTH_JUMP) | _jumps(lab, COLOUR_JUMP, _colour_step)
-    n, pieces = cv2.connectedComponents((foreground & ~cut).astype(np.uint8), connectivity=4)
+    n, pieces, stats, _ = cv2.connectedComponentsWithStats((foreground & ~cut).astype(np.uint8), connectivity=4)
     min_px = max(4, int(MIN_REGION_FRACTION * foreground.size))
-    sizes = np.bincount(pieces.ravel(), minlength=n)
+    sizes = stats[:, cv2.CC_STAT_AREA]
     kept = [i for i in range(1, n) if sizes[i] >= min_px]
+    windows = {i: _window(*(int(stats[i, c]) for c in (cv2.CC_STAT_TOP, cv2.CC_STAT_LEFT, cv2.CC_STAT_HEIGHT, cv2.CC_STAT_WIDTH)),
+                          2, pieces.shape) for i in kept}  # 2: the 5×5 dilation's reach
     union = _Pieces(n)
     kernel = np.ones((5, 5), np.uint8)
-    colours = {i: np.median(lab[pieces == i], axis=0) for i in kept}
+    colours = {i: np.median(lab[windows[i]][pieces[windows[i]] == i], axis=0) for i in kept}
     for i in kept:
-        own = pieces == i
-        ring = (cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own & foreground
-        neighbours = np.bincount(pieces[ring], minlength=n)
-        outline = max(int(((cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own).sum()), 1)
+        box = windows[i]
+        own = pieces[box] == i
+        around = (cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own
+        ring = around & foreground[box]
+        neighbours = np.bincount(pieces[box][ring], minlength=n)
+        outline = max(int(around.sum()), 1)
         for j in kept:
             if j == i or neighbours[j] == 0:
                 continue
-            enclosed = (neighbours[j] + (ring & cut).sum()) / outline > ENCLOSED and sizes[j] > sizes[i]
+            enclosed = (neighbours[j] + (ring & cut[box]).sum()) / outline > ENCLOSED and sizes[j] > sizes[i]
             if enclosed or _colour_step(colours[i] - colours[j]) < SAME_COLOUR:
                 union.join(i, j)
-    labels = np.zeros_like(pieces)
-    roots = {}
+    roots: dict[int, int] = {}
+    relabel = np.zeros(n, np.int32)
     for i in kept:
-        labels[pieces == i] = roots.setdefault(union.find(i), len(roots) + 1)
+        relabel[i] = roots.setdefault(union.find(i), len(roots) + 1)
+    labels = relabel[pieces]
     for _ in range(3):  # the cut pixels go to the region beside them
         grown = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(labels.dtype)
         fill = (labels == 0) & foreground & (grown > 0)
@@ -174,16 +192,29 @@ def footprint_sides(points: np.ndarray) -> tuple[float, float]:
     return float(max(a, b)), float(min(a, b))
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    """``np.nanpercentile(values, q)`` (linear) of a 1-D array without its ~50 µs of overhead,
+    which is most of the cost on a region's few hundred pixels (it takes five)."""
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return float("nan")
+    position = q / 100.0 * (len(values) - 1)
+    low = int(position)
+    high = min(low + 1, len(values) - 1)
+    part = np.partition(values, (low, high))
+    return float(part[low] + (part[high] - part[low]) * (position - low))
+
+
 def centre_drop(mask: np.ndarray, heights: np.ndarray) -> float:
     """1 − the median height of a region's inner half (the pixels at least half as far from
     its outline as its deepest one) over its top (95th percentile): 0 for a lid or a flat
     top, ≈ 0.03 for a dome, ≈ 0.9 for an open cup whose floor the camera sees."""
     depth_in = cv2.distanceTransform(np.asarray(mask, np.uint8), cv2.DIST_L2, 3)
     inner = mask & (depth_in >= 0.5 * depth_in.max())
-    top = np.nanpercentile(heights[mask], 95)
+    top = _percentile(heights[mask], 95)
     if not np.isfinite(top) or top <= 0 or not inner.any():
         return 0.0
-    return float(np.clip(1.0 - np.nanmedian(heights[inner]) / top, 0.0, 1.0))
+    return float(np.clip(1.0 - _percentile(heights[inner], 50) / top, 0.0, 1.0))
 
 
 def top_offset(points: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, float]:
@@ -193,7 +224,7 @@ def top_offset(points: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, flo
     catalog type's top is near its middle (< 0.3), tall ones seen in perspective included,
     since both are taken from the points, not the pixels."""
     (cx, cy), (a, b), _ = footprint_rect(points)
-    high = heights >= TOP_FRACTION * np.nanpercentile(heights, 95)
+    high = heights >= TOP_FRACTION * _percentile(heights, 95)
     if not high.any():
         return np.zeros(2), 0.0
     offset = points[high, :2].mean(axis=0) - (cx, cy)
@@ -202,21 +233,24 @@ def top_offset(points: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, flo
 
 def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
     """Measure one region: colour of its upper half, footprint and height, fill in the image."""
-    h = heights[mask]
-    upper = mask & (heights >= np.median(h))
-    long_side, short_side = footprint_sides(points[mask])
-    vs, us = np.nonzero(mask)
+    box = _mask_window(mask, 1)  # 1: a zero border, so the distance transform sees the outline it would on the whole image
+    local, heights, points = mask[box], heights[box], points[box]
+    h = heights[local]
+    upper = local & (heights >= _percentile(h, 50))
+    long_side, short_side = footprint_sides(points[local])
+    vs, us = np.nonzero(local)
     (_, _), (ia, ib), _ = cv2.minAreaRect(np.column_stack([us, vs]).astype(np.float32))
+    rgb = view.rgb[box]
     return Region(
         mask=mask,
-        rgb=view.rgb[upper] if upper.sum() >= 3 else view.rgb[mask],
-        centre=np.median(points[mask], axis=0),
-        height=float(np.percentile(h, 95)),
+        rgb=rgb[upper] if upper.sum() >= 3 else rgb[local],
+        centre=np.median(points[local], axis=0),
+        height=_percentile(h, 95),
         long_side=long_side,
         short_side=short_side,
-        fill=float(min(mask.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
-        centre_drop=centre_drop(mask, heights),
-        top_offset=top_offset(points[mask], h)[1],
+        fill=float(min(local.sum() / max((ia + 1) * (ib + 1), 1.0), 1.0)),
+        centre_drop=centre_drop(local, heights),
+        top_offset=top_offset(points[local], h)[1],
     )
 
 
@@ -239,15 +273,16 @@ def absorb_slivers(labels: np.ndarray, points: np.ndarray) -> np.ndarray:
     labels = labels.copy()
     kernel = np.ones((3, 3), np.uint8)
     for k in range(1, int(labels.max()) + 1):
-        own = labels == k
+        box = _mask_window(labels == k, 1)  # 1: the 3×3 dilation's reach
+        own = labels[box] == k
         if own.sum() < 3:
             continue
-        if footprint_sides(points[own])[1] >= SLIVER:
+        if footprint_sides(points[box][own])[1] >= SLIVER:
             continue
-        touching = labels[(cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own]
+        touching = labels[box][(cv2.dilate(own.astype(np.uint8), kernel) > 0) & ~own]
         touching = touching[(touching > 0) & (touching != k)]
         if touching.size:
-            labels[own] = np.bincount(touching).argmax()
+            labels[box][own] = np.bincount(touching).argmax()
     return labels
 
 

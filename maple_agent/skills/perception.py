@@ -367,6 +367,7 @@ class EnsembleOutput(DetectGraspOutput):
                                                    "(the sweep's table: where geometry beat the network's grasp heads)")
     mask_source: str = Field(description="the second mask source's name")
     candidate_score: float | None = Field(default=None, description="the source's score of the pooled candidate")
+    candidate_label: str | None = Field(default=None, description="what the source calls the pooled candidate, e.g. 'red can'")
 
 
 @skill(
@@ -409,6 +410,7 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         geometric_types=list(config.geometric_types),
         mask_source=ctx.mask_source.name,
         candidate_score=choice.candidate.score if choice.candidate is not None else None,
+        candidate_label=choice.candidate.label if choice.candidate is not None else None,
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -174,11 +174,12 @@ def latency_ms(detect, split: str, frames: int = 20, seed: int = 0) -> float:
     world = World()
     world.reset(seed=seed, split=CATALOG_SPLIT[split], n_objects=6)
     view = world.observe(("overhead",)).view("overhead")
-    detect(view, "the red object")  # warm-up
+    detect(replace(view), "the red object")  # warm-up
     times = []
     for k in range(frames):
+        frame = replace(view)  # a new frame each time, as from a camera: nothing derived from it yet
         start = time.perf_counter()
-        detect(view, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
+        detect(frame, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
         times.append(time.perf_counter() - start)
     world.close()
     return float(np.median(times) * 1000)
