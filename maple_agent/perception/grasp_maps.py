@@ -14,6 +14,7 @@ from maple_agent.types import Grasp2D
 
 WIDTH_SCALE = 40.0  # px: width maps hold width / WIDTH_SCALE so they live near [0, 1]
 CENTRE_FRACTION = 0.5  # only the middle of a rectangle along the closing axis is labelled graspable
+ANGLE_SIGMA = 4.0  # px: a peak's angle is the quality-weighted mean of the doubled-angle vectors this far around it
 
 
 ONE_ANGLE, TWO_ANGLES = 1.0, 2.0  # the angle channel's values: one right angle, or two at 90° (either is right)
@@ -81,8 +82,17 @@ def extract_grasps(
     finger_px: float = 5.0,
     min_quality: float = 0.05,
 ) -> list[Grasp2D]:
-    """Top-``k`` peaks of the quality map (inside ``mask``), with non-maximum suppression."""
+    """Top-``k`` peaks of the quality map (inside ``mask``), with non-maximum suppression.
+
+    Each peak's angle is read from the quality-weighted mean of the angle vectors around it
+    (``ANGLE_SIGMA``), not from its pixel alone: where the network is unsure of the angle
+    its vector there is short and turns from pixel to pixel, and the graspable
+    neighbourhood agrees better (val, 2000 samples, the network alone: Top-1 0.8725 →
+    0.8805, 28 won and 12 lost; a smoothed width lost as many as it won, so width stays the pixel's).
+    """
     quality, cos2, sin2, width = (np.asarray(m, np.float32) for m in maps[:4])
+    reach = (int(4 * ANGLE_SIGMA) | 1, int(4 * ANGLE_SIGMA) | 1)
+    cos2, sin2 = (cv2.GaussianBlur(np.clip(quality, 0.0, None) * c, reach, ANGLE_SIGMA) for c in (cos2, sin2))
     quality = cv2.GaussianBlur(quality, (5, 5), 1.0)
     if mask is not None:
         quality = quality * (np.asarray(mask) > 0.5)
