@@ -63,6 +63,15 @@ def _cmd_eval_perception(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_card(args: argparse.Namespace) -> int:
+    from maple_agent.perception.maplegrasp.checkpoint import shipped_checkpoint
+    from maple_agent.training.train import remeasure
+
+    target = remeasure(args.checkpoint or shipped_checkpoint(), eval_n=args.n)
+    print(json.dumps({"card": str(target.with_suffix(".md")), "figures": str(target.with_suffix(".json"))}))
+    return 0
+
+
 def _cmd_eval_sweep(args: argparse.Namespace) -> int:
     from maple_agent.training.ensemble_sweep import run
 
@@ -138,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=str(ENSEMBLE_FILE), help="where the setting goes (default: the shipped file)")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_cmd_eval_sweep)
+    card = evaluations.add_parser("card", help="re-measure a shipped checkpoint's model-card figures with this code (its weights stay)")
+    card.add_argument("--checkpoint", help="a shipped checkpoint (default: maple_agent/checkpoints/maplegrasp.pt)")
+    card.add_argument("--n", type=int, default=500, help="fresh test samples per split")
+    card.set_defaults(func=_cmd_eval_card)
 
     bench = commands.add_parser("bench", help="benchmarks: figures as JSON, a table and a plot")
     benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)

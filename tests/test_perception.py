@@ -1,10 +1,13 @@
 """Grasp maps, the paper's metric, the MapleGrasp network, checkpoints and the 6-DoF lifter."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 import torch
 
-from maple_agent.errors import GraspFailed
+from maple_agent.errors import GraspFailed, ToolInputError
 from maple_agent.perception.grasp_maps import ONE_ANGLE, TWO_ANGLES, extract_grasps, rects_to_maps
 from maple_agent.perception.lift6d import lift_to_6dof
 from maple_agent.perception.maplegrasp import checkpoint
@@ -206,7 +209,7 @@ def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
     figures = [{"split": "test-seen", "n": 4, "top1": 0.5, "top5": 0.75, "mask_iou": 0.6, "by_band": {"L1": 1.0}, "latency_ms_median": 9.0}]
     card = write_model_card(tmp_path / "card.md", meta, figures).read_text()
     assert "Why this run: the labels changed." in card and "maple-agent data generate ..." in card
-    assert "not a note" not in card and "| test-seen | 4 | 0.500 |" in card
+    assert "not a note" not in card and "| test-seen | maplegrasp | 4 | 0.500 |" in card
     assert "more often" not in card
     meta["train_config"]["type_weights"] = {"wedge": 3.0}
     assert "these target types more often: {'wedge': 3.0}" in write_model_card(tmp_path / "card3.md", meta, figures).read_text()
@@ -235,7 +238,7 @@ def test_lost_top1_is_split_into_wrong_objects_and_wrong_grasps_by_type(tmp_path
     assert failures["by_type"]["wedge"]["wrong_grasp_on_right_object"] == 1 and failures["by_type"]["mug"]["wrong_object"] == 1
     figures = [{"split": "val", "latency_ms_median": 9.0, **scored.figures()}]
     card = write_model_card(tmp_path / "card.md", {"train_config": {"data": []}}, figures).read_text()
-    assert "| val | 3 | 1 | 1 | wedge 1/2 |" in card
+    assert "| val | maplegrasp | 3 | 1 | 1 | wedge 1/2 |" in card
 
 
 def test_lifting_the_oracle_rectangle_recovers_a_6dof_grasp_on_the_object(world):
@@ -278,3 +281,31 @@ def test_lifting_a_rectangle_on_the_bare_table_fails_clearly(world):
     u, v = view.project_world(np.array([[obj.pose.position[0], -obj.pose.position[1] or 0.2, 0.0]]))[0]
     with pytest.raises(GraspFailed, match="no object points"):
         lift_to_6dof(view, Grasp2D(u, v, 0.0, 20, 5))
+
+
+def test_a_shipped_cards_figures_are_remeasured_with_this_code_and_keep_its_record(tmp_path):
+    from maple_agent.perception.maplegrasp.checkpoint import shipped_checkpoint
+    from maple_agent.training.train import remeasure
+
+    shipped = shipped_checkpoint("standard-l1")
+    target = tmp_path / "model.pt"
+    shutil.copyfile(shipped, target)
+    with pytest.raises(ToolInputError, match="figures file"):
+        remeasure(target, eval_n=4)
+    shutil.copyfile(shipped.with_suffix(".json"), target.with_suffix(".json"))
+    before = json.loads(target.with_suffix(".json").read_text())
+    remeasure(target, eval_n=4)
+    after = json.loads(target.with_suffix(".json").read_text())
+    assert [(f["split"], f["n"], f["variant"]) for f in after["figures"]] == [("test-seen", 4, "standard-l1"), ("test-unseen", 4, "standard-l1")]
+    assert after["meta"] == before["meta"] and after["last_losses"] == before["last_losses"] is not None
+    card = target.with_suffix(".md").read_text()
+    assert "| test-seen | standard-l1 | 4 |" in card and json.dumps(before["last_losses"]) in card
+
+
+def test_eval_says_which_of_a_test_splits_goals_its_figures_meet():
+    from maple_agent.training.evaluate import goals_met
+
+    seen = goals_met({"top1": 0.91, "mask_iou": 0.84, "latency_ms_median": 40.0}, "test-seen")
+    assert {name: g["met"] for name, g in seen.items()} == {"top1": True, "mask_iou": False, "latency_ms_median": True}
+    assert seen["top1"] == {"goal": 0.90, "measured": 0.91, "met": True}
+    assert set(goals_met({"top1": 0.7, "latency_ms_median": 41.0}, "test-unseen")) == {"top1", "latency_ms_median"}

@@ -235,7 +235,21 @@ def evaluate(
     )
     if method == "maplegrasp+ensemble":
         figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
+    if split in GOALS:
+        figures["goals"] = goals_met(figures, split)
     return figures
+
+
+GOALS = {  # issue 3's: (figure, the goal, whether it is a floor) per test split
+    "test-seen": (("top1", 0.90, True), ("mask_iou", 0.85, True), ("latency_ms_median", 40.0, False)),
+    "test-unseen": (("top1", 0.75, True), ("latency_ms_median", 40.0, False)),
+}
+
+
+def goals_met(figures: dict, split: str) -> dict:
+    """Each goal of ``split`` beside the figure measured for it, and whether it is met."""
+    return {name: {"goal": goal, "measured": figures[name], "met": bool(figures[name] >= goal if floor else figures[name] <= goal)}
+            for name, goal, floor in GOALS[split]}
 
 
 COMPARED = (("maplegrasp", False), ("maplegrasp", True), ("no-pooling", True), ("standard-l1", True))

@@ -63,13 +63,13 @@ def _failure_lines(figures: list[dict]) -> list[str]:
         return []
     iou = rows[0]["failures"]["right_object_iou"]
     lines = ["", f"## Where Top-1 is lost (a mask with IoU < {iou} found the wrong object)", "",
-             "| split | n | wrong object | wrong grasp on the right object | most grasp failures (failed / samples) |",
-             "|---|---|---|---|---|"]
+             "| split | variant | n | wrong object | wrong grasp on the right object | most grasp failures (failed / samples) |",
+             "|---|---|---|---|---|---|"]
     for f in rows:
         every, by_type = f["failures"]["all"], f["failures"]["by_type"]
         worst = sorted(by_type.items(), key=lambda item: -item[1]["wrong_grasp_on_right_object"])[:3]
         named = ", ".join(f"{t} {c['wrong_grasp_on_right_object']}/{c['n']}" for t, c in worst if c["wrong_grasp_on_right_object"])
-        lines.append(f"| {f['split']} | {every['n']} | {every['wrong_object']} | {every['wrong_grasp_on_right_object']} | {named or '—'} |")
+        lines.append(f"| {f['split']} | {f.get('variant', 'maplegrasp')} | {every['n']} | {every['wrong_object']} | {every['wrong_grasp_on_right_object']} | {named or '—'} |")
     return lines
 
 
@@ -96,16 +96,17 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
         f"- parameters: {meta.get('params')}",
         *(["", "## Notes (the run's config)", "", "```", *notes, "```"] if (notes := config_notes(config.get("command", ""))) else []),
         "",
-        "## Figures (`maple-agent eval perception --split SPLIT --n N --json`)",
+        "## Figures (`maple-agent eval perception --split SPLIT --variant VARIANT --n N --json`)",
         "",
-        "| split | n | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 | latency ms |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| split | variant | n | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 | latency ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for f in figures:
         bands = [f["by_band"].get(f"L{b}") for b in range(1, 5)]
         band_cells = " | ".join("—" if b is None else f"{b:.3f}" for b in bands)
         lines.append(
-            f"| {f['split']} | {f['n']} | {f['top1']:.3f} | {f['top5']:.3f} | {f['mask_iou']:.3f} | {band_cells} | {f['latency_ms_median']:.1f} |"
+            f"| {f['split']} | {f.get('variant', 'maplegrasp')} | {f['n']} | {f['top1']:.3f} | {f['top5']:.3f} | {f['mask_iou']:.3f} | "
+            f"{band_cells} | {f['latency_ms_median']:.1f} |"
         )
     lines += _failure_lines(figures)
     if curves:

@@ -238,20 +238,52 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     return path
 
 
+CARD_SPLITS = ("test-seen", "test-unseen")
+
+
 def ship(run_checkpoint: Path, config: TrainConfig, eval_n: int = 500) -> Path:
     """Evaluate a finished run on fresh test scenes and install it, with its model card, in the package."""
     import shutil
 
-    from maple_agent.training.evaluate import evaluate
-    from maple_agent.training.model_card import write_model_card
-
-    figures = [evaluate(split, eval_n, run_checkpoint, config.variant) for split in ("test-seen", "test-unseen")]
+    figures = card_figures(run_checkpoint, config.variant, eval_n)
     target = checkpoint.shipped_checkpoint(config.variant, config.ablation)
     target.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_checkpoint, target)
     _, _, meta = checkpoint.load(target)
     curves_path = Path(config.out) / "curves.jsonl"
     curves = [json.loads(line) for line in curves_path.read_text().splitlines()] if curves_path.is_file() else []
-    (target.with_suffix(".json")).write_text(json.dumps({"meta": meta, "figures": figures}, indent=2))
-    write_model_card(target.with_suffix(".md"), meta, figures, curves)
+    write_card(target, meta, figures, curves[-1] if curves else None)
     return target
+
+
+def remeasure(target: Path, eval_n: int = 500) -> Path:
+    """Re-measure a shipped checkpoint's card figures with this code: the weights stay, the
+    figures follow what turns the network's maps into grasps (``extract_grasps``) and the rules."""
+    target = Path(target)
+    record = target.with_suffix(".json")
+    if not record.is_file():
+        raise ToolInputError(f"{record} is missing: a shipped checkpoint has its figures file beside it")
+    _, _, meta = checkpoint.load(target)
+    figures = card_figures(target, meta["train_config"]["variant"], eval_n)
+    write_card(target, meta, figures, json.loads(record.read_text()).get("last_losses"))
+    return target
+
+
+def card_figures(path: Path, variant: str, eval_n: int) -> list[dict]:
+    """The card's figures: the network on both test splits, and with mask ensembling (the
+    shipped perception path) where the shipped ensembling setting was swept for these weights."""
+    from maple_agent.perception.ensemble import EnsembleConfig
+    from maple_agent.training.evaluate import evaluate
+
+    variants = [variant]
+    if variant == "maplegrasp" and EnsembleConfig.load().checkpoint_sha256 == checkpoint.sha256(path):
+        variants.append("maplegrasp+ensemble")
+    return [evaluate(split, eval_n, path, v) for v in variants for split in CARD_SPLITS]
+
+
+def write_card(target: Path, meta: dict, figures: list[dict], last_losses: dict | None) -> None:
+    """A shipped checkpoint's figures file (the record) and its model card, made from it."""
+    from maple_agent.training.model_card import write_model_card
+
+    target.with_suffix(".json").write_text(json.dumps({"meta": meta, "figures": figures, "last_losses": last_losses}, indent=2))
+    write_model_card(target.with_suffix(".md"), meta, figures, [last_losses] if last_losses else None)
