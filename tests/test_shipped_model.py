@@ -9,9 +9,10 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# On this fixed set (96 samples, seed 7) the shipped model (stage 12) measured Top-1 0.823 /
-# mask IoU 0.875 on test-seen and 0.302 / 0.452 on test-unseen when it was installed (stage 11:
-# 0.812 / 0.851 and 0.292 / 0.459; 96 samples move by ±4 points, n=500 says 0.856 -> 0.854). The floors sit a
+# On this fixed set (96 samples, seed 7) the shipped model (stage 12) measures Top-1 0.844 /
+# mask IoU 0.875 on test-seen and 0.302 / 0.452 on test-unseen, each grasp's angle read from
+# its neighbourhood (0.823 on test-seen when it was read at the peak pixel; stage 11: 0.812 /
+# 0.851 and 0.292 / 0.459; 96 samples move by ±4 points, n=500 says 0.862). The floors sit a
 # little below, so the test catches a broken checkpoint, loader or pipeline, not noise; the
 # test-seen floor is the goal for this test (Top-1 >= 0.7). Test-unseen's nouns are
 # words the network never learnt (see the model card): ensembling, not the network, is meant
