@@ -409,3 +409,8 @@ def test_pooling_a_second_mask_reuses_the_first_pass_and_changes_nothing(world):
     np.testing.assert_allclose(reused.mask, fresh.mask, atol=1e-5)
     assert [(g.u, g.v, round(g.theta, 5)) for g in reused.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in fresh.grasps]
     assert detector.detect(view, "the blue ball", reuse=first).features is not first.features  # another query: computed afresh
+    bare = detector.detect(view, "the red can", grasps=False)  # what ensembling asks first: the mask and its confidence
+    assert bare.grasps == [] and bare.quality is None and bare.confidence == pytest.approx(first.confidence)
+    completed = detector.detect(view, "the red can", reuse=bare)  # the grasp heads alone, on the network's own mask
+    np.testing.assert_allclose(completed.quality, first.quality, atol=1e-6)
+    assert [(g.u, g.v, round(g.theta, 5)) for g in completed.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in first.grasps]

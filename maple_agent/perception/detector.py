@@ -31,7 +31,7 @@ class Detection:
     query: str
     mask: np.ndarray  # (H, W) mask probability at the view's resolution
     confidence: float  # mean mask probability over the predicted region
-    quality: np.ndarray  # (H, W) grasp quality at the view's resolution
+    quality: np.ndarray | None  # (H, W) grasp quality at the view's resolution; None when grasps were not asked for
     grasps: list[Grasp2D]  # ranked, in the view's pixel coordinates
     features: tuple | None = field(default=None, repr=False, compare=False)  # the network's (f, sentence), for pooling again
 
@@ -74,22 +74,25 @@ class MapleDetector:
         return sum(p.numel() for p in self.model.parameters())
 
     def infer(self, rgb: np.ndarray, depth: np.ndarray, query: str, pooling_mask: np.ndarray | None = None,
-              features: tuple | None = None):
-        """Raw network outputs at network resolution: (mask probability, grasp maps, confidence,
-        features). ``features`` from an earlier call on the same view and query skip the
-        encoders, the fusion and the FPN."""
+              features: tuple | None = None, grasps: bool = True):
+        """Raw network outputs at network resolution: (mask probability, grasp maps (None
+        without ``grasps``), confidence, features). ``features`` from an earlier call on the
+        same view and query skip the encoders, the fusion and the FPN."""
         pool = None if pooling_mask is None else torch.from_numpy(pooling_mask.astype(np.float32))[None, None]
         with torch.inference_mode():
             if features is None:
                 ids = self.tokenizer.encode([query])
                 image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
                 features = self.model.features(image.contiguous(memory_format=self.memory_format), ids)
-            out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool)
-        return out.mask[0, 0].numpy(), out.grasp_maps[0].numpy(), float(out.confidence[0]), features
+            out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool, grasps=grasps)
+        maps = None if out.grasp_maps is None else out.grasp_maps[0].numpy()
+        return out.mask[0, 0].numpy(), maps, float(out.confidence[0]), features
 
     def detect(self, view: CameraView, query: str, pooling_mask: np.ndarray | None = None, k: int = 5,
-               reuse: Detection | None = None) -> Detection:
-        """``reuse``: an earlier detection of ``query`` on this ``view``, whose features are pooled again."""
+               reuse: Detection | None = None, grasps: bool = True) -> Detection:
+        """``reuse``: an earlier detection of ``query`` on this ``view``, whose features are pooled
+        again. ``grasps=False``: the mask and its confidence only (no grasps, no quality map);
+        ``detect(..., reuse=that)`` adds them at the cost of the grasp heads alone."""
         if not isinstance(query, str) or not query.strip():
             raise ToolInputError("query must be a non-empty referring expression, e.g. 'the red can'")
         rgb, depth = resize_view(view.rgb, view.depth)
@@ -97,16 +100,18 @@ class MapleDetector:
         if pooling_mask is not None:
             small_pool = cv2.resize(np.asarray(pooling_mask, np.float32), NETWORK_SIZE, interpolation=cv2.INTER_AREA)
         features = reuse.features if reuse is not None and reuse.query == query else None
-        mask, maps, confidence, features = self.infer(rgb, depth, query, small_pool, features)
-        region = mask if small_pool is None else small_pool
-        grasps = extract_grasps(maps, region if (region > 0.5).any() else None, k=k)
+        mask, maps, confidence, features = self.infer(rgb, depth, query, small_pool, features, grasps)
         height, width = view.depth.shape
         scale = width / NETWORK_SIZE[0]
+        found = []
+        if maps is not None:
+            region = mask if small_pool is None else small_pool
+            found = [scale_grasp(g, scale) for g in extract_grasps(maps, region if (region > 0.5).any() else None, k=k)]
         return Detection(
             query=query,
             mask=cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR),
             confidence=confidence,
-            quality=cv2.resize(maps[0], (width, height), interpolation=cv2.INTER_LINEAR),
-            grasps=[scale_grasp(g, scale) for g in grasps],
+            quality=None if maps is None else cv2.resize(maps[0], (width, height), interpolation=cv2.INTER_LINEAR),
+            grasps=found,
             features=features,
         )

@@ -157,15 +157,16 @@ def choose_grasps(view: CameraView, mask: np.ndarray, network: list[Grasp2D], co
 
 def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
                     k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
-    """Detect with the network, apply the rule to the mask (when it swaps masks, detect again
-    pooled with the chosen one) and then to the grasps; the returned detection's mask is the
-    one its grasps came from. ``network``: a detection already made of ``query`` on ``view``."""
-    network = network or detector.detect(view, query, k=k)
+    """Detect with the network, apply the rule to the mask, pool the kept one (the network's
+    own, or the chosen candidate) for the grasps, then apply the rule to the grasps; the
+    returned detection's mask is the one its grasps came from. ``network``: a detection
+    already made of ``query`` on ``view`` (with or without grasps)."""
+    network = network or detector.detect(view, query, k=k, grasps=False)  # the grasp heads run once, on the mask the rule keeps
     unread = config.unsure_words(query)
     confident = network.confidence >= config.threshold and not force and not unread
     choice = choose(network.mask, network.confidence, [] if confident else source.propose(view, query), config, force, unread)
     if choice.mask is None:
-        detection = network if network.grasps else detector.detect(view, query, k=k)
+        detection = network if network.grasps else detector.detect(view, query, k=k, reuse=network)
     else:
         pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
         detection = replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence)

@@ -167,21 +167,28 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
     return scored.figures()
 
 
-def latency_ms(detect, split: str, frames: int = 20, seed: int = 0) -> float:
-    """Median wall time of ``detect(view, query)`` from an Observation to ranked grasps, batch 1."""
+LATENCY_QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug")
+
+
+def latency_ms(detect, split: str, frames: int = 60, scenes: int = 3, seed: int = 0) -> float:
+    """Median wall time of ``detect(view, query)`` from an Observation to ranked grasps, batch 1,
+    over ``frames`` calls on ``scenes`` seeded scenes of the split's catalog (one scene's
+    layout would decide how often ensembling pools a second mask)."""
     from maple_agent.world.world import World
 
     world = World()
-    world.reset(seed=seed, split=CATALOG_SPLIT[split], n_objects=6)
-    view = world.observe(("overhead",)).view("overhead")
-    detect(replace(view), "the red object")  # warm-up
+    views = []
+    for k in range(scenes):
+        world.reset(seed=seed + k, split=CATALOG_SPLIT[split], n_objects=6)
+        views.append(world.observe(("overhead",)).view("overhead"))
+    world.close()
+    detect(replace(views[0]), "the red object")  # warm-up
     times = []
     for k in range(frames):
-        frame = replace(view)  # a new frame each time, as from a camera: nothing derived from it yet
+        frame = replace(views[k % scenes])  # a new frame each time, as from a camera: nothing derived from it yet
         start = time.perf_counter()
-        detect(frame, ["grasp the red can", "pick up the leftmost box", "the ball behind the mug"][k % 3])
+        detect(frame, LATENCY_QUERIES[(k // scenes) % len(LATENCY_QUERIES)])  # every scene with every query
         times.append(time.perf_counter() - start)
-    world.close()
     return float(np.median(times) * 1000)
 
 

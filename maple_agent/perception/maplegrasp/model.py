@@ -99,7 +99,7 @@ class TextFusion(nn.Module):
 @dataclass
 class MapleOutput:
     mask_logits: torch.Tensor  # (B, 1, H, W)
-    grasp_maps: torch.Tensor  # (B, 4, H, W): quality, cos 2θ, sin 2θ, width (clamped to range in eval mode)
+    grasp_maps: torch.Tensor | None  # (B, 4, H, W): quality, cos 2θ, sin 2θ, width (clamped in eval mode); None: not asked for
     confidence: torch.Tensor  # (B,) mean mask probability over the predicted region
 
     @property
@@ -153,14 +153,22 @@ class MapleGrasp(nn.Module):
         f, sentence = self.features(image, ids)
         return self.decode(f, sentence, image.shape[-2:], pooling_mask)
 
-    def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int], pooling_mask: torch.Tensor | None = None) -> MapleOutput:
+    def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int], pooling_mask: torch.Tensor | None = None,
+               grasps: bool = True) -> MapleOutput:
         """The mask and the grasp maps at ``size`` from ``features``' output: a small part of
-        the network's cost, so pooling a second mask (ensembling) reuses the first pass's features."""
+        the network's cost, so pooling a second mask (ensembling) reuses the first pass's
+        features. ``grasps=False``: the mask and its confidence only (``grasp_maps`` None), for
+        a caller that pools another mask when the confidence is low and grasps only then."""
         zb = self.mask_proj(sentence)
         z, bias = zb[:, :-1], zb[:, -1]
         logits_small = torch.einsum("bchw,bc->bhw", f, z).unsqueeze(1) / f.shape[1] ** 0.5 + bias.view(-1, 1, 1, 1)
         size = tuple(size)
         mask_logits = F.interpolate(logits_small, size=size, mode="bilinear", align_corners=False)
+        probability = torch.sigmoid(mask_logits)
+        region = (probability > 0.5).float()
+        confidence = (probability * region).flatten(1).sum(1) / region.flatten(1).sum(1).clamp(min=1.0)
+        if not grasps:
+            return MapleOutput(mask_logits, None, confidence)
         if self.config.variant == "no-pooling":
             pooled = f
         else:
@@ -177,11 +185,7 @@ class MapleGrasp(nn.Module):
         quality, width = raw[:, :1], raw[:, 3:]
         if not self.training:
             quality, width = quality.clamp(0.0, 1.0), width.clamp(min=0.0)
-        grasp_maps = torch.cat([quality, torch.tanh(raw[:, 1:3]), width], dim=1)
-        probability = torch.sigmoid(mask_logits)
-        region = (probability > 0.5).float()
-        confidence = (probability * region).flatten(1).sum(1) / region.flatten(1).sum(1).clamp(min=1.0)
-        return MapleOutput(mask_logits, grasp_maps, confidence)
+        return MapleOutput(mask_logits, torch.cat([quality, torch.tanh(raw[:, 1:3]), width], dim=1), confidence)
 
 
 def normalise_input(rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
