@@ -38,7 +38,7 @@ _RGB_TO_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0
 _WHITE = _RGB_TO_XYZ.sum(axis=1)  # D65
 _LINEAR_TO_WHITE_XYZ = _RGB_TO_XYZ / _WHITE[:, None]  # XYZ over the white point's
 _F_TO_LAB = np.array([[0.0, 116.0, 0.0, -16.0], [500.0, -500.0, 0.0, 0.0], [0.0, 200.0, -200.0, 0.0]])  # (f(X), f(Y), f(Z), 1) → Lab
-_LINEAR_BYTES = srgb_to_linear(np.arange(256) / 255.0).astype(np.float32)  # each 8-bit sRGB value's linear one
+_LINEAR_BYTES = srgb_to_linear(np.arange(256) / 255.0)  # each 8-bit sRGB value's linear one
 
 
 def linear_to_lab(linear: np.ndarray) -> np.ndarray:
@@ -58,7 +58,7 @@ def rgb8_to_lab(rgb: np.ndarray) -> np.ndarray:
     """sRGB in 0–255 → CIELAB; an 8-bit image goes through a table of the 256 linear values (float32)."""
     rgb = np.asarray(rgb)
     if rgb.dtype == np.uint8:
-        return linear_to_lab(_LINEAR_BYTES[rgb])
+        return linear_to_lab(_LINEAR_BYTES.astype(np.float32)[rgb])
     return linear_to_lab(srgb_to_linear(rgb.astype(float) / 255.0))
 
 
@@ -123,7 +123,8 @@ def colour(name: str) -> ColourWord:
 def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray) -> np.ndarray:
     """How far a patch's colour is from each reference Lab (K, 3), letting exposure vary:
     the best ΔE over gains applied to the patch's median linear colour, plus the gain's price."""
-    linear = np.median(srgb_to_linear(np.asarray(rgb_pixels, dtype=float).reshape(-1, 3) / 255.0), axis=0)
+    pixels = np.asarray(rgb_pixels).reshape(-1, 3)
+    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8 else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
     labs = linear_to_lab(GAINS[:, None] * linear[None])  # (G, 3)
     log_gain = np.log(GAINS)
     price = np.where(log_gain < 0, -DARKEN_PRICE * log_gain, BRIGHTEN_PRICE * log_gain)
@@ -137,5 +138,9 @@ BASIC_NAMES = ("black", "white", "red", "green", "yellow", "blue", "brown", "pur
 
 def nearest_name(rgb_pixels: np.ndarray, names: tuple[str, ...] = BASIC_NAMES) -> str:
     """The one of ``names`` (lexicon names) that fits a patch best."""
-    labs = np.stack([colour(n).lab for n in names])
-    return names[int(np.argmin(patch_distances(rgb_pixels, labs)))]
+    return names[int(np.argmin(patch_distances(rgb_pixels, _labs(names))))]
+
+
+@lru_cache(maxsize=8)
+def _labs(names: tuple[str, ...]) -> np.ndarray:
+    return np.stack([colour(n).lab for n in names])

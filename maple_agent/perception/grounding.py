@@ -210,6 +210,13 @@ def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
     return names, np.array(features), np.array(scales)
 
 
+@lru_cache(maxsize=1)
+def _columns() -> list[np.ndarray]:
+    """Each type's rows of ``_prototypes`` (one per size), in the order types first appear."""
+    names = _prototypes()[0]
+    return [np.flatnonzero(np.array(names) == name) for name in dict.fromkeys(names)]
+
+
 def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.ndarray]:
     """(types, P(type | region) of shape (R, T), each region's scale under each type (R, T))."""
     names, protos, scales = _prototypes()
@@ -223,8 +230,7 @@ def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.nd
     posterior = np.zeros((len(regions), len(types)))
     scale = np.zeros((len(regions), len(types)))
     rows = np.arange(len(regions))
-    for t, name in enumerate(types):
-        cols = np.array([k for k, n in enumerate(names) if n == name])
+    for t, cols in enumerate(_columns()):
         best = cols[np.argmax(like[:, cols], axis=1)]  # the scale that fits each region best
         posterior[:, t] = like[:, cols].sum(1)
         scale[:, t] = scales[best] * np.exp(d[rows, best, :3].mean(-1))  # measured / prototype, in size
