@@ -73,7 +73,7 @@ def _failure_lines(figures: list[dict]) -> list[str]:
     return lines
 
 
-def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: list[dict] | None = None) -> Path:
+def write_model_card(path: str | Path, meta: dict, figures: list[dict], last_losses: dict | None = None) -> Path:
     config = meta.get("train_config", {})
     lines = [
         f"# MapleGrasp model card — variant `{config.get('variant', 'maplegrasp')}`",
@@ -109,9 +109,8 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], curves: 
             f"{band_cells} | {f['latency_ms_median']:.1f} |"
         )
     lines += _failure_lines(figures)
-    if curves:
-        last = curves[-1]
-        lines += ["", "## Last logged losses", "", "```", json.dumps(last), "```"]
+    if last_losses:
+        lines += ["", "## Last logged losses", "", "```", json.dumps(last_losses), "```"]
     path = Path(path)
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -286,4 +286,4 @@ def write_card(target: Path, meta: dict, figures: list[dict], last_losses: dict 
     from maple_agent.training.model_card import write_model_card
 
     target.with_suffix(".json").write_text(json.dumps({"meta": meta, "figures": figures, "last_losses": last_losses}, indent=2))
-    write_model_card(target.with_suffix(".md"), meta, figures, [last_losses] if last_losses else None)
+    write_model_card(target.with_suffix(".md"), meta, figures, last_losses)
