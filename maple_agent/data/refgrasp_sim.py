@@ -50,10 +50,10 @@ from maple_agent.world.scene import (
 )
 from maple_agent.world.world import ObjectState, World
 
-# val-unseen: the unseen types on their own seeds, for choosing settings (ensembling's) that
-# must hold on shapes the network never saw, without looking at test-unseen.
+# val-unseen: held-out types of its own (``VAL_UNSEEN_TYPES``), for choosing settings that must
+# hold on shapes the network never saw; test-unseen's types are read by nothing but its reports.
 SPLITS = ("train", "val", "val-unseen", "test-seen", "test-unseen")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "unseen", "test-seen": "seen", "test-unseen": "unseen"}
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-unseen": "unseen"}
 SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
                      "val-unseen": 5 * 10**10}
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes

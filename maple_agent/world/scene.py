@@ -13,8 +13,8 @@ import numpy as np
 
 from maple_agent.errors import ToolInputError
 
-Split = Literal["seen", "unseen", "all"]
-SPLITS: tuple[str, ...] = ("seen", "unseen", "all")
+Split = Literal["seen", "val-unseen", "unseen", "all"]
+SPLITS: tuple[str, ...] = ("seen", "val-unseen", "unseen", "all")
 
 # The workspace on the table (metres, world frame, table top at z = 0).
 WORKSPACE_X = (0.36, 0.70)
@@ -80,22 +80,28 @@ TYPES = {t.name: t for t in CATALOG}
 
 
 
-def noun_denotations() -> dict[str, frozenset[str]]:
+def noun_denotations(types: tuple[ObjectType, ...] = CATALOG) -> dict[str, frozenset[str]]:
     """Every catalog noun, and the last word of each, mapped to the types it can mean.
 
     Conservative on purpose: "ball" also means a golf ball, "sphere" also a golf ball
     ("small sphere"), so "the ball" is not unique while a golf ball is on the table.
     """
     meaning: dict[str, set[str]] = {}
-    for kind in CATALOG:
+    for kind in types:
         for phrase in (kind.name, *kind.synonyms):
             for noun in {phrase, phrase.split()[-1]}:
                 meaning.setdefault(noun, set()).add(kind.name)
     return {noun: frozenset(types) for noun, types in meaning.items()}
 
 
-# About 30 % of the graspable types are held out: never trained on, used by test-unseen.
-UNSEEN_TYPES = frozenset({"brick", "jar", "golf ball", "cup", "flask", "hexagon", "dumbbell"})
+# About 30 % of the graspable types are held out: never trained on. They are split once, by
+# ``np.random.default_rng(0).permutation`` of their sorted names, into types for choosing
+# settings (val-unseen) and types for reporting (test-unseen, the catalog split "unseen").
+# Nothing hand-set, swept or tested may read a test-unseen type: ``KNOWN_TYPES`` is what may.
+VAL_UNSEEN_TYPES = frozenset({"dumbbell", "golf ball", "flask"})
+TEST_UNSEEN_TYPES = frozenset({"jar", "hexagon", "brick", "cup"})
+UNSEEN_TYPES = VAL_UNSEEN_TYPES | TEST_UNSEEN_TYPES
+KNOWN_TYPES: tuple[ObjectType, ...] = tuple(t for t in CATALOG if t.name not in TEST_UNSEEN_TYPES)
 
 
 @dataclass(frozen=True)
@@ -129,7 +135,8 @@ def types_in_split(split: str) -> tuple[ObjectType, ...]:
         raise ToolInputError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
     if split == "all":
         return CATALOG
-    keep = (lambda t: t.name in UNSEEN_TYPES) if split == "unseen" else (lambda t: t.name not in UNSEEN_TYPES)
+    held_out = {"seen": frozenset(), "val-unseen": VAL_UNSEEN_TYPES, "unseen": TEST_UNSEEN_TYPES}[split]
+    keep = (lambda t: t.name in held_out) if held_out else (lambda t: t.name not in UNSEEN_TYPES)
     return tuple(t for t in CATALOG if keep(t) or not t.graspable)
 
 
