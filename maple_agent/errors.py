@@ -13,13 +13,15 @@ class MapleAgentError(Exception):
     kind = "error"
     default_hint = ""
 
-    def __init__(self, message: str, hint: str | None = None) -> None:
+    def __init__(self, message: str, hint: str | None = None, details: dict | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.hint = hint if hint is not None else self.default_hint
+        self.details = details or {}  # small JSON a planner can act on (what was seen instead, say)
 
-    def to_dict(self) -> dict[str, str]:
-        return {"kind": self.kind, "message": self.message, "hint": self.hint}
+    def to_dict(self) -> dict:
+        found = {"kind": self.kind, "message": self.message, "hint": self.hint}
+        return {**found, "details": self.details} if self.details else found
 
 
 class ToolInputError(MapleAgentError, ValueError):
@@ -62,6 +64,17 @@ class GraspFailed(MapleAgentError):
 
     kind = "grasp_failed"
     default_hint = "Try the next-ranked grasp or observe again."
+
+
+class WrongObject(GraspFailed):
+    """The hand holds something, but not what the query named (its colour or shape says so).
+
+    A kind of ``GraspFailed``, so the retry policies that retry a failed grasp retry this
+    too; the hand must put the object back before the next attempt.
+    """
+
+    kind = "wrong_object"
+    default_hint = "Put it back where it was (put_back), then detect again or try the next candidate."
 
 
 class RenderError(MapleAgentError):
@@ -144,6 +157,16 @@ class NotAllowed(MapleAgentError):
 
     kind = "not_allowed"
     default_hint = "Use one of the allowed tools; the allowlist is set by whoever started the planner."
+
+
+class PlanNotAllowed(NotAllowed, PlanError):
+    """A plan needs tools that are not on the allowlist; refused whole, before anything moves.
+
+    A kind of ``PlanError`` (the plan cannot run as given) with the gate's kind, so callers
+    report it as a refusal rather than a broken plan.
+    """
+
+    kind = "not_allowed"
 
 
 class OutsideWorkspace(Unreachable):

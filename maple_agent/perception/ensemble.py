@@ -53,7 +53,7 @@ from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.types import CameraView, Grasp2D
-from maple_agent.world.scene import CATALOG
+from maple_agent.world.scene import KNOWN_TYPES
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
 
@@ -74,9 +74,9 @@ class EnsembleConfig:
             raise ToolInputError(f"ensemble top_k must be at least 1, got {self.top_k}")
         if not 0.0 <= self.grasp_threshold <= 1.01:
             raise ToolInputError(f"ensemble grasp_threshold must lie in [0, 1.01], got {self.grasp_threshold}")
-        unknown = sorted(set(self.geometric_types) - {kind.name for kind in CATALOG})
+        unknown = sorted(set(self.geometric_types) - {kind.name for kind in KNOWN_TYPES})
         if unknown:
-            raise ToolInputError(f"ensemble geometric_types names no catalog type: {', '.join(unknown)}")
+            raise ToolInputError(f"ensemble geometric_types names no known (seen) type: {', '.join(unknown)}")
 
     def unsure_words(self, query: str) -> list[str]:
         """The words of ``query`` outside what the network was trained to read (none when
@@ -156,15 +156,19 @@ def choose_grasps(view: CameraView, mask: np.ndarray, network: list[Grasp2D], co
 
 
 def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraView, query: str, config: EnsembleConfig,
-                    k: int = 5, force: bool = False, network: Detection | None = None) -> tuple[Detection, Choice]:
+                    k: int = 5, force: bool = False, network: Detection | None = None,
+                    candidates: list[Candidate] | None = None) -> tuple[Detection, Choice]:
     """Detect with the network, apply the rule to the mask, pool the kept one (the network's
     own, or the chosen candidate) for the grasps, then apply the rule to the grasps; the
     returned detection's mask is the one its grasps came from. ``network``: a detection
-    already made of ``query`` on ``view`` (with or without grasps)."""
+    already made of ``query`` on ``view`` (with or without grasps); ``candidates``: the
+    source's, already proposed for it."""
     network = network or detector.detect(view, query, k=k, grasps=False)  # the grasp heads run once, on the mask the rule keeps
     unread = config.unsure_words(query)
     confident = network.confidence >= config.threshold and not force and not unread
-    choice = choose(network.mask, network.confidence, [] if confident else source.propose(view, query), config, force, unread)
+    if not confident and candidates is None:
+        candidates = source.propose(view, query)
+    choice = choose(network.mask, network.confidence, [] if confident else candidates, config, force, unread)
     if choice.mask is None:
         detection = network if network.grasps else detector.detect(view, query, k=k, reuse=network)
     else:

@@ -19,13 +19,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import ColourWord, find_colour_words, nearest_name, patch_distances
-from maple_agent.world.scene import CATALOG, SIZES, fit_scale, noun_denotations
+from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, find_colour_words, nearest_name, patch_distances
+from maple_agent.world.scene import KNOWN_TYPES, SIZES, fit_scale, noun_denotations
 
 if TYPE_CHECKING:
     from maple_agent.perception.proposals import Region
 
 GENERIC = ("object", "thing", "item", "one")
+FILLER = ("please", "now", "thanks", "there", "here")  # said after the head noun, never one
+COLOUR_HEADS = frozenset(BASIC_NAMES) | {"cyan", "gray"}  # colour words that may end a phrase ("the red")
 SIZE_WORDS = {"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}
 SUPERLATIVE_WORDS = {"leftmost": "leftmost", "rightmost": "rightmost", "nearest": "nearest", "closest": "nearest",
                      "furthest": "furthest", "farthest": "furthest"}
@@ -49,26 +51,19 @@ DROP_SIGMA = 0.08  # spread of the centre drop around a type's (0.3–0.5 for fl
 CENTRE_DROPS = {
     "box": 0.0,
     "block": 0.0,
-    "brick": 0.0,
     "book": 0.0,
     "carton": 0.0,
     "can": 0.0,
     "tin": 0.0,
     "puck": 0.0,
-    "jar": 0.0,
     "ball": 0.02,
-    "golf ball": 0.03,
     "mug": 0.88,
-    "cup": 0.9,
     "bottle": 0.18,
-    "flask": 0.4,
     "bowl": 0.71,
     "cone": 0.22,
     "pyramid": 0.26,
-    "hexagon": 0.0,
     "wedge": 0.45,
     "pill": 0.01,
-    "dumbbell": 0.03,
     "plate": 0.0,
 }
 OFFSET_SIGMA = 0.15  # spread of the top offset around a type's
@@ -78,40 +73,36 @@ OFFSET_SIGMA = 0.15  # spread of the top offset around a type's
 TOP_OFFSETS = {
     "box": 0.01,
     "block": 0.06,
-    "brick": 0.01,
     "book": 0.0,
     "carton": 0.03,
     "can": 0.03,
     "tin": 0.0,
     "puck": 0.01,
-    "jar": 0.03,
     "ball": 0.02,
-    "golf ball": 0.0,
     "mug": 0.09,
-    "cup": 0.1,
     "bottle": 0.04,
-    "flask": 0.09,
     "bowl": 0.04,
     "cone": 0.03,
     "pyramid": 0.02,
-    "hexagon": 0.02,
     "wedge": 0.81,
     "pill": 0.01,
-    "dumbbell": 0.0,
     "plate": 0.0,
 }
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
 SIZE_SCALE = 0.08  # scale above (below) 1 at which "large" ("small") holds to 1/(1+e^-1)
+MIN_FIT = 1e-4  # a misfit's ceiling: -log of this
 
 
 @dataclass(frozen=True)
 class NounPhrase:
-    """What a query says about one object."""
+    """What a query says about one object; ``unknown_noun`` is a head noun no known type has
+    ("the teapot", "the red apple"): it names something, so it is kept, not dropped."""
 
     noun: str | None = None
     colour: ColourWord | None = None
     size: str | None = None
     shape: str | None = None
+    unknown_noun: str | None = None
 
 
 @dataclass(frozen=True)
@@ -123,8 +114,9 @@ class ParsedQuery:
 
 @lru_cache(maxsize=1)
 def _vocabulary() -> tuple[dict[str, frozenset[str]], tuple[str, ...]]:
-    nouns = noun_denotations()
-    shapes = tuple(sorted({t.shape for t in CATALOG}, key=lambda s: -len(s.split())))
+    """Nouns and shape words of the types this source may know (``KNOWN_TYPES``: seen ones)."""
+    nouns = noun_denotations(KNOWN_TYPES)
+    shapes = tuple(sorted({t.shape for t in KNOWN_TYPES}, key=lambda s: -len(s.split())))
     return nouns, shapes
 
 
@@ -133,10 +125,15 @@ def _words(text: str) -> list[str]:
 
 
 def parse_noun_phrase(words: list[str]) -> NounPhrase:
-    """Head noun (longest catalog noun, last one wins), size, shape, then colour words among the rest."""
+    """Head noun (longest known noun, last one wins), size, shape, then colour words among the
+    rest. Without a known noun, the phrase's last word is its head unless it is generic, a size,
+    a shape or a basic colour word: "the red apple" names an apple, red, not the colour apple."""
     nouns, shapes = _vocabulary()
+    words = list(words)
+    while words and words[-1] in FILLER:
+        words.pop()
     used = [False] * len(words)
-    noun = size = shape = None
+    noun = size = shape = unknown = None
 
     def take(phrases, start: int) -> str | None:
         for phrase in phrases:
@@ -153,9 +150,11 @@ def parse_noun_phrase(words: list[str]) -> NounPhrase:
         shape = take(shapes, i) or shape
         if not used[i] and words[i] in SIZE_WORDS:
             size, used[i] = SIZE_WORDS[words[i]], True
+    if noun is None and words and not used[-1] and words[-1] not in GENERIC and words[-1] not in COLOUR_HEADS:
+        unknown, used[-1] = words[-1], True
     rest = [w if not u and w not in GENERIC else "" for w, u in zip(words, used)]
     colours = find_colour_words(rest)
-    return NounPhrase(noun, colours[-1][2] if colours else None, size, shape)
+    return NounPhrase(noun, colours[-1][2] if colours else None, size, shape, unknown)
 
 
 def _after_article(text: str) -> list[str]:
@@ -199,7 +198,7 @@ def parse(query: str) -> ParsedQuery:
 def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
     """Per type and scale: log (long, short, height), expected fill, centre drop and top offset; and the scale."""
     names, features, scales = [], [], []
-    for kind in CATALOG:
+    for kind in KNOWN_TYPES:
         for wanted in SIZES.values():
             s = fit_scale(kind, wanted)
             sx, sy, sz = (d * s for d in kind.size)
@@ -238,28 +237,42 @@ def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.nd
     return types, posterior, scale
 
 
-def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], posterior: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """How well each region fits a noun phrase, in (0, 1]."""
+def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], posterior: np.ndarray,
+                  scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How well each region fits a noun phrase: a score in (0, 1] relative to the best fit
+    (for ranking), and absolute misfit (R, 2) — colour, and kind (noun, shape and size); 0 is
+    a perfect fit — that says whether the phrase fits anything at all (for ``presence``)."""
     nouns, _ = _vocabulary()
     score = np.ones(len(regions))
+    misfit = np.zeros((len(regions), 2))
     wanted = [True] * len(types)
     if phrase.noun is not None:
         wanted = [t in nouns[phrase.noun] for t in types]
     if phrase.shape is not None:
         words = set(phrase.shape.split())
-        shaped = {k.name for k in CATALOG if words <= set(k.shape.split())}
+        shaped = {k.name for k in KNOWN_TYPES if words <= set(k.shape.split())}
         wanted = [w and t in shaped for w, t in zip(wanted, types)]
     if not all(wanted):
         fit = posterior[:, wanted].sum(1)
         score *= NOUN_FLOOR + (1 - NOUN_FLOOR) * fit / max(fit.max(), 1e-9)
+        misfit[:, 1] = -np.log(np.maximum(fit, MIN_FIT))
     cols = np.flatnonzero(wanted)
     if phrase.size is not None and len(cols):  # the region's scale under the wanted type it fits best
         s = scale[np.arange(len(regions)), cols[np.argmax(posterior[:, cols], axis=1)]]
-        score *= _sigmoid((s - 1.0) / SIZE_SCALE if phrase.size == "large" else (1.0 - s) / SIZE_SCALE)
+        size_fit = _sigmoid((s - 1.0) / SIZE_SCALE if phrase.size == "large" else (1.0 - s) / SIZE_SCALE)
+        score *= size_fit
+        misfit[:, 1] += -np.log(np.maximum(size_fit, MIN_FIT))
     if phrase.colour is not None:
         d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
-    return score
+        basic = np.array([patch_distances(r.rgb, _basic_labs()).min() for r in regions])
+        misfit[:, 0] = np.maximum(d - basic, 0.0) / COLOUR_SCALE  # how much worse than the region's own colour name
+    return score, misfit
+
+
+@lru_cache(maxsize=1)
+def _basic_labs() -> np.ndarray:
+    return np.stack([find_colour_words([name])[0][2].lab for name in BASIC_NAMES])
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -286,14 +299,29 @@ def relation_truth(relation: str, xy: np.ndarray, radius: np.ndarray, anchors: l
     return _sigmoid((along - 0.02) / 0.01) * _sigmoid((along - across) / 0.02)
 
 
-def ground(query: str | ParsedQuery, regions: list[Region]) -> list[tuple[int, float, str]]:
-    """(region index, score, label), best first, for every region; the label names its
-    colour in basic terms and the type it looks like, "red can"."""
+@dataclass(frozen=True)
+class Grounding:
+    """A query grounded on regions: their ranking, and each region's absolute misfit to it
+    (``MISFITS``, 0 = fits perfectly; an anchor's misfit counts for every region), which
+    ``presence`` turns into a probability."""
+
+    ranked: list[tuple[int, float, str]]  # (region index, score relative to the best, label), best first
+    misfit: np.ndarray  # (R, len(MISFITS))
+
+
+MISFITS = ("colour", "kind", "relation")  # the target's and its anchors' colour and kind misfits add up
+
+
+def ground(query: str | ParsedQuery, regions: list[Region]) -> Grounding:
+    """Rank every region for the query; each label names the region's colour in basic terms
+    and the type it looks like, "red can"."""
     parsed = parse(query) if isinstance(query, str) else query
     if not regions:
-        return []
+        return Grounding([], np.zeros((0, len(MISFITS))))
     types, posterior, scale = type_posteriors(regions)
-    score = phrase_scores(parsed.target, regions, types, posterior, scale)
+    score, phrase_misfit = phrase_scores(parsed.target, regions, types, posterior, scale)
+    misfit = np.zeros((len(regions), len(MISFITS)))
+    misfit[:, :2] = phrase_misfit
     xy = np.array([r.centre[:2] for r in regions])
     if parsed.relation in EXTREMES:
         axis, sign = EXTREMES[parsed.relation]
@@ -303,12 +331,16 @@ def ground(query: str | ParsedQuery, regions: list[Region]) -> list[tuple[int, f
     elif parsed.relation is not None:
         chosen: list[int] = []
         for phrase in parsed.anchors:
-            fit = phrase_scores(phrase, regions, types, posterior, scale)
+            fit, anchor_misfit = phrase_scores(phrase, regions, types, posterior, scale)
             fit[chosen] = -1.0
             chosen.append(int(np.argmax(fit)))
+            misfit[:, :2] += anchor_misfit[chosen[-1]]
         radius = np.array([0.5 * np.hypot(r.long_side, r.short_side) for r in regions])
-        score = score * (0.02 + relation_truth(parsed.relation, xy, radius, chosen))
+        truth = 0.02 + relation_truth(parsed.relation, xy, radius, chosen)
+        score = score * truth
+        misfit[:, 2] = -np.log(truth / 1.02)
         score[chosen] *= 0.05
     score = score / max(score.max(), 1e-12)
     order = np.argsort(-score)
-    return [(int(i), float(score[i]), f"{nearest_name(regions[i].rgb)} {types[int(np.argmax(posterior[i]))]}") for i in order]
+    ranked = [(int(i), float(score[i]), f"{nearest_name(regions[i].rgb)} {types[int(np.argmax(posterior[i]))]}") for i in order]
+    return Grounding(ranked, misfit)

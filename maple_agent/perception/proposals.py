@@ -20,6 +20,7 @@ import numpy as np
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import LIGHTNESS_WEIGHT, rgb8_to_lab
 from maple_agent.perception.grounding import ground, type_posteriors
+from maple_agent.perception.presence import PresenceModel
 from maple_agent.types import CameraView
 
 ABOVE_TABLE = 0.006  # m: a point this far above the fitted plane belongs to an object
@@ -38,7 +39,7 @@ class Candidate:
     """One candidate mask for a query, best first in a source's list."""
 
     mask: np.ndarray  # (H, W) bool
-    score: float  # the source's belief that this is the referred object, in [0, 1]
+    score: float  # the source's calibrated belief that this is the referred object and it is here, in [0, 1]
     label: str = ""  # what the source calls it, for logs
 
 
@@ -49,7 +50,9 @@ class MaskSource(Protocol):
     name: str
 
     def propose(self, view: CameraView, query: str) -> list[Candidate]:
-        """Candidates best first; an empty list when nothing fits."""
+        """Candidates best first; an empty list when nothing fits. A source whose scores are
+        calibrated probabilities says below which best score the referent is absent by a
+        ``presence_threshold`` attribute."""
         ...
 
 
@@ -295,11 +298,30 @@ def regions(view: CameraView) -> list[Region]:
 
 
 class ProposalSource:
-    """The built-in ``MaskSource``: segment the view, measure the regions, ground the query."""
+    """The built-in ``MaskSource``: segment the view, measure the regions, ground the query;
+    each candidate's score is the presence model's probability that it is the referent."""
 
     name = "proposals"
 
+    def __init__(self, presence: PresenceModel | None = None) -> None:
+        self._presence = presence
+
+    @property
+    def presence(self) -> PresenceModel:
+        if self._presence is None:
+            self._presence = PresenceModel.load()
+        return self._presence
+
+    @property
+    def presence_threshold(self) -> float:
+        """Below this best score the referent is taken to be absent (a source without the
+        attribute never says so)."""
+        return self.presence.threshold
+
     def propose(self, view: CameraView, query: str) -> list[Candidate]:
         found = regions(view)
-        ranked = ground(query, found)
-        return [Candidate(found[i].mask, score, label) for i, score, label in ranked]
+        grounded = ground(query, found)
+        if not grounded.ranked:
+            return []
+        probability = self.presence.probability(grounded.misfit)
+        return [Candidate(found[i].mask, float(probability[i]), label) for i, _, label in grounded.ranked]

@@ -18,7 +18,7 @@ import numpy as np
 from maple_agent.errors import TargetNotFound
 from maple_agent.perception.detector import Detection
 from maple_agent.perception.grasp_maps import rects_to_maps
-from maple_agent.perception.proposals import ABOVE_TABLE, MaskSource, footprint_rect, table_heights, top_offset
+from maple_agent.perception.proposals import ABOVE_TABLE, Candidate, MaskSource, footprint_rect, table_heights, top_offset
 from maple_agent.types import CameraView, Grasp2D
 
 FINGER_WIDTH = 0.02  # m, the rectangle's short side
@@ -99,9 +99,10 @@ def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Gra
     return grasps
 
 
-def zero_shot_detect(source: MaskSource, view: CameraView, query: str, k: int = 5) -> Detection:
-    """The source's best candidate for the query and geometric grasps on it."""
-    candidates = source.propose(view, query)
+def zero_shot_detect(source: MaskSource, view: CameraView, query: str, k: int = 5,
+                     candidates: list[Candidate] | None = None) -> Detection:
+    """The source's best candidate for the query (``candidates``: already proposed) and geometric grasps on it."""
+    candidates = source.propose(view, query) if candidates is None else candidates
     if not candidates:
         raise TargetNotFound(f"the {source.name} mask source found no object for {query!r}")
     best = candidates[0]

@@ -17,6 +17,8 @@ from maple_agent.errors import MapleAgentError, NoGraspFound, TargetNotFound, To
 from maple_agent.perception.detector import Detection
 from maple_agent.perception.ensemble import ensemble_detect
 from maple_agent.perception.lift6d import lift_to_6dof
+from maple_agent.perception.presence import require_present
+from maple_agent.perception.proposals import Candidate
 from maple_agent.perception.zero_shot import zero_shot_detect
 from maple_agent.skills.registry import SkillContext, ToolInput, ToolOutput, skill
 from maple_agent.skills.store import GraspRecord, MaskId, MaskRecord, ObservationId
@@ -207,6 +209,15 @@ def segment_target(ctx: SkillContext, args: SegmentInput) -> SegmentOutput:
     )
 
 
+def present_candidates(ctx: SkillContext, view: CameraView, query: str) -> list[Candidate]:
+    """The second source's candidates for ``query``, after its calibrated belief that the
+    referent is here at all has passed the source's threshold (else ``not_found``, with what it saw)."""
+    candidates = ctx.mask_source.propose(view, query)
+    threshold = float(getattr(ctx.mask_source, "presence_threshold", 0.0))
+    require_present(query, candidates[0].score if candidates else 0.0, threshold, [c.label for c in candidates])
+    return candidates
+
+
 # -- detect_grasp ------------------------------------------------------------------------------
 class DetectGraspInput(ToolInput):
     """Ranked grasps on the object a referring expression names."""
@@ -283,6 +294,7 @@ def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, cam
 )
 def detect_grasp(ctx: SkillContext, args: DetectGraspInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
+    present_candidates(ctx, view, args.query)
     return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k))
 
 
@@ -394,8 +406,9 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
         network = Detection(args.query, record.mask, record.confidence, record.quality if record.quality is not None
                             else np.zeros_like(record.mask), [])
     config = ctx.ensemble
+    candidates = present_candidates(ctx, view, args.query)
     detection, choice = ensemble_detect(ctx.detector, ctx.mask_source, view, args.query, config, k=args.k,
-                                        force=args.force, network=network)
+                                        force=args.force, network=network, candidates=candidates)
     ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}; {choice.grasp_reason}")
     found = lift_and_store(ctx, view, observation_id, args.camera, detection,
                            ctx.mask_source.name if choice.mask is not None else "maplegrasp")
@@ -436,5 +449,5 @@ class ZeroShotInput(ToolInput):
 )
 def zero_shot_grasp(ctx: SkillContext, args: ZeroShotInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
-    detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k)
+    detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k, candidates=present_candidates(ctx, view, args.query))
     return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name)

@@ -172,6 +172,7 @@ ERROR_RESULT_SCHEMA: dict = {
                 "kind": {"type": "string", "description": "machine-readable error kind, e.g. invalid_input, grasp_failed"},
                 "message": {"type": "string"},
                 "hint": {"type": "string", "description": "what to try instead"},
+                "details": {"type": "object", "description": "what the failure found, e.g. the objects seen when not_found"},
             },
             "required": ["kind", "message", "hint"],
             "additionalProperties": False,

@@ -55,8 +55,8 @@ UNKNOWN_TOOL_SCHEMA = {"type": "object", "description": "arguments of an unknown
 class ToolError(MapleAgentError):
     """A typed method's tool returned an error result; ``kind`` is the result's kind."""
 
-    def __init__(self, tool: str, kind: str, message: str, hint: str = "") -> None:
-        super().__init__(f"{tool}: {message}", hint)
+    def __init__(self, tool: str, kind: str, message: str, hint: str = "", details: dict | None = None) -> None:
+        super().__init__(f"{tool}: {message}", hint, details)
         self.kind = kind
         self.tool = tool
 
@@ -343,7 +343,7 @@ def _typed_method(skill: Skill):
         result = self.call(name, kwargs)
         if not result["ok"]:
             error = result["error"]
-            raise ToolError(name, error["kind"], error["message"], error["hint"])
+            raise ToolError(name, error["kind"], error["message"], error["hint"], error.get("details"))
         payload = {k: v for k, v in result.items() if k != "ok"}
         return self.registry.get(name).output_model.model_validate(payload)
 

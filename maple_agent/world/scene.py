@@ -2,6 +2,10 @@
 
 A scene is fully determined by ``(split, seed, n_objects)``: the same triple always gives
 the same objects, colours, sizes and placements, so episodes can be rebuilt from a log.
+
+Besides the catalog there is the ``novel`` family (``NOVEL``): one shape per object,
+generated from its ``shape_id`` (``world.novel``), only in the ``novel`` split. It is in
+no table: not in ``CATALOG``, ``TYPES``, ``KNOWN_TYPES`` or any other split.
 """
 
 from __future__ import annotations
@@ -12,15 +16,17 @@ from typing import Literal
 import numpy as np
 
 from maple_agent.errors import ToolInputError
+from maple_agent.world.novel import NOMINAL_EXTENT, novel_shape
 
-Split = Literal["seen", "val-unseen", "unseen", "all"]
-SPLITS: tuple[str, ...] = ("seen", "val-unseen", "unseen", "all")
+Split = Literal["seen", "val-unseen", "unseen", "novel", "all"]
+SPLITS: tuple[str, ...] = ("seen", "val-unseen", "unseen", "novel", "all")
 
 # The workspace on the table (metres, world frame, table top at z = 0).
 WORKSPACE_X = (0.36, 0.70)
 WORKSPACE_Y = (-0.26, 0.26)
 MIN_GAP = 0.035  # free space between footprints, room for a finger
 MAX_GRASP_EXTENT = 0.068  # the narrow side must fit the 0.08 m hand with margin
+MAX_SHAPE_ID = 2**31  # novel shape ids are drawn below this
 
 
 @dataclass(frozen=True)
@@ -77,6 +83,22 @@ CATALOG: tuple[ObjectType, ...] = (
     ObjectType("plate", "plate", "flat round", "plate", (0.14, 0.14, 0.014), ("dish", "saucer"), round=True, graspable=False),
 )
 TYPES = {t.name: t for t in CATALOG}
+# The family no rule knows: its ``size`` is nominal, each object's own comes from its shape.
+NOVEL = ObjectType("novel", "novel", "", "novel", (NOMINAL_EXTENT,) * 3)
+
+
+def object_type(name: str) -> ObjectType:
+    """The catalog type, or ``NOVEL``, called ``name``."""
+    if name == NOVEL.name:
+        return NOVEL
+    if name not in TYPES:
+        raise ToolInputError(f"unknown object type {name!r}")
+    return TYPES[name]
+
+
+def base_size(type_name: str, shape_id: int | None = None) -> tuple[float, float, float]:
+    """An object's full extent (x, y, z) at scale 1: its type's, or its novel shape's."""
+    return novel_shape(shape_id).size if shape_id is not None else object_type(type_name).size
 
 
 
@@ -97,11 +119,13 @@ def noun_denotations(types: tuple[ObjectType, ...] = CATALOG) -> dict[str, froze
 # About 30 % of the graspable types are held out: never trained on. They are split once, by
 # ``np.random.default_rng(0).permutation`` of their sorted names, into types for choosing
 # settings (val-unseen) and types for reporting (test-unseen, the catalog split "unseen").
-# Nothing hand-set, swept or tested may read a test-unseen type: ``KNOWN_TYPES`` is what may.
+# Nothing hand-set, swept or tested may read a test-unseen type. ``KNOWN_TYPES``, what the
+# tables of perception's second source are built from, holds the seen types only, so that
+# val-unseen stands in for test-unseen faithfully when settings are chosen on it.
 VAL_UNSEEN_TYPES = frozenset({"dumbbell", "golf ball", "flask"})
 TEST_UNSEEN_TYPES = frozenset({"jar", "hexagon", "brick", "cup"})
 UNSEEN_TYPES = VAL_UNSEEN_TYPES | TEST_UNSEEN_TYPES
-KNOWN_TYPES: tuple[ObjectType, ...] = tuple(t for t in CATALOG if t.name not in TEST_UNSEEN_TYPES)
+KNOWN_TYPES: tuple[ObjectType, ...] = tuple(t for t in CATALOG if t.name not in UNSEEN_TYPES)
 
 
 @dataclass(frozen=True)
@@ -130,11 +154,16 @@ SIZES = {"small": 0.8, "medium": 1.0, "large": 1.2}
 
 
 def types_in_split(split: str) -> tuple[ObjectType, ...]:
-    """Graspable types of a split; plates (placement targets) belong to every split."""
+    """Graspable types of a split; plates (placement targets) belong to every split.
+
+    ``all`` is the whole catalog; ``novel`` holds ``NOVEL`` alone (and the plates).
+    """
     if split not in SPLITS:
         raise ToolInputError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
     if split == "all":
         return CATALOG
+    if split == "novel":
+        return (NOVEL, *(t for t in CATALOG if not t.graspable))
     held_out = {"seen": frozenset(), "val-unseen": VAL_UNSEEN_TYPES, "unseen": TEST_UNSEEN_TYPES}[split]
     keep = (lambda t: t.name in held_out) if held_out else (lambda t: t.name not in UNSEEN_TYPES)
     return tuple(t for t in CATALOG if keep(t) or not t.graspable)
@@ -142,7 +171,10 @@ def types_in_split(split: str) -> tuple[ObjectType, ...]:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One object as placed: what it is and where it starts (before physics settles it)."""
+    """One object as placed: what it is and where it starts (before physics settles it).
+
+    ``shape_id`` names a novel object's generated shape and is None for every catalog type.
+    """
 
     type_name: str
     colour: str
@@ -151,14 +183,20 @@ class ObjectSpec:
     x: float
     y: float
     yaw: float
+    shape_id: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.type_name == NOVEL.name) != (self.shape_id is not None):
+            raise ToolInputError(f"a shape_id goes with type {NOVEL.name!r} and only with it, got "
+                                 f"{self.type_name!r} with shape_id {self.shape_id!r}")
 
     @property
     def type(self) -> ObjectType:
-        return TYPES[self.type_name]
+        return object_type(self.type_name)
 
     @property
     def dims(self) -> tuple[float, float, float]:
-        return tuple(s * self.scale for s in self.type.size)
+        return tuple(s * self.scale for s in base_size(self.type_name, self.shape_id))
 
     @property
     def footprint_radius(self) -> float:
@@ -176,16 +214,21 @@ class SceneSpec:
     objects: tuple[ObjectSpec, ...]
 
     def to_dict(self) -> dict:
-        return {"split": self.split, "seed": self.seed, "objects": [asdict(o) for o in self.objects]}
+        """Plain JSON; a catalog object's dict has no ``shape_id``, as before novel objects existed."""
+        objects = [{k: v for k, v in asdict(o).items() if k != "shape_id" or v is not None} for o in self.objects]
+        return {"split": self.split, "seed": self.seed, "objects": objects}
 
     @classmethod
     def from_dict(cls, data: dict) -> SceneSpec:
         return cls(data["split"], int(data["seed"]), tuple(ObjectSpec(**o) for o in data["objects"]))
 
 
-def fit_scale(kind: ObjectType, wanted: float) -> float:
+def fit_scale(kind: ObjectType, wanted: float, shape_id: int | None = None) -> float:
     """Shrink a scale until the object's narrowest grasp fits the hand."""
-    narrowest = min(kind.grasp_extent(axis, 1.0) for axis in kind.grasp_axes)
+    if shape_id is not None:
+        narrowest = min(novel_shape(shape_id).size[:2])
+    else:
+        narrowest = min(kind.grasp_extent(axis, 1.0) for axis in kind.grasp_axes)
     return min(wanted, MAX_GRASP_EXTENT / narrowest) if kind.graspable else wanted
 
 
@@ -200,8 +243,9 @@ def sample_scene(seed: int, split: str = "seen", n_objects: int = 1, max_tries: 
         if len(placed) == n_objects:
             break
         kind = kinds[rng.integers(len(kinds))]
+        shape_id = int(rng.integers(MAX_SHAPE_ID)) if kind is NOVEL else None
         size_label = list(SIZES)[rng.integers(len(SIZES))]
-        scale = fit_scale(kind, SIZES[size_label])
+        scale = fit_scale(kind, SIZES[size_label], shape_id)
         candidate = ObjectSpec(
             type_name=kind.name,
             colour=COLOURS[rng.integers(len(COLOURS))].name,
@@ -210,6 +254,7 @@ def sample_scene(seed: int, split: str = "seen", n_objects: int = 1, max_tries: 
             x=float(rng.uniform(*WORKSPACE_X)),
             y=float(rng.uniform(*WORKSPACE_Y)),
             yaw=float(rng.uniform(-np.pi, np.pi)),
+            shape_id=shape_id,
         )
         if all(
             np.hypot(candidate.x - o.x, candidate.y - o.y) > candidate.footprint_radius + o.footprint_radius + MIN_GAP

@@ -1,0 +1,44 @@
+"""Queries whose referent is not in the scene: "the red can" where no can is red.
+
+Three kinds, equally often: a type the scene lacks ("the mug"), a present type in a colour
+none of its instances has ("the green can" beside a red can), and a colour nothing has ("the
+pink object"). Nouns come from the types a split may name, so a val query never says a
+test-unseen type's name. Truth is read from the scene's spec, which is what the objects are.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from maple_agent.data.expressions import DENOTATIONS, Description, nouns_for, phrase
+from maple_agent.world.scene import COLOURS, ObjectType, SceneSpec
+
+KINDS = ("type", "colour", "generic")
+
+
+def _matches(form: Description, scene: SceneSpec) -> bool:
+    """Whether any object of the scene fits the description's noun and colour."""
+    types = DENOTATIONS[form.noun] if form.noun is not None else None
+    return any((types is None or o.type_name in types) and (form.colour is None or o.colour == form.colour) for o in scene.objects)
+
+
+def absent_description(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> Description | None:
+    """A noun and/or colour description that fits no object of ``scene``; None when the draw finds none."""
+    kind = KINDS[rng.integers(len(KINDS))]
+    colours = [c.name for c in COLOURS]
+    nameable = [t for t in types if t.graspable]
+    if kind == "generic":
+        options = [Description(None, colour=c) for c in colours]
+    else:
+        present = {o.type_name for o in scene.objects}
+        pool = [t for t in nameable if (t.name in present) == (kind == "colour")]
+        options = [Description(noun, colour=c) for t in pool for noun in nouns_for(t.name)
+                   for c in (colours if kind == "colour" else (None, *colours))]
+    options = [f for f in options if not _matches(f, scene)]
+    return options[rng.integers(len(options))] if options else None
+
+
+def absent_query(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> str | None:
+    """An instruction about something the scene does not hold, said as the grammar says it."""
+    form = absent_description(scene, rng, types)
+    return phrase(form, rng) if form is not None else None
