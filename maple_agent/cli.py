@@ -53,7 +53,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_eval_perception(args: argparse.Namespace) -> int:
     from maple_agent.training.evaluate import compare, compare_methods, evaluate
 
-    if args.compare == "ablations":
+    if args.absent:
+        from maple_agent.training.evaluate import evaluate_absent
+
+        table = evaluate_absent(split=args.split, n=args.n, checkpoint_path=args.checkpoint, data_dir=args.data)
+    elif args.compare == "ablations":
         table = compare(split=args.split, n=args.n, out_dir=args.out)
     elif args.compare == "methods":
         table = compare_methods(n=args.n, out_dir=args.out, checkpoint_path=args.checkpoint)
@@ -69,6 +73,17 @@ def _cmd_eval_card(args: argparse.Namespace) -> int:
 
     target = remeasure(args.checkpoint or shipped_checkpoint(), eval_n=args.n)
     print(json.dumps({"card": str(target.with_suffix(".md")), "figures": str(target.with_suffix(".json"))}))
+    return 0
+
+
+def _cmd_eval_presence(args: argparse.Namespace) -> int:
+    from maple_agent.perception.presence import SHIPPED
+    from maple_agent.training.presence_sweep import run
+
+    data = {split: path for split, path in (("val", args.data), ("val-unseen", args.unseen_data)) if path}
+    figures = run(n=args.n, data_dirs=data, out=args.out or SHIPPED, plot_dir=args.plot_dir, seed=args.seed,
+                  command="maple-agent " + " ".join(sys.argv[1:]))
+    print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
 
@@ -124,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation = commands.add_parser("eval", help="evaluate perception with the paper's metrics")
     evaluations = evaluation.add_subparsers(dest="eval", metavar="WHAT", required=True)
     perception = evaluations.add_parser("perception", help="Top-1/Top-5, mask IoU, by band, latency on fresh test scenes")
-    perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-unseen", "val", "val-unseen"])
+    perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-unseen", "val", "val-unseen", "test-novel"])
     perception.add_argument("--n", type=int, default=500, help="samples to generate and evaluate")
     perception.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS),
                             help="a method (maplegrasp, maplegrasp+ensemble, zero-shot) or an ablation's checkpoint")
@@ -133,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     perception.add_argument("--compare", nargs="?", const="methods", choices=["methods", "ablations"],
                             help="side by side, as a Markdown table and plot: the three methods on test-seen and "
                                  "test-unseen (default), or the equal-budget ablations on --split")
+    perception.add_argument("--absent", action="store_true",
+                            help="the shipped path on present referents and, on the same views, absent ones: refusal rate and "
+                                 "what the presence gate costs the present ones' Top-1")
     perception.add_argument("--out", default="bench_out", help="where --compare writes its table and plot")
     perception.add_argument("--json", action="store_true")
     perception.set_defaults(func=_cmd_eval_perception)
@@ -147,6 +165,15 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=str(ENSEMBLE_FILE), help="where the setting goes (default: the shipped file)")
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=_cmd_eval_sweep)
+    presence = evaluations.add_parser("presence-sweep", help="fit the presence model ('not here') and set its threshold on val and val-unseen")
+    presence.add_argument("--n", type=int, default=2000, help="samples per split to generate and fit on")
+    presence.add_argument("--seed", type=int, default=0)
+    presence.add_argument("--data", help="fit on these val shards instead of generating fresh ones")
+    presence.add_argument("--unseen-data", help="fit on these val-unseen shards instead of generating fresh ones")
+    presence.add_argument("--out", help="where the model goes (default: the shipped file)")
+    presence.add_argument("--plot-dir", default="bench_out", help="where presence_curve.png goes")
+    presence.add_argument("--json", action="store_true")
+    presence.set_defaults(func=_cmd_eval_presence)
     card = evaluations.add_parser("card", help="re-measure a shipped checkpoint's model-card figures with this code (its weights stay)")
     card.add_argument("--checkpoint", help="a shipped checkpoint (default: maple_agent/checkpoints/maplegrasp.pt)")
     card.add_argument("--n", type=int, default=500, help="fresh test samples per split")
@@ -156,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)
     grasp = benches.add_parser("grasp-exec", help="pick objects with ground-truth (oracle) grasps")
     grasp.add_argument("--trials", type=int, default=20)
-    grasp.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
+    grasp.add_argument("--split", default="seen", choices=["seen", "unseen", "all", "novel"])
     grasp.add_argument("--clutter", default="single", choices=["single", "cluttered"])
     grasp.add_argument("--pose-noise", type=_pair, default=(0.0, 0.0), metavar="CM,DEG", help="perturb the grasp by up to CM sideways and DEG about its axis")
     grasp.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="tilt the approach away from vertical")

@@ -44,7 +44,7 @@ DETECT_TOOLS = {"maplegrasp": "detect_grasp", "maplegrasp+ensemble": "ensemble_m
 LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline",
           "cascade": "The plan as shipped (fallbacks)"}
 ZERO_SHOT_MAX_K = 4
-GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70}
+GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70, ("novel", "single"): 0.85}
 UNSEEN_COLOUR_GOAL = 0.60  # every cell, with colour words the network never read
 CLUTTER_OBJECTS = (5, 10)
 
@@ -216,7 +216,7 @@ def _count(kinds) -> dict[str, int]:
     return counts
 
 
-COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("unseen", "cluttered"))
+COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("unseen", "cluttered"), ("novel", "single"))
 
 
 def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
@@ -238,7 +238,7 @@ def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
 
 
 def markdown_table(cells: dict) -> str:
-    """Rows per variant (first attempt, with retries), columns seen / unseen × single / cluttered."""
+    """Rows per variant (first attempt, with retries), columns seen / unseen × single / cluttered, and novel single."""
 
     def cell(key, field, percent=True):
         data = cells.get(key)
@@ -308,12 +308,13 @@ def _cmd(args: argparse.Namespace) -> int:
 def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     """Add ``bench episodes`` to the CLI's ``bench`` subparsers."""
     episodes = bench_subparsers.add_parser("episodes", help="language picks end to end (perception, retries, no oracle)")
-    episodes.add_argument("--split", default="seen", choices=["seen", "unseen"])
+    episodes.add_argument("--split", default="seen", choices=["seen", "unseen", "novel"],
+                          help="catalog types seen in training, held-out ones, or novel shapes no rule knows")
     episodes.add_argument("--clutter", default="single", choices=["single", "cluttered"])
     episodes.add_argument("--trials", type=int, default=20)
     episodes.add_argument("--seed", type=int, default=0)
     episodes.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS), help="how the target is found and grasped")
-    episodes.add_argument("--compare", action="store_true", help="every variant on seen/unseen x single/cluttered (--trials each): "
+    episodes.add_argument("--compare", action="store_true", help="every variant on seen/unseen x single/cluttered and novel single (--trials each): "
                           "the paper's robot-trials table as episodes.md and episodes.png")
     episodes.add_argument("--unseen-colours", action="store_true", help="every query names its target's colour with a word the "
                           "network never read (crimson, navy, teal, ...)")

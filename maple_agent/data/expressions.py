@@ -15,6 +15,11 @@ between X and Y) always makes it L4, because grounding it needs a second object 
 first; the anchors' own words are not counted. So L1 is a bare noun ("the can"), L2 one
 modifier ("the red can", "the cylindrical object"), L3 two ("the leftmost red can").
 
+Novel objects (``world.novel``) have no category noun and no shape word: they are said with
+a generic head and colour, size, position and relations ("the large red object left of the
+blue thing"); their shapes share one nominal size, so a size word goes with that generic
+head for them (``Description.novel``), and as anchors they are "the <colour> object".
+
 Spatial words are world-frame facts seen from the robot: left = +y, behind/further =
 +x, in front of/nearer = -x ("nearest" is judged along x, the table's depth from the
 robot, which is also the overhead image's vertical).
@@ -31,7 +36,16 @@ from itertools import combinations, product
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.world.scene import CATALOG, COLOURS, TYPES, UNSEEN_TYPES, ObjectType, noun_denotations
+from maple_agent.world.scene import (
+    CATALOG,
+    COLOURS,
+    NOVEL,
+    UNSEEN_TYPES,
+    ObjectType,
+    base_size,
+    noun_denotations,
+    object_type,
+)
 from maple_agent.world.world import ObjectState
 
 SIZE_WORDS = ("small", "large")  # "medium" is never said
@@ -104,9 +118,9 @@ def _spoken_synonyms(kind: ObjectType) -> tuple[str, ...]:
 
 
 def nouns_for(type_name: str) -> tuple[str, ...]:
-    """Category nouns the grammar may use for a type: its name first, then its synonyms."""
-    kind = TYPES[type_name]
-    return (kind.name, *_spoken_synonyms(kind))
+    """Category nouns the grammar may use for a type: its name first, then its synonyms; none for novel objects."""
+    kind = object_type(type_name)
+    return () if kind is NOVEL else (kind.name, *_spoken_synonyms(kind))
 
 
 DENOTATIONS = noun_denotations()
@@ -131,7 +145,8 @@ class Description:
 
     ``noun`` is the category noun said, or None for a generic head ("object"), which then
     needs a colour or a shape word. ``relation`` is one of ``RELATIONS``; anchored ones
-    carry one ``Anchor`` (two for "between").
+    carry one ``Anchor`` (two for "between"). ``novel``: a generic head for a novel object,
+    which may take a size word (their shapes share one nominal size) and needs nothing else.
     """
 
     noun: str | None
@@ -140,14 +155,17 @@ class Description:
     shape: str | None = None
     relation: str | None = None
     anchors: tuple[Anchor, ...] = ()
+    novel: bool = False
 
     def __post_init__(self) -> None:
         if self.noun is not None and self.noun not in DENOTATIONS:
             raise ToolInputError(f"unknown noun {self.noun!r}")
-        if self.noun is None and self.colour is None and self.shape is None:
-            raise ToolInputError("a generic head ('object') needs a colour or a shape word")
-        if self.size is not None and (self.size not in SIZE_WORDS or self.noun is None):
-            raise ToolInputError(f"size must be one of {SIZE_WORDS} and needs a category noun, got {self.size!r}")
+        if self.novel and (self.noun is not None or self.shape is not None):
+            raise ToolInputError("a novel object has no category noun or shape word")
+        if self.noun is None and self.colour is None and self.shape is None and not (self.novel and self.size):
+            raise ToolInputError("a generic head ('object') needs a colour or a shape word (a novel object's: or a size)")
+        if self.size is not None and (self.size not in SIZE_WORDS or (self.noun is None and not self.novel)):
+            raise ToolInputError(f"size must be one of {SIZE_WORDS} and needs a category noun or a novel object, got {self.size!r}")
         if self.relation is not None and self.relation not in RELATIONS:
             raise ToolInputError(f"unknown relation {self.relation!r}; choose one of {', '.join(RELATIONS)}")
         wanted = 2 if self.relation == "between" else 1 if self.relation in ANCHORED else 0
@@ -197,7 +215,7 @@ class SceneFacts:
             raise ToolInputError(f"instance ids must be distinct, got {self.ids}")
         self.xy = np.array([o.pose.position[:2] for o in self.objects])
         self.radius = np.array([0.5 * np.hypot(*o.dims[:2]) for o in self.objects])
-        self.scale = np.array([o.dims[0] / TYPES[o.type_name].size[0] for o in self.objects])
+        self.scale = np.array([o.dims[0] / base_size(o.type_name, o.shape_id)[0] for o in self.objects])
         self._cache: dict[tuple, np.ndarray] = {}
 
     def index(self, instance_id: int) -> int:
@@ -223,10 +241,14 @@ class SceneFacts:
         return self._cached(("colour", colour), lambda: self._binary(o.colour == colour for o in self.objects))
 
     def shape(self, shape: str) -> np.ndarray:
+        """Catalog shape words; a novel object's shape no rule knows, so it might be any (MAYBE)."""
         words = _words(shape)  # "round" also fits "flat round"
-        return self._cached(
-            ("shape", shape), lambda: self._binary(words <= _words(TYPES[o.type_name].shape) for o in self.objects)
-        )
+
+        def compute() -> np.ndarray:
+            fits = self._binary(words <= _words(object_type(o.type_name).shape) for o in self.objects)
+            return np.where([o.type_name == NOVEL.name for o in self.objects], Truth.MAYBE, fits).astype(np.int8)
+
+        return self._cached(("shape", shape), compute)
 
     def size(self, size: str) -> np.ndarray:
         def compute() -> np.ndarray:
@@ -304,8 +326,12 @@ class SceneFacts:
         return truth[target] == Truth.TRUE and bool(np.all(others == Truth.FALSE))
 
     def anchor(self, index: int) -> Anchor | None:
-        """The shortest unique description of an object as a relation's anchor, if it has one."""
+        """The shortest unique description of an object as a relation's anchor, if it has one;
+        a novel object's is its colour with a generic head ("the blue object")."""
         obj = self.objects[index]
+        if obj.type_name == NOVEL.name:
+            found = self.identifies(Description(None, colour=obj.colour), index)
+            return Anchor(obj.instance_id, GENERIC_HEADS[0], obj.colour) if found else None
         for colour in (None, obj.colour):
             form = Description(obj.type_name, colour=colour)
             if self.identifies(form, index):
@@ -348,7 +374,7 @@ def _is_minimal(form: Description, unique: set[Description]) -> bool:
     colour makes the phrase easier to ground.
     """
     reduced = []
-    if form.size is not None:
+    if form.size is not None and (form.noun is not None or form.colour is not None):  # "the large object" needs its size
         reduced.append(replace(form, size=None))
     if form.shape is not None and form.colour is not None:  # without either, a generic head is not a description
         reduced.append(replace(form, shape=None))
@@ -371,17 +397,18 @@ def describe(objects: Sequence[ObjectState], target: int) -> list[Description]:
     facts = SceneFacts(objects)
     index = facts.index(target)
     obj = facts.objects[index]
-    kind = TYPES[obj.type_name]
+    kind = object_type(obj.type_name)
+    novel = kind is NOVEL
     size_words = (None, obj.size_label) if obj.size_label in SIZE_WORDS else (None,)
     relations = _relations(facts, index)
     unique: list[Description] = []
     for noun in (*nouns_for(obj.type_name), None):
-        sizes = size_words if noun is not None else (None,)
-        shapes = (None, kind.shape) if noun is None else (None,)
+        sizes = size_words if noun is not None or novel else (None,)
+        shapes = (None, kind.shape) if noun is None and not novel else (None,)
         for colour, size, shape, (relation, anchors) in product((None, obj.colour), sizes, shapes, relations):
-            if noun is None and colour is None and shape is None:
+            if noun is None and colour is None and shape is None and size is None:
                 continue
-            form = Description(noun, colour, size, shape, relation, anchors)
+            form = Description(noun, colour, size, shape, relation, anchors, novel=novel)
             if not _misreads(form, obj.type_name) and facts.identifies(form, index):
                 unique.append(form)
     found = set(unique)

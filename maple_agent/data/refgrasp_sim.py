@@ -7,6 +7,9 @@ overhead camera at 320x240 and downsampled to the network's 160x120; every sampl
 one (scene, target, expression) with the target's mask and its oracle grasps as image
 rectangles and as 6-DoF poses.
 
+test-novel holds only novel objects (``world.novel``, one generated shape each, never in
+training): each scene draws a few shapes and its objects share them as other scenes share types.
+
 Seeds: scene ``j`` of shard ``k`` of ``(split, seed)`` is seeded with
 ``SPLIT_SEED_OFFSET[split] + seed * SEED_STRIDE + k * SHARD_STRIDE + j``; the ranges
 never overlap between splits (seed < ``MAX_SEED``), and a shard depends only on its
@@ -37,25 +40,29 @@ from maple_agent.types import CameraIntrinsics, CameraView, Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.scene import (
     COLOURS,
+    MAX_SHAPE_ID,
     MIN_GAP,
+    NOVEL,
     SIZES,
     WORKSPACE_X,
     WORKSPACE_Y,
     ObjectSpec,
     ObjectType,
-    TYPES,
     SceneSpec,
     fit_scale,
+    object_type,
     types_in_split,
 )
 from maple_agent.world.world import ObjectState, World
 
 # val-unseen: held-out types of its own (``VAL_UNSEEN_TYPES``), for choosing settings that must
-# hold on shapes the network never saw; test-unseen's types are read by nothing but its reports.
-SPLITS = ("train", "val", "val-unseen", "test-seen", "test-unseen")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-unseen": "unseen"}
+# hold on shapes the network never saw; test-unseen's types are read by nothing but its reports;
+# test-novel's objects are of no type at all.
+SPLITS = ("train", "val", "val-unseen", "test-seen", "test-unseen", "test-novel")
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-unseen": "unseen",
+                 "test-novel": "novel"}
 SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
-                     "val-unseen": 5 * 10**10}
+                     "val-unseen": 5 * 10**10, "test-novel": 6 * 10**10}
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes
 SHARD_STRIDE = 1000  # most scenes one shard may use
 MAX_SEED = 1000  # seed * SEED_STRIDE stays below the next split's offset
@@ -79,6 +86,10 @@ N_OBJECTS_P = np.array([0.03, 0.07, 0.13, 0.13, 0.13, 0.13, 0.13, 0.13, 0.07, 0.
 # them apart), or anything.
 SAME_TYPE, SAME_COLOUR, TWIN = 0.30, 0.20, 0.10
 PLATE_PROBABILITY = 0.10  # in scenes of 3 or more; plates are never targets, only anchors and distractors
+NOVEL_SHAPES_PER_SCENE = 6  # a novel scene's objects share these shapes as others share types
+
+# An object's identity before placement: its type and, for a novel object, its shape id.
+Kind = tuple[ObjectType, int | None]
 
 
 # -- scene composition ---------------------------------------------------------------------
@@ -95,8 +106,8 @@ def _pick(rng: np.random.Generator, options: tuple, avoid: object = None):
     return allowed[rng.integers(len(allowed))]
 
 
-def _identities(rng: np.random.Generator, kinds: tuple[ObjectType, ...], n: int) -> list[tuple[ObjectType, str]]:
-    """(type, colour) pairs where later objects tend to share a type or a colour with earlier ones."""
+def _identities(rng: np.random.Generator, kinds: tuple[Kind, ...], n: int) -> list[tuple[Kind, str]]:
+    """(kind, colour) pairs where later objects tend to share a kind or a colour with earlier ones."""
     colours = tuple(c.name for c in COLOURS)
     chosen = [(_pick(rng, kinds), _pick(rng, colours))]
     while len(chosen) < n:
@@ -112,14 +123,15 @@ def _identities(rng: np.random.Generator, kinds: tuple[ObjectType, ...], n: int)
     return chosen
 
 
-def _place(rng: np.random.Generator, kind: ObjectType, colour: str, placed: list[ObjectSpec]) -> ObjectSpec | None:
+def _place(rng: np.random.Generator, kind: Kind, colour: str, placed: list[ObjectSpec]) -> ObjectSpec | None:
     """A random pose for one object clear of the others (footprints and gap as in ``sample_scene``)."""
+    kind, shape_id = kind
     size_label = list(SIZES)[rng.integers(len(SIZES))]
-    scale = float(fit_scale(kind, SIZES[size_label]))
+    scale = float(fit_scale(kind, SIZES[size_label], shape_id))
     yaw = float(rng.uniform(-np.pi, np.pi))
     for _ in range(PLACE_TRIES):
         x, y = float(rng.uniform(*WORKSPACE_X)), float(rng.uniform(*WORKSPACE_Y))
-        candidate = ObjectSpec(kind.name, colour, size_label, scale, x, y, yaw)
+        candidate = ObjectSpec(kind.name, colour, size_label, scale, x, y, yaw, shape_id)
         if all(
             np.hypot(candidate.x - o.x, candidate.y - o.y) > candidate.footprint_radius + o.footprint_radius + MIN_GAP
             for o in placed
@@ -136,8 +148,10 @@ def compose_scene(split: str, seed: int) -> SceneSpec:
     catalog_split = CATALOG_SPLIT[_check_split(split)]
     rng = np.random.default_rng(seed)
     kinds = types_in_split(catalog_split)
-    graspable = tuple(k for k in kinds if k.graspable)
-    plates = tuple(k for k in kinds if not k.graspable)
+    graspable: tuple[Kind, ...] = tuple((k, None) for k in kinds if k.graspable and k is not NOVEL)
+    plates: tuple[Kind, ...] = tuple((k, None) for k in kinds if not k.graspable)
+    if NOVEL in kinds:
+        graspable += tuple((NOVEL, int(s)) for s in rng.integers(MAX_SHAPE_ID, size=NOVEL_SHAPES_PER_SCENE))
     n = int(rng.choice(N_OBJECTS, p=N_OBJECTS_P))
     wanted = []
     if n >= 3 and rng.random() < PLATE_PROBABILITY:  # the big plate goes first, while there is room
@@ -261,7 +275,7 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
     visible = [
         o
         for o in objects
-        if TYPES[o.type_name].graspable and np.count_nonzero(frame.instance_ids == o.instance_id) >= MIN_MASK_PIXELS
+        if object_type(o.type_name).graspable and np.count_nonzero(frame.instance_ids == o.instance_id) >= MIN_MASK_PIXELS
     ]
     samples, targets = [], 0
     for i in rng.permutation(len(visible)):

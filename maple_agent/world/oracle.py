@@ -2,7 +2,9 @@
 
 Antipodal by construction: the jaws close across a graspable extent of the object
 (its narrow side, a mug's body beside the handle, a dumbbell's bar) at a height where
-the pads meet it. Reads ``ObjectState`` ground truth, so no perception skill may use it.
+the pads meet it. A novel object, which no type describes, is cut at the pads' height
+and closed on across the narrowest widths of that real cross-section. Reads
+``ObjectState`` ground truth, so no perception skill may use it.
 """
 
 from __future__ import annotations
@@ -10,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from maple_agent.types import Grasp6D, Pose
-from maple_agent.world.scene import TYPES
+from maple_agent.world.novel import novel_shape, section
+from maple_agent.world.scene import MAX_GRASP_EXTENT, TYPES
 from maple_agent.world.world import ObjectState
 
 MIN_PAD_HEIGHT = 0.016  # the TCP stays this far above the table so the pads clear it
@@ -27,6 +30,10 @@ FINGER_THICKNESS = 0.012
 OPEN_MARGIN = 0.02  # the executor opens this much wider than the grasp
 SLIDE_MARGIN = 0.005  # a slid grasp keeps each finger this far inside the object's end
 SLIDING_BUILDERS = ("box", "capsule")  # bodies whose cross-section is the same along their length
+UPRIGHT_COS = 0.95  # a novel object whose up axis is tilted further lies on its side: pads at mid-height
+CLOSING_SEPARATION = np.deg2rad(20.0)  # a novel object's closing directions differ by at least this
+MAX_CLOSINGS = 4
+CHORD_TOLERANCE = 0.003  # m: a slid novel grasp keeps its chord within this of the best one's
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -105,6 +112,8 @@ def oracle_grasps(
     ones): a book can be taken anywhere along its spine, and ground truth with only the
     centre would fail a grasp one finger-width off it.
     """
+    if obj.shape_id is not None:
+        return _novel_grasps(obj, tilt, preferred_closing, neighbours, slides)
     kind = TYPES[obj.type_name]
     scale = obj.dims[0] / kind.size[0]
     rotation = obj.pose.rotation
@@ -143,5 +152,97 @@ def oracle_grasps(
             score = 1.0 - 0.05 * len(grasps)
             pose = grasp_frame(center + shift * along, closing, signed_tilt)
             grasps.append(Grasp6D(pose, width=float(width), score=score))
+    others = [o for o in neighbours or () if o.instance_id != obj.instance_id]
+    return sorted(grasps, key=lambda g: any(hand_hits(g, o) for o in others))
+
+
+# -- novel objects: grasps from the real cross-section ----------------------------------------
+
+
+def _chord(polygon: np.ndarray, closing: np.ndarray, along: np.ndarray, t: float) -> tuple[float, float]:
+    """(low, high) along ``closing`` of where the line ``p @ along = t`` crosses a convex polygon."""
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    sa, sb = a @ along - t, b @ along - t
+    crossing = (sa * sb <= 0) & (sa != sb)
+    u = sa[crossing] / (sa[crossing] - sb[crossing])
+    points = a[crossing] + u[:, None] * (b[crossing] - a[crossing])
+    points = np.concatenate([points, a[sa == 0]])
+    if not len(points):
+        return 0.0, 0.0
+    return float((points @ closing).min()), float((points @ closing).max())
+
+
+def _closings(polygon: np.ndarray) -> list[np.ndarray]:
+    """Unit closing directions normal to the polygon's edges, narrowest width first, spread apart."""
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    normals = np.column_stack([edges[:, 1], -edges[:, 0]]) / np.linalg.norm(edges, axis=1, keepdims=True)
+    widths = np.ptp(polygon @ normals.T, axis=0)
+    chosen: list[np.ndarray] = []
+    for i in np.argsort(widths):
+        if len(chosen) == MAX_CLOSINGS:
+            break
+        if all(np.arccos(min(1.0, abs(float(normals[i] @ c)))) >= CLOSING_SEPARATION for c in chosen):
+            chosen.append(normals[i])
+    return chosen
+
+
+def _antipodal(polygon: np.ndarray, closing: np.ndarray, slides: int) -> list[tuple[np.ndarray, float]]:
+    """(centre xy, width) of grasps closing along ``closing``: the longest chord (nearest the
+    polygon's middle among equals) first, then with ``slides``, as many each way along the
+    object as keep the chord within CHORD_TOLERANCE of it and both fingers on the object."""
+    along = np.array([-closing[1], closing[0]])
+    span = polygon @ along
+    inset = FINGER_HALF_BREADTH + SLIDE_MARGIN
+    if span.max() - span.min() <= 2 * inset:
+        ts = np.array([0.5 * (span.max() + span.min())])
+    else:
+        ts = np.linspace(span.min() + inset, span.max() - inset, 41)
+    chords = np.array([_chord(polygon, closing, along, t) for t in ts])
+    lengths = chords[:, 1] - chords[:, 0]
+    middle = float(polygon.mean(axis=0) @ along)
+    good = lengths >= lengths.max() - CHORD_TOLERANCE
+    best = int(np.flatnonzero(good)[np.argmin(np.abs(ts[good] - middle))])
+
+    def grasp(k: int) -> tuple[np.ndarray, float]:
+        return 0.5 * (chords[k, 0] + chords[k, 1]) * closing + ts[k] * along, float(lengths[k])
+
+    found = [grasp(best)]
+    if slides:
+        inside = np.flatnonzero(good)
+        reach_low, reach_high = inside.min(), inside.max()
+        for step in range(1, slides + 1):
+            for k in (best - round(step * (best - reach_low) / slides), best + round(step * (reach_high - best) / slides)):
+                if k != best and all(not np.allclose(grasp(k)[0], c) for c, _ in found):
+                    found.append(grasp(k))
+    return found
+
+
+def _novel_grasps(
+    obj: ObjectState, tilt: float, preferred_closing: np.ndarray | None, neighbours: list[ObjectState] | None, slides: int
+) -> list[Grasp6D]:
+    """Ranked grasps of a novel object across the narrowest widths of its cross-section at the pads."""
+    shape = novel_shape(obj.shape_id)
+    scale = obj.dims[2] / shape.size[2]
+    rotation, position = obj.pose.rotation, obj.pose.position
+    parts = [position + scale * part.points @ rotation.T for part in shape.parts]
+    every = np.concatenate(parts)
+    bottom, top = float(every[:, 2].min()), float(every[:, 2].max())
+    upright = rotation[2, 2] >= UPRIGHT_COS
+    z = bottom + (shape.grasp_height if upright else 0.5) * (top - bottom)
+    z = max(z, top - MAX_DEPTH, MIN_PAD_HEIGHT)
+    outline = section(parts, z)
+    preferred = np.array([0.0, 1.0, 0.0]) if preferred_closing is None else np.asarray(preferred_closing, float)
+    closings = [c for c in _closings(outline) if np.ptp(outline @ c) <= MAX_GRASP_EXTENT] or _closings(outline)[:1]
+    tilts = [tilt, -tilt] if np.linalg.norm(outline.mean(axis=0)) > NEAR else [-tilt, tilt]
+    placed = []
+    for closing in closings:
+        closing3 = np.array([closing[0], closing[1], 0.0])
+        closing3 = closing3 if closing3 @ preferred >= 0 else -closing3
+        placed += [(rank, xy, closing3, width) for rank, (xy, width) in enumerate(_antipodal(outline, closing, slides))]
+    grasps = []
+    for _, xy, closing3, width in sorted(placed, key=lambda item: item[0]):  # every best chord before any slid one
+        for signed_tilt in tilts[: 2 if tilt else 1]:
+            pose = grasp_frame(np.array([xy[0], xy[1], z]), closing3, signed_tilt)
+            grasps.append(Grasp6D(pose, width=width, score=1.0 - 0.05 * len(grasps)))
     others = [o for o in neighbours or () if o.instance_id != obj.instance_id]
     return sorted(grasps, key=lambda g: any(hand_hits(g, o) for o in others))

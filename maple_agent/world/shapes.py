@@ -1,7 +1,7 @@
 """Procedural object geometry: each shape kind adds its geoms to an MjSpec body.
 
 Objects are built from primitives and from meshes generated here (solids of revolution,
-prisms), so the catalog needs no asset files. MuJoCo collides meshes by their convex
+prisms; the novel family's from ``world.novel``), so the catalog needs no asset files. MuJoCo collides meshes by their convex
 hull, which is what a parallel-jaw grasp from outside touches anyway.
 """
 
@@ -11,6 +11,8 @@ from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
+
+from maple_agent.world.novel import NovelShape
 
 # Objects collide with the table, each other and the robot (robot geoms: contype 2, conaffinity 1).
 OBJECT_CONTYPE = 1
@@ -85,11 +87,13 @@ class BodyBuilder:
     def capsule(self, radius: float, half_length: float, pos: Sequence[float] = (0, 0, 0), quat=(1, 0, 0, 0)) -> None:
         self._geom(mujoco.mjtGeom.mjGEOM_CAPSULE, size=[radius, half_length, 0], pos=list(pos), quat=list(quat))
 
-    def mesh(self, vertices: np.ndarray, faces: np.ndarray, pos: Sequence[float] = (0, 0, 0)) -> None:
+    def mesh(self, vertices: np.ndarray, faces: np.ndarray | None = None, pos: Sequence[float] = (0, 0, 0)) -> None:
+        """A mesh geom; without ``faces`` MuJoCo draws the vertices' convex hull."""
         name = f"{self.body.name}_mesh{len(self.body.geoms)}"
         mesh = self.spec.add_mesh(name=name)
         mesh.uservert = vertices.astype(float).ravel().tolist()
-        mesh.userface = faces.astype(int).ravel().tolist()
+        if faces is not None:
+            mesh.userface = faces.astype(int).ravel().tolist()
         self._geom(mujoco.mjtGeom.mjGEOM_MESH, meshname=name, pos=list(pos))
 
 
@@ -206,3 +210,17 @@ BUILDERS: dict[str, Callable[[BodyBuilder, Sequence[float]], None]] = {
     "dumbbell": _dumbbell,
     "plate": _plate,
 }
+
+
+def build_novel(b: BodyBuilder, shape: NovelShape, scale: float) -> None:
+    """A generated shape (``world.novel``) at ``scale``, part by part."""
+    for part in shape.parts:
+        size, pos = [scale * s for s in part.size], [scale * p for p in part.pos]
+        if part.primitive == "mesh":
+            b.mesh(scale * part.points)
+        elif part.primitive == "box":
+            b.box(size, pos=pos)
+        elif part.primitive == "cylinder":
+            b.cylinder(size[0], size[1], pos=pos)
+        else:
+            b.sphere(size[0], pos=pos)

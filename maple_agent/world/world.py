@@ -17,8 +17,9 @@ from maple_agent.errors import ToolInputError
 from maple_agent.types import Observation, Pose, matrix_to_quat
 from maple_agent.world.camera import CameraRig
 from maple_agent.world.robot import RobotModel, load_robot
+from maple_agent.world.novel import novel_shape
 from maple_agent.world.scene import SceneSpec, sample_scene
-from maple_agent.world.shapes import BUILDERS, MATTE, BodyBuilder
+from maple_agent.world.shapes import BUILDERS, MATTE, BodyBuilder, build_novel
 
 TIMESTEP = 0.002
 CONTROL_DT = 0.01  # one IK solve and one actuator update per 10 ms
@@ -30,7 +31,7 @@ SETTLE_SECONDS = 0.6
 
 @dataclass(frozen=True)
 class ObjectState:
-    """Ground truth of one object: what it is and where it is now."""
+    """Ground truth of one object: what it is and where it is now (``shape_id``: a novel object's shape)."""
 
     instance_id: int
     body: str
@@ -40,6 +41,7 @@ class ObjectState:
     size_label: str
     dims: tuple[float, float, float]
     pose: Pose
+    shape_id: int | None = None
 
     @property
     def label(self) -> str:
@@ -84,7 +86,11 @@ def build_scene_spec(robot: RobotModel, scene: SceneSpec) -> mujoco.MjSpec:
     for index, obj in enumerate(scene.objects, start=1):
         body = world.add_body(name=f"object{index}", pos=[obj.x, obj.y, 0.002], quat=_yaw_quat(obj.yaw))
         body.add_freejoint(name=f"object{index}_joint")
-        BUILDERS[obj.type.builder](BodyBuilder(spec, body, obj.rgba), obj.dims)
+        builder = BodyBuilder(spec, body, obj.rgba)
+        if obj.shape_id is not None:
+            build_novel(builder, novel_shape(obj.shape_id), obj.scale)
+        else:
+            BUILDERS[obj.type.builder](builder, obj.dims)
     for mesh in spec.meshes:
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX
     return spec
@@ -307,6 +313,7 @@ class World:
                     size_label=spec.size_label,
                     dims=spec.dims,
                     pose=Pose(xpos, xquat),
+                    shape_id=spec.shape_id,
                 )
             )
         return states
