@@ -71,7 +71,18 @@ def delta_e(lab: np.ndarray, reference: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class ColourWord:
     name: str
-    lab: np.ndarray
+    lab: np.ndarray  # what the camera reads of a surface painted this colour (``as_seen``)
+
+
+# The overhead camera's response to paint, linear: seen = gain * paint + offset, clipped at 1
+# (the scene is lit brighter than the paint). ``python -m maple_agent.world.profiles`` fits it
+# on the paint colours of seen objects.
+CAMERA_GAIN, CAMERA_OFFSET = 2.779, 0.0218
+
+
+def as_seen(rgb: np.ndarray) -> np.ndarray:
+    """The Lab the camera reads of a surface of sRGB colour ``rgb`` (0..1)."""
+    return linear_to_lab(np.clip(CAMERA_GAIN * srgb_to_linear(np.asarray(rgb, float)) + CAMERA_OFFSET, 0.0, 1.0))
 
 
 def _normalise(name: str) -> str:
@@ -80,7 +91,7 @@ def _normalise(name: str) -> str:
 
 @lru_cache(maxsize=1)
 def lexicon() -> dict[str, ColourWord]:
-    """Every colour name (lower case, words separated by one space, 'gray' spelt 'grey')."""
+    """Every colour name (lower case, words separated by one space, 'gray' spelt 'grey'), as the camera sees it."""
     from matplotlib.colors import CSS4_COLORS, XKCD_COLORS, to_rgb
 
     names: dict[str, ColourWord] = {}
@@ -88,7 +99,7 @@ def lexicon() -> dict[str, ColourWord]:
         for raw, hex_value in table.items():
             name = _normalise(raw.removeprefix("xkcd:"))
             if name:
-                names[name] = ColourWord(name, rgb8_to_lab(np.array(to_rgb(hex_value)) * 255.0))
+                names[name] = ColourWord(name, as_seen(np.array(to_rgb(hex_value))))
     return names
 
 
@@ -120,13 +131,15 @@ def colour(name: str) -> ColourWord:
     return word
 
 
-def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray) -> np.ndarray:
+def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray, exposure: bool = True) -> np.ndarray:
     """How far a patch's colour is from each reference Lab (K, 3), letting exposure vary:
-    the best ΔE over gains applied to the patch's median linear colour, plus the gain's price."""
+    the best ΔE over gains applied to the patch's median linear colour, plus the gain's price
+    (``exposure=False``: at the camera's own exposure, which the references are calibrated to)."""
     pixels = np.asarray(rgb_pixels).reshape(-1, 3)
     linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8 else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
-    labs = linear_to_lab(GAINS[:, None] * linear[None])  # (G, 3)
-    log_gain = np.log(GAINS)
+    gains = GAINS if exposure else np.ones(1)
+    labs = linear_to_lab(gains[:, None] * linear[None])  # (G, 3)
+    log_gain = np.log(gains)
     price = np.where(log_gain < 0, -DARKEN_PRICE * log_gain, BRIGHTEN_PRICE * log_gain)
     cost = delta_e(labs[:, None], np.atleast_2d(references)[None]) + price[:, None]
     return cost.min(axis=0)

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, find_colour_words, nearest_name, patch_distances
+from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, colour, find_colour_words, nearest_name, patch_distances
 from maple_agent.world.scene import KNOWN_TYPES, SIZES, fit_scale, noun_denotations
 
 if TYPE_CHECKING:
@@ -90,7 +90,7 @@ TOP_OFFSETS = {
 }
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
 SIZE_SCALE = 0.08  # scale above (below) 1 at which "large" ("small") holds to 1/(1+e^-1)
-MIN_FIT = 1e-4  # a misfit's ceiling: -log of this
+MIN_FIT = 0.05  # a kind misfit's ceiling, -log of this: type posteriors are overconfident when geometry misleads
 
 
 @dataclass(frozen=True)
@@ -265,14 +265,16 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
     if phrase.colour is not None:
         d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
-        basic = np.array([patch_distances(r.rgb, _basic_labs()).min() for r in regions])
-        misfit[:, 0] = np.maximum(d - basic, 0.0) / COLOUR_SCALE  # how much worse than the region's own colour name
+        named = np.stack([phrase.colour.lab, *_basic_labs()])
+        seen = np.array([patch_distances(r.rgb, named, exposure=False) for r in regions])
+        misfit[:, 0] = np.maximum(seen[:, 0] - seen[:, 1:].min(1), 0.0) / COLOUR_SCALE  # worse than its own colour name
     return score, misfit
 
 
 @lru_cache(maxsize=1)
 def _basic_labs() -> np.ndarray:
-    return np.stack([find_colour_words([name])[0][2].lab for name in BASIC_NAMES])
+    """The colours a region may be called by before a query's colour word is weighed against it."""
+    return np.stack([colour(name).lab for name in (*BASIC_NAMES, "cyan")])
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

@@ -167,6 +167,59 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
     return scored.figures()
 
 
+def evaluate_absent(split: str = "test-seen", n: int = 500, checkpoint_path: str | Path | None = None,
+                    data_dir: str | Path | None = None, seed: int = EVAL_SEED, progress: bool = True) -> dict:
+    """The shipped path (ensembling behind the presence gate) on ``n`` samples of ``split``,
+    each asked for its own referent and, on the same view, for something its scene lacks
+    (``data.absent``): how often "not here" is said of absent referents, and what the gate
+    costs the present ones' Top-1."""
+    from maple_agent.data.absent import absent_query
+    from maple_agent.data.refgrasp_sim import compose_scene
+    from maple_agent.training.presence_sweep import nameable_types
+
+    detector = MapleDetector(Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint("maplegrasp"))
+    source, config = ProposalSource(), EnsembleConfig.load()
+    threshold = source.presence_threshold
+    rng, types = np.random.default_rng((seed, 7)), nameable_types(split)
+    present_p, absent_p, hits = [], [], []
+    with tempfile.TemporaryDirectory(prefix="maple-absent-") as tmp:
+        if data_dir is None:
+            generate(split, n, tmp, seed=seed)
+            data_dir = tmp
+        shards = RefGraspShards(data_dir, split)
+        for i in tqdm(range(min(n, len(shards))), desc=f"absent {split}", disable=not progress):
+            sample = shards[i]
+            view, text = sample_view(sample), str(sample["text"])
+            absent = absent_query(compose_scene(split, int(sample["scene_seed"])), rng, types)
+            if absent is None:
+                continue
+            candidates = source.propose(view, text)
+            present_p.append(candidates[0].score if candidates else 0.0)
+            detection, _ = ensemble_detect(detector, source, view, text, config, candidates=candidates)
+            hits.append(bool(detection.grasps) and grasp_success(detection.grasps[0], rects_to_grasps(sample["rects"])))
+            absent_candidates = source.propose(view, absent)
+            absent_p.append(absent_candidates[0].score if absent_candidates else 0.0)
+    present_p, absent_p, hits = np.array(present_p), np.array(absent_p), np.array(hits)
+    kept = present_p >= threshold
+    return {
+        "split": split,
+        "n": int(len(hits)),
+        "presence_threshold": threshold,
+        "absent_refused": float(np.mean(absent_p < threshold)),
+        "present_refused": float(np.mean(~kept)),
+        "present_top1_without_gate": float(hits.mean()),
+        "present_top1": float((hits & kept).mean()),
+        "present_top1_drop_points": float(100 * (hits.mean() - (hits & kept).mean())),
+        "presence_auc": separation_auc(present_p, absent_p),
+    }
+
+
+def separation_auc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """P(a present query's presence exceeds an absent one's), ties half."""
+    greater = (positive[:, None] > negative[None]).sum() + 0.5 * (positive[:, None] == negative[None]).sum()
+    return float(greater / max(len(positive) * len(negative), 1))
+
+
 LATENCY_QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug")
 
 

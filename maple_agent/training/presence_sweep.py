@@ -23,7 +23,7 @@ from maple_agent.perception.grounding import MISFITS, ground
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.presence import SHIPPED, PresenceModel
 from maple_agent.perception.proposals import regions
-from maple_agent.training.evaluate import RIGHT_OBJECT_IOU, sample_view
+from maple_agent.training.evaluate import RIGHT_OBJECT_IOU, separation_auc, sample_view
 from maple_agent.world.scene import KNOWN_TYPES, types_in_split
 
 SPLITS = ("val", "val-unseen")
@@ -69,13 +69,7 @@ def curve(model: PresenceModel, misfits: np.ndarray, present: np.ndarray, right:
     refused = p[None, :] < THRESHOLDS[:, None]
     return {"threshold": THRESHOLDS.tolist(), "absent_refused": refused[:, ~present].mean(1).tolist(),
             "present_refused": refused[:, present].mean(1).tolist(), "right_refused": refused[:, right].mean(1).tolist(),
-            "auc": auc(p, present)}
-
-
-def auc(p: np.ndarray, present: np.ndarray) -> float:
-    """P(a present query scores above an absent one), ties half."""
-    pos, neg = p[present], p[~present]
-    return float(((pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()) / max(len(pos) * len(neg), 1))
+            "auc": separation_auc(p[present], p[~present])}
 
 
 def choose_threshold(curves: dict[str, dict], budget: float = FALSE_REFUSAL_BUDGET) -> float:
