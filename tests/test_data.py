@@ -177,7 +177,7 @@ def test_tokenize_lowercases_and_splits_on_non_letters():
     words = tokenize("Can you grab the RED can, left-of the box?")
     assert words == ["can", "you", "grab", "the", "red", "can", "left", "of", "the", "box"]
     assert VOCABULARY == sorted(set(VOCABULARY))
-    assert {"leftmost", "behind", "between", "small", "cylindrical", "hexagon", "grasp"} <= set(VOCABULARY)
+    assert {"leftmost", "behind", "between", "small", "cylindrical", "wedge", "grasp"} <= set(VOCABULARY)
 
 
 # -- rectangles, seeds, composition -----------------------------------------------------------------

@@ -145,17 +145,17 @@ def test_relations_pick_the_right_region(world, query, meant):
     assert picked(view, query) == truth[meant].instance_id
 
 
-def test_an_open_cup_is_told_from_a_jar_and_a_can_of_its_size_by_its_centre_drop(world):
-    for kind in ("cup", "jar", "wedge"):  # the shipped tables are what rendering each type alone measures
+def test_an_open_mug_is_told_from_a_tin_and_a_can_by_its_centre_drop(world):
+    for kind in ("mug", "tin", "wedge"):  # the shipped tables are what rendering each type alone measures
         measured = profiles.measure(world, kind)
         assert measured["centre_drop"] == pytest.approx(CENTRE_DROPS[kind], abs=0.05)
         assert measured["top_offset"] == pytest.approx(TOP_OFFSETS[kind], abs=0.05)
-    view, truth = build(world, ("cup", "white", 0.50, 0.12), ("jar", "white", 0.50, -0.12), ("can", "white", 0.62, 0.0))
-    for kind in ("cup", "jar", "can"):
+    view, truth = build(world, ("mug", "white", 0.50, 0.12), ("tin", "white", 0.50, -0.12), ("can", "white", 0.62, 0.0))
+    for kind in ("mug", "tin", "can"):
         assert picked(view, f"grasp the {kind}") == ids_of(truth, f"white {kind}"), kind
     found = regions(view)
-    cup = max(found, key=lambda r: (r.mask & (view.instance_ids == ids_of(truth, "white cup"))).sum())
-    assert cup.centre_drop > 0.7 and all(r.centre_drop < 0.1 for r in found if r is not cup)
+    mug = max(found, key=lambda r: (r.mask & (view.instance_ids == ids_of(truth, "white mug"))).sum())
+    assert mug.centre_drop > 0.7 and all(r.centre_drop < 0.1 for r in found if r is not mug)
 
 
 # -- the rule ----------------------------------------------------------------------------------------
@@ -229,7 +229,7 @@ def test_a_mask_reads_as_the_type_it_looks_like_and_the_table_sends_those_grasps
         EnsembleConfig(geometric_types=("teapot",))
 
 
-@pytest.mark.parametrize("kind", ["bottle", "flask", "cone", "wedge", "box", "can", "dumbbell", "brick", "carton"])
+@pytest.mark.parametrize("kind", ["bottle", "flask", "cone", "wedge", "box", "can", "dumbbell", "pill", "carton"])
 def test_geometric_grasp_closes_on_the_section_where_the_pads_meet_the_object(world, kind):
     """Against the oracle's rectangles at the dataset's resolution: a bottle or flask by its
     neck, not across its footprint (which fails the flask), a cone across its upper part,
@@ -317,8 +317,8 @@ def test_the_sweep_picks_the_best_mean_of_both_splits_within_the_budget_on_seen(
 
 
 def test_a_type_joins_the_geometric_table_only_when_geometry_wins_it_beyond_chance():
-    duels = {"bottle": np.array([11, 1]), "wedge": np.array([10, 4]), "pill": np.array([10, 0]), "cup": np.array([12, 42]),
-             "jar": np.array([0, 0]), "carton": np.array([1, 0])}
+    duels = {"bottle": np.array([11, 1]), "wedge": np.array([10, 4]), "pill": np.array([10, 0]), "mug": np.array([12, 42]),
+             "tin": np.array([0, 0]), "carton": np.array([1, 0])}
     assert ensemble_sweep.geometric_types(duels) == ("bottle", "pill")  # wedge's +6 of 14 is under 2·√14; one win is chance
 
 

@@ -214,7 +214,9 @@ def present_candidates(ctx: SkillContext, view: CameraView, query: str) -> list[
     referent is here at all has passed the source's threshold (else ``not_found``, with what it saw)."""
     candidates = ctx.mask_source.propose(view, query)
     threshold = float(getattr(ctx.mask_source, "presence_threshold", 0.0))
-    require_present(query, candidates[0].score if candidates else 0.0, threshold, [c.label for c in candidates])
+    if not candidates:  # nothing stands on the table: whatever the threshold, the referent is not here
+        require_present(query, 0.0, 1.0, [])
+    require_present(query, candidates[0].score, threshold, [c.label for c in candidates])
     return candidates
 
 
@@ -242,13 +244,15 @@ class DetectGraspOutput(ToolOutput):
     mask_id: str
     query: str
     confidence: float = Field(description="mean mask probability over the predicted region (0..1)")
+    presence: float | None = Field(default=None, description="the second source's calibrated probability that the query's "
+                                                             "referent is here at all; below its threshold the call fails as not_found")
     mask: MaskSummary
     grasps: list[GraspCandidate] = Field(description="lifted 6-DoF grasps, reachable first, then by 2D rank")
     unlifted: list[Unlifted] = Field(description="2D grasps no collision-free 6-DoF grasp was found for")
 
 
 def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, camera: str, detection: Detection,
-                   source: str = "maplegrasp") -> DetectGraspOutput:
+                   source: str = "maplegrasp", presence: float | None = None) -> DetectGraspOutput:
     """Store a detection's mask, lift every ranked rectangle, store the lifts; the shared core
     of ``detect_grasp``, ``ensemble_masks`` and ``zero_shot_grasp`` (``source`` says whose mask)."""
     query = detection.query
@@ -280,6 +284,7 @@ def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, cam
         mask_id=mask_id,
         query=query,
         confidence=confidence,
+        presence=presence,
         mask=MaskSummary(**mask_stats(view, binary)),
         grasps=candidates,
         unlifted=unlifted,
@@ -294,8 +299,8 @@ def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, cam
 )
 def detect_grasp(ctx: SkillContext, args: DetectGraspInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
-    present_candidates(ctx, view, args.query)
-    return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k))
+    presence = present_candidates(ctx, view, args.query)[0].score
+    return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k), presence=presence)
 
 
 # -- grasp_6dof ----------------------------------------------------------------------------------
@@ -411,7 +416,7 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
                                         force=args.force, network=network, candidates=candidates)
     ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}; {choice.grasp_reason}")
     found = lift_and_store(ctx, view, observation_id, args.camera, detection,
-                           ctx.mask_source.name if choice.mask is not None else "maplegrasp")
+                           ctx.mask_source.name if choice.mask is not None else "maplegrasp", presence=candidates[0].score)
     return EnsembleOutput(
         **found.model_dump(),
         ensembled=choice.mask is not None,
@@ -449,5 +454,6 @@ class ZeroShotInput(ToolInput):
 )
 def zero_shot_grasp(ctx: SkillContext, args: ZeroShotInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
-    detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k, candidates=present_candidates(ctx, view, args.query))
-    return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name)
+    candidates = present_candidates(ctx, view, args.query)
+    detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k, candidates=candidates)
+    return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name, presence=candidates[0].score)
