@@ -59,36 +59,20 @@ class NovelShape:
 
 
 _HULL_DIRECTIONS = np.stack([np.cos(a := np.linspace(0.0, 2 * np.pi, 256, endpoint=False)), np.sin(a)], axis=1)
-_THIN_ABOVE = 64
-
-
-def _turns_left(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
-    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]) > 0
 
 
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
-    """The convex hull of (N, 2) points, counter-clockwise, without repeated or collinear points.
+    """The corners of the convex hull of (N, 2) points, counter-clockwise.
 
-    Many points are first thinned to those furthest out in 256 directions, so a hull corner
-    sharper than 1.4 degrees of turn can be cut: far below anything a finger feels.
+    They are the points furthest out in 256 directions, in the directions' order, so a
+    corner that turns by less than 1.4 degrees can be missed: far below what a finger feels.
     """
     pts = np.asarray(points, float)
-    if len(pts) > _THIN_ABOVE:
-        pts = pts[np.unique(np.argmax(_HULL_DIRECTIONS @ pts.T, axis=1))]
-    pts = np.unique(np.round(pts, 9), axis=0)
-    if len(pts) < 3:
-        return pts
-
-    def half(ordered: np.ndarray) -> list[np.ndarray]:
-        chain: list[np.ndarray] = []
-        for p in ordered:
-            while len(chain) >= 2 and not _turns_left(chain[-2], chain[-1], p):
-                chain.pop()
-            chain.append(p)
-        return chain
-
-    lower, upper = half(pts), half(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
+    if not len(pts):
+        return np.zeros((0, 2))
+    corners = np.argmax(_HULL_DIRECTIONS @ pts.T, axis=1)
+    corners = corners[corners != np.roll(corners, 1)] if (corners != corners[0]).any() else corners[:1]
+    return pts[corners]
 
 
 def slice_hull(points: np.ndarray, z: float) -> np.ndarray:

@@ -159,17 +159,14 @@ def oracle_grasps(
 # -- novel objects: grasps from the real cross-section ----------------------------------------
 
 
-def _chord(polygon: np.ndarray, closing: np.ndarray, along: np.ndarray, t: float) -> tuple[float, float]:
-    """(low, high) along ``closing`` of where the line ``p @ along = t`` crosses a convex polygon."""
+def _chords(polygon: np.ndarray, closing: np.ndarray, along: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) along ``closing`` of where each line ``p @ along = t`` crosses a convex polygon."""
     a, b = polygon, np.roll(polygon, -1, axis=0)
-    sa, sb = a @ along - t, b @ along - t
+    sa, sb = (a @ along)[None] - ts[:, None], (b @ along)[None] - ts[:, None]
     crossing = (sa * sb <= 0) & (sa != sb)
-    u = sa[crossing] / (sa[crossing] - sb[crossing])
-    points = a[crossing] + u[:, None] * (b[crossing] - a[crossing])
-    points = np.concatenate([points, a[sa == 0]])
-    if not len(points):
-        return 0.0, 0.0
-    return float((points @ closing).min()), float((points @ closing).max())
+    u = np.where(crossing, sa / np.where(crossing, sa - sb, 1.0), 0.0)
+    at = (a @ closing)[None] + u * ((b - a) @ closing)[None]
+    return np.where(crossing, at, np.inf).min(axis=1), np.where(crossing, at, -np.inf).max(axis=1)
 
 
 def _closings(polygon: np.ndarray) -> list[np.ndarray]:
@@ -197,24 +194,16 @@ def _antipodal(polygon: np.ndarray, closing: np.ndarray, slides: int) -> list[tu
         ts = np.array([0.5 * (span.max() + span.min())])
     else:
         ts = np.linspace(span.min() + inset, span.max() - inset, 41)
-    chords = np.array([_chord(polygon, closing, along, t) for t in ts])
-    lengths = chords[:, 1] - chords[:, 0]
-    middle = float(polygon.mean(axis=0) @ along)
-    good = lengths >= lengths.max() - CHORD_TOLERANCE
-    best = int(np.flatnonzero(good)[np.argmin(np.abs(ts[good] - middle))])
-
-    def grasp(k: int) -> tuple[np.ndarray, float]:
-        return 0.5 * (chords[k, 0] + chords[k, 1]) * closing + ts[k] * along, float(lengths[k])
-
-    found = [grasp(best)]
-    if slides:
-        inside = np.flatnonzero(good)
-        reach_low, reach_high = inside.min(), inside.max()
-        for step in range(1, slides + 1):
-            for k in (best - round(step * (best - reach_low) / slides), best + round(step * (reach_high - best) / slides)):
-                if k != best and all(not np.allclose(grasp(k)[0], c) for c, _ in found):
-                    found.append(grasp(k))
-    return found
+    low, high = _chords(polygon, closing, along, ts)
+    lengths = high - low
+    good = np.flatnonzero(lengths >= lengths.max() - CHORD_TOLERANCE)  # one run: a convex body's chords are concave in t
+    best = int(good[np.argmin(np.abs(ts[good] - polygon.mean(axis=0) @ along))])
+    picks = [best]
+    for step in range(1, slides + 1):
+        for k in (best - round(step * (best - good[0]) / slides), best + round(step * (good[-1] - best) / slides)):
+            if k not in picks:
+                picks.append(int(k))
+    return [(0.5 * (low[k] + high[k]) * closing + ts[k] * along, float(lengths[k])) for k in picks]
 
 
 def _novel_grasps(
