@@ -1,0 +1,1 @@
+"""The bottom layer of words."""
