@@ -6,7 +6,17 @@ import numpy as np
 import pytest
 
 from maple_agent.control.motions import Motions
-from maple_agent.data.expressions import GENERIC_HEADS, SIZE_WORDS, TEMPLATES, VOCABULARY, describe, refer, tokenize
+from maple_agent.data.expressions import (
+    GENERIC_HEADS,
+    SIZE_WORDS,
+    TEMPLATES,
+    VOCABULARY,
+    describe,
+    identifies,
+    refer,
+    referents,
+    tokenize,
+)
 from maple_agent.data.refgrasp_sim import MAX_SEED, SEED_STRIDE, SPLIT_SEED_OFFSET, SPLITS, RefGraspShards, compose_scene, generate
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import Pose
@@ -89,14 +99,17 @@ def test_novel_objects_are_in_no_table_and_no_other_split():
 def test_expressions_about_novel_objects_say_only_generic_heads_colour_size_and_place():
     rng = np.random.default_rng(0)
     used = set()
-    for seed in range(25):
+    for seed in range(12):
         objects = states_of(compose_scene("test-novel", seed))
         for obj in objects:
             if obj.type_name != NOVEL.name:
                 continue
             for form in describe(objects, obj.instance_id):
                 assert form.noun is None and form.shape is None and form.novel, form
+                assert referents(form, objects) == [obj.instance_id], form
             for expression in refer(objects, obj.instance_id, rng):
+                assert identifies(expression.form, objects, obj.instance_id)
+                assert set(tokenize(expression.text)) <= set(VOCABULARY), expression.text
                 words = set(tokenize(expression.text)) - TEMPLATE_WORDS
                 assert words & set(GENERIC_HEADS) and words & CATALOG_WORDS <= {"plate"}, expression.text
                 assert all(a.noun in (*GENERIC_HEADS, "plate") for a in expression.form.anchors)

@@ -125,13 +125,13 @@ def _identities(rng: np.random.Generator, kinds: tuple[Kind, ...], n: int) -> li
 
 def _place(rng: np.random.Generator, kind: Kind, colour: str, placed: list[ObjectSpec]) -> ObjectSpec | None:
     """A random pose for one object clear of the others (footprints and gap as in ``sample_scene``)."""
-    kind, shape_id = kind
+    object_kind, shape_id = kind
     size_label = list(SIZES)[rng.integers(len(SIZES))]
-    scale = float(fit_scale(kind, SIZES[size_label], shape_id))
+    scale = float(fit_scale(object_kind, SIZES[size_label], shape_id))
     yaw = float(rng.uniform(-np.pi, np.pi))
     for _ in range(PLACE_TRIES):
         x, y = float(rng.uniform(*WORKSPACE_X)), float(rng.uniform(*WORKSPACE_Y))
-        candidate = ObjectSpec(kind.name, colour, size_label, scale, x, y, yaw, shape_id)
+        candidate = ObjectSpec(object_kind.name, colour, size_label, scale, x, y, yaw, shape_id)
         if all(
             np.hypot(candidate.x - o.x, candidate.y - o.y) > candidate.footprint_radius + o.footprint_radius + MIN_GAP
             for o in placed
