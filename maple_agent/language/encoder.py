@@ -17,7 +17,6 @@ import functools
 import hashlib
 import importlib.metadata
 import json
-import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -167,14 +166,12 @@ def _load(model_dir: Path) -> TextEncoder:
     return TextEncoder(weights=weights, config=config, tokenizer=tokenizer, model_dir=model_dir)
 
 
-# Pairs for the sanity table: object nouns the detector never learnt against words it knows.
-RELATED = [
-    ("jar", "can"), ("jar", "pot"), ("flask", "bottle"), ("golf ball", "ball"), ("dumbbell", "weight"),
-    ("teapot", "mug"), ("soda can", "can"), ("apple", "ball"), ("crimson", "red"),
-]
-UNRELATED = [
-    ("jar", "ball"), ("flask", "plate"), ("golf ball", "mug"), ("dumbbell", "bottle"),
-    ("teapot", "block"), ("soda can", "ball"), ("crimson", "mug"), ("apple", "can"),
+# The sanity table: a noun the detector never learnt (or a paraphrase), the known word it should
+# land near, and a known word it should not.
+PAIRS = [
+    ("jar", "can", "ball"), ("jar", "pot", "plate"), ("flask", "bottle", "plate"), ("golf ball", "ball", "mug"),
+    ("dumbbell", "weight", "bottle"), ("teapot", "mug", "block"), ("soda can", "can", "ball"), ("apple", "ball", "can"),
+    ("crimson", "red", "blue"),
 ]
 
 
@@ -200,16 +197,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"{DISTRIBUTION} {importlib.metadata.version(DISTRIBUTION)} at {enc.model_dir}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"load (sha256 of 3 files + weights + tokenizer): {load_ms:.0f} ms")
-    words = sorted({w for pair in RELATED + UNRELATED for w in pair})
-    phrases = (words * 2)[:32]
+    words = sorted({w for triple in PAIRS for w in triple})
+    phrases = (words * 3)[:32]
     enc.encode(phrases)  # warm-up
     print(f"encode batch 1 (median of 50): {_median_ms(lambda: enc.encode(['soda can']), 50):.2f} ms")
     print(f"encode batch 32 short phrases (median of 20): {_median_ms(lambda: enc.encode(phrases), 20):.2f} ms")
     print(f"encode_one, cached (median of 1000): {_median_ms(lambda: enc.encode_one('soda can'), 1000) * 1000:.1f} us")
-    for title, pairs in (("related", RELATED), ("unrelated", UNRELATED)):
-        print(f"\n| {title} pair | cosine |\n| --- | --- |")
-        for a, b in pairs:
-            print(f"| {a} / {b} | {float(enc.encode_one(a) @ enc.encode_one(b)):.3f} |")
+    print("\n| phrase | related | cosine | unrelated | cosine | related nearer |\n| --- | --- | --- | --- | --- | --- |")
+    for a, near, far in PAIRS:
+        c_near, c_far = (float(enc.encode_one(a) @ enc.encode_one(b)) for b in (near, far))
+        print(f"| {a} | {near} | {c_near:.3f} | {far} | {c_far:.3f} | {'yes' if c_near > c_far else 'no'} |")
 
 
 if __name__ == "__main__":
