@@ -154,7 +154,9 @@ def _load(model_dir: Path) -> TextEncoder:
         from safetensors.torch import load_file
         from tokenizers import Tokenizer
     except ImportError as e:
-        raise NotAvailable(f"the text encoder needs {e.name!r}, which is not installed", "pip install 'tokenizers>=0.19,<1' 'safetensors>=0.4,<1'") from e
+        raise NotAvailable(
+            f"the text encoder needs {e.name!r}, which is not installed", "pip install 'tokenizers>=0.19,<1' 'safetensors>=0.4,<1'"
+        ) from e
     files = _verified(model_dir)
     config = json.loads(files["config.json"].read_text())
     tokenizer = Tokenizer.from_file(str(files["tokenizer.json"]))
