@@ -390,9 +390,10 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell", EnsembleConfig(threshold=0.0))
         assert "dumbbell" in untrained.reason  # an unseen type's noun: in the vocabulary, never trained
         assert untrained.geometric and "dumbbell" in untrained.grasp_reason  # and a shape the grasp heads never saw
-        summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the puck"}))
+        summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the carton"}))
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
-    assert summary.success and lifted.pose.position[2] > 0.12  # the tallest thing was picked, whatever the words said
+    # the tallest thing was picked, whatever the words said; they name it, since verify_grasp checks the words
+    assert summary.success and lifted.pose.position[2] > 0.12
     assert any(s.tool == "zero_shot_grasp" for s in summary.steps)
 
 

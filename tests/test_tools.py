@@ -85,7 +85,7 @@ def test_every_numeric_field_is_bounded():
 
 def test_annotations_say_what_a_tool_may_do():
     moving = {t.name for t in REGISTRY if t.annotations.moves_robot}
-    assert moving == {"execute_grasp", "lift", "place", "open_gripper", "move_home"}
+    assert moving == {"execute_grasp", "lift", "place", "put_back", "open_gripper", "move_home"}
     for tool in REGISTRY:
         assert not (tool.annotations.reads_only and tool.annotations.moves_robot)
     assert REGISTRY.get("ensemble_masks").available and REGISTRY.get("zero_shot_grasp").available

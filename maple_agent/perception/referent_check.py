@@ -1,0 +1,208 @@
+"""Does what the hand took fit the words that asked for it? Colour first, then the noun.
+
+Once an object is in the hand it can no longer be pointed at, but what it looked like on
+the table can still be read: ``verify_grasp`` hands this module the region that vanished
+from the grasp's observation (a ``proposals.Region``, measured on the *before* image) and
+the query that made the grasp. The query's target phrase (``grounding.parse``) says what
+was asked; each word that can be checked on one region alone is checked:
+
+* **colour**, the strongest cue: the CIELAB ΔE (``colour_names``) between the region's
+  median colour and the named colour as the camera would show it on some face of an
+  object, against the same for the best term of another colour category (the eleven basic
+  terms and cyan, the catalog's twelfth; a word like "crimson" belongs to its nearest
+  term's category). "As the camera would show it": the named paint through the camera's
+  calibrated response (``colour_names.as_seen``), lit by any of ``SHADING`` before the
+  sensor clips, so that a bright orange's shaded slope still reads orange, not brown
+  (``appearance_distances``). A region that fits another category by ``COLOUR_MARGIN`` ΔE
+  better than the named colour, which itself fits worse than ``COLOUR_FLOOR`` ΔE, is of
+  another colour. Pairs the camera cannot tell apart (pink and white, grey and white,
+  yellow and orange in bright light) are rarely caught; that is the price of never
+  refusing a right pick.
+* **noun and shape words**, weak cues: grounding's type posteriors from the region's
+  footprint, height, fill, centre drop and top offset. Only a posterior below
+  ``NOUN_FLOOR`` for every type the word can mean is a mismatch: geometry confuses
+  neighbouring types (a can and a tin, a box and a carton), so only a plain contradiction
+  (a ball for "the book") counts.
+* **size words** are relative to the other objects on the table, and **relations** ("left
+  of the bowl", "the leftmost") to where things were: neither can be checked on the held
+  object alone, so both are skipped, and said so.
+
+Conservative on purpose: a false "mismatch" on a right pick costs a put-back and a retry
+(and, repeated, a failed task), a missed one leaves the old behaviour. The thresholds were
+set on seen-type scenes only (``python -m maple_agent.bench.referent_check``: right and
+deliberately wrong oracle picks, their false- and missed-mismatch rates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from maple_agent.errors import ToolInputError
+from maple_agent.perception.colour_names import (
+    _LINEAR_BYTES,
+    BASIC_NAMES,
+    CAMERA_GAIN,
+    CAMERA_OFFSET,
+    ColourWord,
+    _normalise,
+    delta_e,
+    linear_to_lab,
+    srgb_to_linear,
+)
+from maple_agent.perception.grounding import NounPhrase, parse, type_posteriors
+from maple_agent.perception.proposals import Region
+from maple_agent.world.scene import KNOWN_TYPES, noun_denotations
+
+COLOUR_TERMS = (*BASIC_NAMES, "cyan")  # what a region's colour is compared among
+SHADING = np.geomspace(0.2, 2.0, 31)  # light on a face relative to the table's: turned away (< 1) or shiny (> 1)
+COLOUR_MARGIN = 12.0  # ΔE: another term fits this much better than the named colour: another colour
+COLOUR_FLOOR = 15.0  # ΔE: a named colour fitting this well is never a mismatch, whatever the margin
+COLOUR_SCALE = 3.0  # ΔE: how fast the colour verdict's confidence grows past the margin
+NOUN_FLOOR = 0.003  # posterior of every type the noun (or shape word) can mean: below it, another thing
+MIN_PIXELS = 20  # a region smaller than this is too little to read
+
+
+@dataclass(frozen=True)
+class ReferentCheck:
+    """The verdict, the words it rests on, and what was seen."""
+
+    matches: bool
+    confidence: float  # in the verdict (matches or not), 0.5 when nothing could be checked
+    reasons: list[str]  # why it does not match (empty when it does)
+    saw: str  # "a black tin-like object"
+    asked: str  # the target phrase's words that were read: "red can"
+    checked: list[str] = field(default_factory=list)  # "colour red", "noun can"
+    skipped: list[str] = field(default_factory=list)  # words that cannot be checked after the pick, and why
+    evidence: dict[str, float | str] = field(default_factory=dict)  # the measured numbers
+
+
+def _phrase_words(phrase: NounPhrase) -> str:
+    words = [phrase.size, phrase.colour.name if phrase.colour else None, phrase.shape, phrase.noun or "object"]
+    return " ".join(w for w in words if w)
+
+
+def _types_for(phrase: NounPhrase) -> set[str] | None:
+    """The catalog types the phrase's noun and shape word allow (None: they allow any)."""
+    wanted: set[str] | None = None
+    if phrase.noun is not None:
+        nouns = noun_denotations(KNOWN_TYPES)
+        wanted = set(nouns.get(phrase.noun, ()))
+    if phrase.shape is not None:
+        words = set(phrase.shape.split())
+        shaped = {k.name for k in KNOWN_TYPES if words <= set(k.shape.split())}
+        wanted = shaped if wanted is None else wanted & shaped
+    return wanted
+
+
+@lru_cache(maxsize=None)
+def paint(name: str) -> np.ndarray:
+    """The linear RGB of the paint a colour word names (the xkcd survey's reading, else CSS's),
+    before the camera's exposure: ``colour_names.lexicon`` keeps only what the camera reads."""
+    from matplotlib.colors import CSS4_COLORS, XKCD_COLORS, to_rgb
+
+    found = None
+    for table in (CSS4_COLORS, XKCD_COLORS):  # the survey's reading wins, as in the lexicon
+        for raw, hex_value in table.items():
+            if _normalise(raw.removeprefix("xkcd:")) == name:
+                found = hex_value
+    if found is None:
+        raise ToolInputError(f"unknown colour name {name!r}")
+    return srgb_to_linear(np.array(to_rgb(found)))
+
+
+def appearance_distances(rgb_pixels: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """ΔE from a patch to how each named colour would look on some face of an object.
+
+    The camera reads paint as ``CAMERA_GAIN`` × paint + ``CAMERA_OFFSET``, clipped where
+    the sensor saturates (``colour_names.as_seen``): that is a face lit like the table. A
+    face turned from the light (a cone's slope, a bottle's shoulder) gets less, a shiny
+    one more; so each paint is lit by every factor of ``SHADING`` before the clip and the
+    best kept. Lit before the clip, not after: a bright orange whose red saturates on top
+    is still orange, not brown, on its shaded side.
+    """
+    pixels = np.asarray(rgb_pixels).reshape(-1, 3)
+    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8 else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
+    patch = linear_to_lab(linear[None])[0]
+    paints = np.stack([paint(n) for n in names])  # (K, 3)
+    lit = np.clip(SHADING[:, None, None] * CAMERA_GAIN * paints[None] + CAMERA_OFFSET, 0.0, 1.0)  # (S, K, 3)
+    return delta_e(linear_to_lab(lit), patch).min(axis=0)
+
+
+def colour_category(named: ColourWord) -> str:
+    """The colour term a colour word belongs to: itself when it is one, else the nearest
+    paint ("crimson": red)."""
+    if named.name in COLOUR_TERMS:
+        return named.name
+    labs = linear_to_lab(np.stack([paint(n) for n in COLOUR_TERMS]))
+    return COLOUR_TERMS[int(np.argmin(delta_e(labs, linear_to_lab(paint(named.name)[None])[0])))]
+
+
+def colour_fit(rgb: np.ndarray, named: ColourWord) -> tuple[float, float, str]:
+    """(ΔE to the named colour, ΔE to the best term of another category, that term) for a patch."""
+    category = colour_category(named)
+    others = tuple(n for n in COLOUR_TERMS if n != category)
+    d = appearance_distances(rgb, (named.name, *others))
+    best = int(np.argmin(d[1:]))
+    return float(d[0]), float(d[1 + best]), others[best]
+
+
+def describe(region: Region) -> tuple[str, str, dict[str, float]]:
+    """(colour term, the type it looks like, P(type | region) by type) of a region."""
+    types, posterior, _ = type_posteriors([region])
+    d = appearance_distances(region.rgb, COLOUR_TERMS)
+    return COLOUR_TERMS[int(np.argmin(d))], types[int(np.argmax(posterior[0]))], dict(zip(types, posterior[0].tolist()))
+
+
+def check_referent(query: str, region: Region) -> ReferentCheck:
+    """Check one measured region against the target phrase of ``query``."""
+    parsed = parse(query)
+    target = parsed.target
+    asked = _phrase_words(target)
+    skipped = []
+    if parsed.relation is not None:
+        skipped.append(f"relation {parsed.relation}: where it stood, not what it is")
+    if target.size is not None:
+        skipped.append(f"size {target.size}: relative to the other objects")
+    pixels = int(np.asarray(region.mask).sum())
+    if pixels < MIN_PIXELS or len(region.rgb) < 3:
+        return ReferentCheck(True, 0.5, [], "too little of it to see", asked, [], [*skipped, f"only {pixels} pixels to read"],
+                             {"pixels": float(pixels)})
+    seen_colour, seen_type, posterior = describe(region)
+    saw = f"a {seen_colour} {seen_type}-like object"
+    checked, reasons, p_match = [], [], []
+    evidence: dict[str, float | str] = {"seen_colour": seen_colour, "seen_type": seen_type, "pixels": float(pixels)}
+
+    if target.colour is not None:
+        named, other, other_name = colour_fit(region.rgb, target.colour)
+        margin = named - other
+        evidence.update(colour_delta_e=named, colour_best_other=other_name, colour_margin=margin)
+        checked.append(f"colour {target.colour.name}")
+        mismatch = margin > COLOUR_MARGIN and named > COLOUR_FLOOR
+        p = 1.0 / (1.0 + np.exp((margin - COLOUR_MARGIN) / COLOUR_SCALE))
+        p_match.append(p if named > COLOUR_FLOOR else max(p, 0.95))
+        if mismatch:
+            reasons.append(f"it looks {other_name}, not {target.colour.name} "
+                           f"(ΔE {named:.0f} to {target.colour.name}, {other:.0f} to {other_name})")
+
+    wanted = _types_for(target)
+    if wanted is not None and not wanted:
+        skipped.append(f"{asked}: no catalog type has that noun and shape")
+    elif wanted is not None:
+        fit = float(sum(posterior.get(t, 0.0) for t in wanted))
+        word = " ".join(w for w in (target.shape, target.noun) if w)
+        evidence.update(noun_posterior=fit)
+        checked.append(" ".join(["shape"] * bool(target.shape) + ["noun"] * bool(target.noun)) + f" {word}")
+        p_match.append(min(1.0, fit / (2 * NOUN_FLOOR)) if fit < 2 * NOUN_FLOOR else 1.0)
+        if fit < NOUN_FLOOR:
+            reasons.append(f"its shape reads as a {seen_type}, not a {word} (posterior {fit:.3f})")
+
+    matches = not reasons
+    if not p_match:
+        confidence = 0.5
+    else:
+        overall = float(np.prod(p_match))
+        confidence = overall if matches else 1.0 - overall
+    return ReferentCheck(matches, round(float(confidence), 3), reasons, saw, asked, checked, skipped, evidence)
