@@ -2,8 +2,10 @@
 # Detection is MapleGrasp with mask ensembling (the second source's mask is pooled when the
 # network is unsure, or the query has words it never learnt); when that gives no usable
 # grasp, the zero-shot grasp. The closed loop: a failed grasp (the jaw shut on nothing,
-# the object slipped, the target still standing where it was) is retried with the
-# next-ranked grasp, then a fresh observation, then ensembling forced.
+# the object slipped, the target still standing where it was, or what was taken not what
+# the query names: wrong_object, put back where it stood first) is retried with the
+# next-ranked grasp, then a fresh observation, then ensembling forced. The run succeeds
+# only when verify_grasp finds the hold and the object matching the query.
 #   maple-agent run plans/pick_and_lift.yaml --seed 10
 #   maple-agent run plans/pick_and_lift.yaml --seed 4 --var query="Get the orange carton."
 name: pick_and_lift

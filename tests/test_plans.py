@@ -182,8 +182,10 @@ def test_pick_and_lift_retries_a_displaced_grasp_and_holds_the_target(world):
     assert retry.tool == "verify_grasp" and retry.kind == "grasp_failed" and retry.rung == "next_grasp"
     assert "still stands where it was" in retry.message
     second = [s for s in summary.steps if s.attempt == 2]
-    assert [s.tool for s in second] == ["open_gripper", "move_home", "execute_grasp", "lift", "verify_grasp"]
+    # the neighbour the displaced grasp took is put back where it stood, not dropped from the lift
+    assert [s.tool for s in second] == ["put_back", "open_gripper", "move_home", "execute_grasp", "lift", "verify_grasp"]
     assert all(s.parent == retry.step for s in second)
+    assert summary.outcome == "success" and summary.goal_verified is True
     executed = [args[2]["grasp_id"] for args in recorder.of("tool_call") if args[1] == "execute_grasp"]
     assert executed == [grasps[0]["grasp_id"], grasps[1]["grasp_id"]]
     assert any("attempt 1/4 failed" in m and "grasp_failed" in m for m in recorder.logs("warning"))
@@ -267,7 +269,8 @@ def test_a_failed_step_falls_back_in_order_and_saves_what_worked(world):
 
 
 # -- the shipped plans as they are, with perception ----------------------------------------------
-TYPED_OUTCOMES = {"grasp_failed", "collision", "timeout", "unreachable", "no_grasp", "not_found", "invalid_state", "invalid_input"}
+TYPED_OUTCOMES = {"grasp_failed", "wrong_object", "collision", "timeout", "unreachable", "no_grasp", "not_found", "invalid_state",
+                  "invalid_input"}
 
 
 @pytest.mark.parametrize("name", ["pick_and_lift", "pick_and_place", "clear_colour"])
@@ -275,7 +278,8 @@ def test_shipped_plans_run_to_a_typed_logged_outcome(name, checkpoint_path, worl
     recorder = FakeRecorder()
     summary = run_plan(REPO / f"plans/{name}.yaml", world=world, seed=load_plan(REPO / f"plans/{name}.yaml").scene.seed,
                        recorder=recorder, checkpoint=checkpoint_path)
-    assert summary.success or summary.error["kind"] in TYPED_OUTCOMES, summary.error
+    assert summary.success or summary.error is None or summary.error["kind"] in TYPED_OUTCOMES, summary.error
+    assert summary.success == (summary.outcome == "success") and (summary.error is None or not summary.success)
     calls, results = recorder.of("tool_call"), recorder.of("tool_result")
     assert len(calls) == len(results) == len(summary.steps) > 0
     assert [c[0] for c in calls] == [r[0] for r in results] == [s.step for s in summary.steps]
@@ -290,6 +294,7 @@ def test_cli_run_prints_a_summary(tmp_path, checkpoint_path, capsys):
                           "--log-dir", str(tmp_path), "--checkpoint", str(checkpoint_path),
                           "--var", "query=I need the carton."])
     summary = json.loads(capsys.readouterr().out)
-    assert code == (0 if summary["success"] else 1) and summary["seed"] == 4 and summary["plan"] == "pick_and_lift"
+    assert code == {"success": 0, "failed": 1, "refused": 3}[summary["outcome"]] and summary["success"] == (code == 0)
+    assert summary["seed"] == 4 and summary["plan"] == "pick_and_lift"
     assert summary["steps"][0]["tool"] == "observe"
     assert with_vars(load_plan(REPO / "plans/pick_and_lift.yaml"), {"query": "x"}).vars["query"] == "x"

@@ -1,7 +1,9 @@
 """``maple-agent pick "…"``, ``maple-agent do "…"`` and ``maple-agent serve-mcp``: planners from the shell.
 
-Exit codes as ``run``: 0 done, 1 the robot failed (typed error in the summary), 2 the
-instruction or plan was refused before anything moved.
+Exit codes as ``run``: 0 success (the instruction's goal verified: held and matching for a
+pick, let go where asked for a place), 1 failed (typed error or unverified goal in the
+summary), 2 the instruction could not be read (or a plan was malformed) before anything
+moved, 3 refused (nothing matches the query; a gate did not allow it).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import json
 import yaml
 
 from maple_agent.errors import PlannerError
-from maple_agent.skills.commands import add_episode_options, allowlist, format_summary, run_and_report
+from maple_agent.skills.commands import EXIT_CODES, add_episode_options, allowlist, format_summary, run_and_report
 from maple_agent.world.scene import SPLITS
 
 
@@ -39,7 +41,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _run_llm(args: argparse.Namespace) -> int:
     from maple_agent.agent.llm import LLMConfig, LLMPlanner
-    from maple_agent.agent.runner import moved_objects
+    from maple_agent.agent.runner import goal_checks, judge, moved_objects
     from maple_agent.skills.toolbox import Toolbox
     from maple_agent.world.world import World
 
@@ -51,7 +53,13 @@ def _run_llm(args: argparse.Namespace) -> int:
         target = world.fork() if args.dry_run else world
         try:
             with Toolbox(target, log_dir=args.log_dir, checkpoint=args.checkpoint, allow=args.allow) as toolbox:
+                first = toolbox.last_step
                 data = LLMPlanner(config).run(toolbox, instruction).to_dict()
+                checks = goal_checks(r for r in toolbox.history if r.step > first)
+                outcome, verified, reason = judge(data["error"], checks, require_goal=args.command == "pick")
+                toolbox.log("info" if outcome == "success" else "error", f"llm planner: {outcome}: {reason}")
+            data.update(success=outcome == "success", outcome=outcome, goal_verified=verified, reason=reason,
+                        goal_checks=[c.model_dump(mode="json") for c in checks])
             if args.dry_run:
                 data["dry_run"] = {"moved": moved_objects(world, target)}
         finally:
@@ -65,7 +73,7 @@ def _run_llm(args: argparse.Namespace) -> int:
         print(format_summary({**data, "plan": f"llm {config.provider}:{config.model}", "seed": args.seed or 0,
                               "attempts": data["tool_calls"], "retries": []}))
         print(f"model: {data['final_text']}")
-    return 0 if data["success"] else 1
+    return EXIT_CODES[data["outcome"]]
 
 
 def cmd_serve_mcp(args: argparse.Namespace) -> int:

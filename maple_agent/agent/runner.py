@@ -3,7 +3,14 @@
 Each attempt of a retried block is its own set of logged steps: the calls carry the
 attempt number and, from the second attempt on, the step that failed as their parent;
 before each retry the episode log says why the last attempt failed and what changes now
-(the next-ranked grasp, a fresh observation, ensembling, or a rung skipped and why).
+(the next-ranked grasp, a fresh observation, ensembling, or a rung skipped and why). A
+failed attempt that left something in the hand (a wrong object, a hold that failed its
+check) has it put back where it was (``put_back``) before the recovery tools run.
+
+The summary's ``outcome`` is the instruction's, not the last call's: ``success`` only
+when the plan ran through and every goal it checked was verified (each pick held and
+matching its query, each place let go where asked), ``refused`` when perception found
+nothing to act on or a gate did not allow it, ``failed`` otherwise.
 """
 
 from __future__ import annotations
@@ -11,8 +18,9 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -35,10 +43,37 @@ from maple_agent.agent.plan import (
     with_scene,
     with_vars,
 )
-from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
+from maple_agent.errors import MapleAgentError, PlanError, PlanNotAllowed, PlanReferenceError
 from maple_agent.skills.toolbox import Toolbox
 
 ENSEMBLE_TOOL = "ensemble_masks"
+PUT_BACK_TOOL = "put_back"
+HAND_CLOSES = "execute_grasp"
+HAND_OPENS = ("place", "put_back", "open_gripper")
+REFUSALS = {"not_found": "not found", "not_allowed": "not allowed", "needs_approval": "needs approval"}
+# error kinds that are a refusal to act (nothing there to act on; a gate said no), not a failure
+
+
+@lru_cache(maxsize=None)
+def kind_lineage(kind: str) -> frozenset[str]:
+    """A kind and every kind it is a case of, from ``errors.py``'s classes: ``wrong_object``
+    is a ``grasp_failed``, ``outside_workspace`` an ``unreachable``. Policies name kinds; a
+    policy that retries ``grasp_failed`` retries its special cases too."""
+    lineages: list[set[str]] = []
+
+    def walk(cls: type) -> None:
+        for sub in cls.__subclasses__():
+            if sub.kind == kind:
+                lineages.append({b.kind for b in sub.__mro__ if issubclass(b, MapleAgentError) and b is not MapleAgentError})
+            walk(sub)
+
+    walk(MapleAgentError)
+    return frozenset(set.intersection(*lineages)) if lineages else frozenset({kind})
+
+
+def kind_in(kind: str, kinds: Iterable[str]) -> bool:
+    """Whether ``kind`` or a kind it is a case of is among ``kinds``."""
+    return not kind_lineage(kind).isdisjoint(kinds)
 
 
 class StepSummary(BaseModel):
@@ -67,13 +102,27 @@ class Retry(BaseModel):
     rung: str | None = Field(description="what the next attempt changed")
 
 
+class GoalCheck(BaseModel):
+    step: int
+    tool: str = Field(description="verify_grasp (a pick) or place (a place)")
+    verified: bool
+    what: str = Field(description="what was verified, or why not")
+
+
+Outcome = Literal["success", "failed", "refused"]
+
+
 class RunSummary(BaseModel):
     """What happened when a plan ran: outcome, attempts, steps and time."""
 
     plan: str
     episode_id: str
     seed: int | None
-    success: bool
+    success: bool = Field(description="outcome == 'success': the plan ran through and its goal was verified")
+    outcome: Outcome = Field(description="success, failed, or refused (not found; not allowed)")
+    goal_verified: bool | None = Field(description="every goal check held (null: the plan checked no goal)")
+    reason: str = Field(description="why the outcome is what it is, in words")
+    goal_checks: list[GoalCheck] = Field(description="each pick's last verify_grasp and each place, as judged")
     error: dict | None = Field(description="the failure that stopped the plan: kind, message, hint, step, tool")
     attempts: int = Field(description="attempts of retried blocks, summed (0 when the plan has none)")
     first_attempt_success: bool
@@ -87,6 +136,59 @@ class RunSummary(BaseModel):
 
     def to_dict(self) -> dict:
         return self.model_dump(mode="json")
+
+
+def goal_checks(records: Iterable) -> list[GoalCheck]:
+    """The goal checks among an episode's calls (``Toolbox.history`` records): each grasp's
+    last successful ``verify_grasp`` (held, and what was taken matching its query) and every
+    successful ``place`` (let go where asked)."""
+    picks: dict[str, GoalCheck] = {}
+    places: list[GoalCheck] = []
+    for record in records:
+        if not record.ok:
+            continue
+        result = record.result
+        if record.name == "verify_grasp":
+            referent = result.get("referent") or {}
+            query = referent.get("query")
+            if not result.get("held"):
+                check = GoalCheck(step=record.step, tool=record.name, verified=False,
+                                  what="not held: " + "; ".join(result.get("reasons", [])))
+            elif referent.get("matches") is True:
+                check = GoalCheck(step=record.step, tool=record.name, verified=True,
+                                  what=f"holds {referent.get('saw')} for {query!r}")
+            elif referent.get("matches") is None and query is None:
+                check = GoalCheck(step=record.step, tool=record.name, verified=True,
+                                  what="holds what the grasp took (no query to check it against)")
+            else:
+                check = GoalCheck(step=record.step, tool=record.name, verified=False,
+                                  what=f"holds something, but what could not be checked against {query!r}: {referent.get('skipped')}")
+            picks[str(result.get("grasp_id"))] = check
+        elif record.name == "place" and isinstance(result.get("placed"), dict):
+            placed = result["placed"]
+            point = [round(v, 3) for v in result.get("surface_point", [])]
+            places.append(GoalCheck(step=record.step, tool=record.name, verified=bool(placed.get("verified")),
+                                    what=f"put down at {point}" if placed.get("verified")
+                                    else "not placed as asked: " + "; ".join(placed.get("reasons", []))))
+    return sorted([*picks.values(), *places], key=lambda c: c.step)
+
+
+def judge(error: dict | None, checks: list[GoalCheck], require_goal: bool = False) -> tuple[Outcome, bool | None, str]:
+    """(outcome, goal_verified, reason) of a run from the error that stopped it and its goal
+    checks. ``require_goal``: a run without any goal check failed (a pick must verify)."""
+    verified = all(c.verified for c in checks) if checks else None
+    if error is not None:
+        kind = error.get("kind", "error")
+        if kind in REFUSALS:
+            return "refused", False, f"{REFUSALS[kind]} — {error.get('message', '')}"
+        return "failed", False, f"{kind} — {error.get('message', '')}"
+    if verified is False:
+        return "failed", False, "goal not verified — " + next(c.what for c in checks if not c.verified)
+    if verified is None:
+        if require_goal:
+            return "failed", False, "goal not verified — nothing checked what the hand holds (no verify_grasp)"
+        return "success", None, "ran through; the plan checks no goal (no verify_grasp or place ran)"
+    return "success", True, "; ".join(c.what for c in checks)
 
 
 class _StepFailed(Exception):
@@ -130,8 +232,8 @@ class Runner:
         refused = sorted(t for t in tools_of(plan) if not self.toolbox.allows(t))
         if refused:
             self.toolbox.log("error", f"plan {plan.name!r} refused: it needs {', '.join(refused)}, not on the allowlist")
-            raise PlanError(f"plan {plan.name!r} needs tools that are not on the allowlist: {', '.join(refused)}",
-                            hint="allow them, or give a plan that uses only the allowed tools")
+            raise PlanNotAllowed(f"plan {plan.name!r} needs tools that are not on the allowlist: {', '.join(refused)}",
+                                 hint="allow them, or give a plan that uses only the allowed tools")
         self.scope: dict[str, Any] = {"vars": plan.vars, **given}
         self.producers: dict[str, ToolStep] = {}
         self.blocks: list[BlockSummary] = []
@@ -148,9 +250,16 @@ class Runner:
         except _StopLoop:  # check_plan keeps stop_if inside loops; be safe anyway
             pass
         duration = time.perf_counter() - start
-        success = error is None
+        records = [r for r in self.toolbox.history if r.step > first_step]
+        checks = goal_checks(records)
+        outcome, goal_verified, reason = judge(error, checks)
+        success = outcome == "success"
         if success:
-            self.toolbox.log("info", f"plan {plan.name!r} succeeded in {duration:.1f} s")
+            self.toolbox.log("info", f"plan {plan.name!r} succeeded in {duration:.1f} s: {reason}")
+        elif outcome == "refused":
+            self.toolbox.log("error", f"plan {plan.name!r} refused: {reason}")
+        elif error is None:
+            self.toolbox.log("error", f"plan {plan.name!r} failed: {reason}")
         steps = [
             StepSummary(step=r.step, tool=r.name, attempt=r.attempt, parent=r.parent, ok=r.ok, duration_s=r.duration_s, error_kind=r.error_kind)
             for r in self.toolbox.history
@@ -161,6 +270,10 @@ class Runner:
             episode_id=self.toolbox.episode_id,
             seed=self.toolbox.world.scene.seed if self.toolbox.world.scene is not None else None,
             success=success,
+            outcome=outcome,
+            goal_verified=goal_verified,
+            reason=reason,
+            goal_checks=checks,
             error=error,
             attempts=sum(b.attempts for b in self.blocks),
             first_attempt_success=success and all(b.attempts == 1 for b in self.blocks),
@@ -225,7 +338,7 @@ class Runner:
         """The step's fallbacks in order, each its own logged call (parent: the failed one);
         the step as it succeeded and its result, or the last failure."""
         for alternative in step.fallback:
-            if failure.kind not in step.fallback_on:
+            if not kind_in(failure.kind, step.fallback_on):
                 break
             self.toolbox.log("warning", f"{failure.tool} failed ({failure.kind}: {failure.error.get('message')}); "
                                         f"falling back to {alternative.tool}")
@@ -257,7 +370,7 @@ class Runner:
                 except _StopLoop:
                     return
                 except _StepFailed as failure:
-                    if failure.kind in step.stop_on:
+                    if kind_in(failure.kind, step.stop_on):
                         self.toolbox.log("info", f"{where}: loop ends after {index} iterations: step {failure.step} {failure.tool}: {failure.kind}")
                         return
                     raise
@@ -275,6 +388,7 @@ class Runner:
         rungs: list[str] = []
         ladder_position = [0]  # the next rung to try, per block (blocks nest)
         while True:
+            started = len(self.toolbox.history)
             try:
                 if attempt.number > 1:
                     rungs.append(self._apply_rung(policy, source, attempt, ladder_position))
@@ -282,13 +396,14 @@ class Runner:
                 self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=True, rungs=rungs))
                 return
             except _StepFailed as failure:
-                last = failure.kind not in policy.on or attempt.number >= policy.max_attempts
+                retried = kind_in(failure.kind, policy.on)
+                last = not retried or attempt.number >= policy.max_attempts
                 self.retries.append(
                     Retry(attempt=attempt.number, step=failure.step, tool=failure.tool, kind=failure.kind,
                           message=failure.error.get("message", ""), rung=None if last else "pending")
                 )
                 if last:
-                    why = "not a retried kind" if failure.kind not in policy.on else f"{policy.max_attempts} attempts used"
+                    why = "not a retried kind" if not retried else f"{policy.max_attempts} attempts used"
                     self.toolbox.log("error", f"{where}: attempt {attempt.number} failed ({failure.kind}); giving up: {why}")
                     self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=False, rungs=rungs))
                     raise
@@ -298,10 +413,27 @@ class Runner:
                     f"{failure.kind}: {failure.error.get('message')}; recovering and retrying",
                 )
                 attempt = _Attempt(attempt.number + 1, failure.step if failure.step is not None else attempt.parent)
+                self._put_back(failure, started, attempt, where)
                 for tool in policy.recover:
                     result = self.toolbox.call(tool, {}, attempt=attempt.number, parent=attempt.parent)
                     if not result["ok"]:
                         self.toolbox.log("warning", f"{where}: recovery {tool} failed: {result['error']['kind']}: {result['error']['message']}")
+
+    def _put_back(self, failure: _StepFailed, started: int, attempt: _Attempt, where: str) -> None:
+        """Put back what the failed attempt left in the hand (the hand closed in it and has not
+        opened since), so a wrong object is not dropped from where it was lifted to, nor
+        carried into the next attempt."""
+        hand = [r for r in self.toolbox.history[started:] if r.ok and r.name in (HAND_CLOSES, *HAND_OPENS)]
+        if not hand or hand[-1].name != HAND_CLOSES:
+            return
+        if not self.toolbox.available(PUT_BACK_TOOL):
+            self.toolbox.log("warning", f"{where}: {PUT_BACK_TOOL} is not available here; the recovery tools release what the hand holds")
+            return
+        self.toolbox.log("info", f"{where}: attempt {attempt.number - 1} left the hand closed ({failure.kind}); "
+                                 "putting what it holds back where it was")
+        result = self.toolbox.call(PUT_BACK_TOOL, {}, attempt=attempt.number, parent=attempt.parent)
+        if not result["ok"]:
+            self.toolbox.log("warning", f"{where}: {PUT_BACK_TOOL} failed: {result['error']['kind']}: {result['error']['message']}")
 
     def _rung_blocker(self, rung: str, source: str | None) -> str | None:
         """Why ``rung`` cannot apply now (None: it can)."""

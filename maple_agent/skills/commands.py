@@ -1,8 +1,10 @@
 """``maple-agent skill``, ``maple-agent tools export`` and ``maple-agent run``: the tools from the shell.
 
 ``add_tool_commands(subparsers)`` adds the three commands to the CLI's subparsers.
-Exit codes: 0 ok, 1 the tool or plan failed (its typed error is printed as JSON on
-stdout), 2 a usage or plan error raised before anything ran (the CLI's handler).
+Exit codes: 0 success (a plan: it ran through and its goal was verified), 1 failed (the
+tool's typed error, or the plan's failure or unverified goal, is in the output), 2 a usage
+or plan error raised before anything ran (the CLI's handler), 3 refused (perception found
+nothing the query names, or a gate did not allow it).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from maple_agent.errors import ToolInputError
 
 PLANS_DIR = Path(__file__).resolve().parents[2] / "plans"
 DEFAULT_PLAN = PLANS_DIR / "pick_and_lift.yaml"
+EXIT_CODES = {"success": 0, "failed": 1, "refused": 3}  # 2: usage and plan errors (cli.main)
+WORDS = {"success": "SUCCESS", "failed": "FAILED", "refused": "REFUSED"}
 
 
 def _var(text: str) -> tuple[str, object]:
@@ -66,25 +70,33 @@ def cmd_tools_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_and_report(plan: str | Path, args: argparse.Namespace) -> int:
+def run_and_report(plan, args: argparse.Namespace) -> int:
+    """Run a plan, print its summary (or one line of JSON), return the outcome's exit code."""
     from maple_agent.agent.runner import run_plan
+    from maple_agent.errors import NotAllowed
 
-    summary = run_plan(
-        plan,
-        seed=args.seed,
-        log_dir=args.log_dir,
-        checkpoint=getattr(args, "checkpoint", None),
-        vars=dict(getattr(args, "var", None) or []),
-        robot=_robot(args),
-        allow=getattr(args, "allow", None),
-        dry_run=getattr(args, "dry_run", False),
-    )
+    try:
+        summary = run_plan(
+            plan,
+            seed=args.seed,
+            log_dir=args.log_dir,
+            checkpoint=getattr(args, "checkpoint", None),
+            vars=dict(getattr(args, "var", None) or []),
+            robot=_robot(args),
+            allow=getattr(args, "allow", None),
+            dry_run=getattr(args, "dry_run", False),
+        )
+    except NotAllowed as refused:  # the allowlist refused the plan whole, before anything moved
+        data = {"success": False, "outcome": "refused", "goal_verified": None, "reason": f"not allowed — {refused.message}",
+                "error": refused.to_dict()}
+        print(json.dumps(data) if args.json else f"REFUSED: {data['reason']}")
+        return EXIT_CODES["refused"]
     data = summary.to_dict()
     if args.json:
         print(json.dumps(data))
     else:
         print(format_summary(data))
-    return 0 if summary.success else 1
+    return EXIT_CODES[summary.outcome]
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -92,9 +104,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def format_summary(data: dict) -> str:
+    outcome = data.get("outcome") or ("success" if data["success"] else "failed")
     lines = [
         f"plan {data['plan']}  episode {data['episode_id']}  seed {data['seed']}",
-        f"{'SUCCESS' if data['success'] else 'FAILED'}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
+        f"{WORDS[outcome]}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
         + (f"  log {data['log_path']}" if data["log_path"] else ""),
         f"{'step':>4}  {'tool':<15} {'try':>3} {'parent':>6}  {'ok':<3} {'s':>6}  error",
     ]
@@ -105,7 +118,11 @@ def format_summary(data: dict) -> str:
         )
     for retry in data["retries"]:
         lines.append(f"retry after attempt {retry['attempt']} ({retry['tool']}: {retry['kind']}): {retry['rung'] or 'gave up'}")
-    if data["error"]:
+    if data.get("reason"):  # "REFUSED: not found — nothing here matches …", "FAILED: wrong_object — …"
+        lines.append(f"{WORDS[outcome]}: {data['reason']}")
+        if data["error"] and data["error"].get("hint"):
+            lines.append(f"hint: {data['error']['hint']}")
+    elif data["error"]:
         lines.append(f"error: {data['error']['kind']}: {data['error']['message']}")
     if data.get("dry_run") is not None:
         moved = data["dry_run"]["moved"]
