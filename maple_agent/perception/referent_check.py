@@ -29,8 +29,12 @@ was asked; each word that can be checked on one region alone is checked:
 
 Conservative on purpose: a false "mismatch" on a right pick costs a put-back and a retry
 (and, repeated, a failed task), a missed one leaves the old behaviour. The thresholds were
-set on seen-type scenes only (``python -m maple_agent.bench.referent_check``: right and
-deliberately wrong oracle picks, their false- and missed-mismatch rates).
+set on seen-type scenes only: each seen object's colour against all twelve colour words
+(300 scenes, 1189 objects: the worst right fit 8 ΔE short of ``COLOUR_MARGIN``), and
+``python -m maple_agent.bench.referent_check --scenes 200 --seed 0``, right and
+deliberately wrong oracle picks: 0/200 false mismatches; wrong picks missed 2/62 where the
+colour named differs, 35/121 where only the noun does, 17/17 where neither does (size or
+relation only). On fresh seeds (``--scenes 100 --seed 1``): 0/100, 0/29, 12/61, 10/10.
 """
 
 from __future__ import annotations
