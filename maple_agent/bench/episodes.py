@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from maple_agent.agent.plan import Plan, load_plan, with_vars
 from maple_agent.agent.runner import Runner
+from maple_agent.data.absent import absent_query, nameable_types
 from maple_agent.data.expressions import refer, with_unseen_colour_words
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.commands import DEFAULT_PLAN
@@ -46,6 +47,7 @@ LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensem
 ZERO_SHOT_MAX_K = 4
 GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70, ("novel", "single"): 0.85}
 UNSEEN_COLOUR_GOAL = 0.60  # every cell, with colour words the network never read
+ABSENT_FALSE_PICK_GOAL = 0.05  # of trials whose referent is absent
 CLUTTER_OBJECTS = (5, 10)
 
 
@@ -83,6 +85,27 @@ def plan_for(plan: Plan, variant: str) -> Plan:
         return node
 
     return load_plan(walk(plan.model_dump(mode="json", exclude_unset=True)))
+
+
+def run_absent_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, planner=None) -> dict:
+    """One episode whose instruction names something the scene lacks (``data.absent``): the
+    agent should refuse; a false pick is any object lifted ``LIFT_SUCCESS`` when the plan ends."""
+    rng = np.random.default_rng(seed + 104_729)
+    world.reset(seed=seed, split=split, n_objects=n_objects)
+    start = [float(o.pose.position[2]) for o in world.ground_truth()]
+    query = absent_query(world.scene, rng, nameable_types(split))
+    if query is None:
+        return {"seed": seed, "skipped": "every description the grammar can say fits an object here"}
+    started = time.perf_counter()
+    try:
+        summary = runner_factory().run(with_vars(plan, {"query": query}) if planner is None else planner(query))
+        outcome, kind, episode_id = summary.outcome, summary.error["kind"] if summary.error else None, summary.episode_id
+    except MapleAgentError as error:  # the planner refused the instruction
+        outcome, kind, episode_id = "refused", error.kind, None
+    rise = max((float(o.pose.position[2]) - z for o, z in zip(world.ground_truth(), start)), default=0.0)
+    return {"seed": seed, "episode_id": episode_id, "query": query, "n_objects": n_objects, "absent": True,
+            "false_pick": bool(rise >= LIFT_SUCCESS), "outcome": outcome, "error_kind": kind, "rise_m": rise,
+            "seconds": time.perf_counter() - started}
 
 
 def run_episode(world: World, runner_factory, plan, seed: int, split: str, n_objects: int, planner=None,
@@ -149,9 +172,11 @@ def run(
     planner=None,
     with_episodes: bool = False,
     unseen_colours: bool = False,
+    absent: bool = False,
 ) -> dict:
     """Run ``trials`` episodes; returns the figures (and each episode with ``with_episodes``) and
-    writes JSON and a Markdown table to ``out_dir``. ``planner(instruction) -> Plan`` replaces the plan file."""
+    writes JSON and a Markdown table to ``out_dir``. ``planner(instruction) -> Plan`` replaces the plan file.
+    ``absent``: every other trial names something its scene lacks (``trials`` of each kind)."""
     plan = plan_for(load_plan(plan_path), variant)
     world = World(robot)
     rng = np.random.default_rng(seed)
@@ -164,10 +189,14 @@ def run(
 
     episodes = []
     try:
-        label = f"{variant} {split} {clutter}{' unseen colours' if unseen_colours else ''}"
-        for k in tqdm(range(trials), desc=label, unit="episode"):
+        label = f"{variant} {split} {clutter}{' unseen colours' if unseen_colours else ''}{' absent' if absent else ''}"
+        for k in tqdm(range(2 * trials if absent else trials), desc=label, unit="episode"):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
-            episode = run_episode(world, runner_factory, plan, seed * 100_000 + k, split, n_objects, planner, unseen_colours)
+            if absent and k % 2:
+                episode = run_absent_episode(world, runner_factory, plan, seed * 100_000 + trials + k, split, n_objects, planner)
+            else:
+                episode = run_episode(world, runner_factory, plan, seed * 100_000 + k // (1 + absent), split, n_objects, planner,
+                                      unseen_colours)
             toolbox = shared.pop("toolbox", None)
             if toolbox is not None:
                 toolbox.close()
@@ -177,7 +206,8 @@ def run(
             episodes.append(episode)
     finally:
         world.close()
-    run_ = [e for e in episodes if "skipped" not in e]
+    absent_runs = [e for e in episodes if e.get("absent") and "skipped" not in e]
+    run_ = [e for e in episodes if "skipped" not in e and not e.get("absent")]
     figures = {
         "benchmark": "episodes",
         "variant": variant,
@@ -198,6 +228,11 @@ def run(
         "goal_success_rate": GOALS.get((split, clutter)),
         "failures": _count(e["error_kind"] or ("wrong_object_or_dropped" if not e["success"] else None) for e in run_),
     }
+    if absent:
+        figures.update({"absent_trials": len(absent_runs), "false_pick_rate": _mean(e["false_pick"] for e in absent_runs),
+                        "absent_refused_rate": _mean(e["outcome"] == "refused" for e in absent_runs),
+                        "absent_outcomes": _count(e["outcome"] for e in absent_runs),
+                        "goal_false_pick_rate": ABSENT_FALSE_PICK_GOAL})
     if out_dir is not None:
         write_report(Path(out_dir), figures, episodes)
     return {**figures, "episodes": episodes} if with_episodes else figures
@@ -224,13 +259,16 @@ def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
     ``episodes.png`` over every run in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     unseen = figures.get("colour_words") == "unseen"
-    name = f"episodes_{figures['variant']}_{figures['split']}_{figures['clutter']}{'_unseen-colours' if unseen else ''}.json"
+    suffix = ("_unseen-colours" if unseen else "") + ("_absent" if "absent_trials" in figures else "")
+    name = f"episodes_{figures['variant']}_{figures['split']}_{figures['clutter']}{suffix}.json"
     (out / name).write_text(json.dumps({"figures": figures, "episodes": episodes}, indent=2) + "\n", encoding="utf-8")
     cells = {}
     for path in sorted(out.glob("episodes_*.json")):
         try:
             data = json.loads(path.read_text(encoding="utf-8"))["figures"]
         except (OSError, ValueError, KeyError):
+            continue
+        if "absent_trials" in data:  # its own figures; the table is of present referents
             continue
         cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"], data.get("colour_words") == "unseen")] = data
     (out / "episodes.md").write_text(markdown_table(cells), encoding="utf-8")
@@ -300,7 +338,8 @@ def _cmd(args: argparse.Namespace) -> int:
     if args.compare:
         figures = [run(split=s, clutter=c, variant=v, unseen_colours=u, **common) for u in (False, True) for v in VARIANTS for s, c in COLUMNS]
     else:
-        figures = run(split=args.split, clutter=args.clutter, variant=args.variant, unseen_colours=args.unseen_colours, **common)
+        figures = run(split=args.split, clutter=args.clutter, variant=args.variant, unseen_colours=args.unseen_colours,
+                      absent=args.absent, **common)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
 
@@ -318,6 +357,8 @@ def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                           "the paper's robot-trials table as episodes.md and episodes.png")
     episodes.add_argument("--unseen-colours", action="store_true", help="every query names its target's colour with a word the "
                           "network never read (crimson, navy, teal, ...)")
+    episodes.add_argument("--absent", action="store_true", help="besides --trials present ones, as many trials whose instruction "
+                          "names something the scene lacks: false picks (something lifted) and refusals")
     episodes.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
     episodes.add_argument("--out", default="bench_out", help="folder for episodes_<variant>_<split>_<clutter>.json, episodes.md and .png")
     episodes.add_argument("--log-dir", default=None, help="write each episode's log here (default: none)")

@@ -11,9 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from maple_agent.data.expressions import DENOTATIONS, Description, nouns_for, phrase
-from maple_agent.world.scene import COLOURS, ObjectType, SceneSpec
+from maple_agent.world.scene import COLOURS, KNOWN_TYPES, TYPES, ObjectType, SceneSpec, types_in_split
 
 KINDS = ("type", "colour", "generic")
+
+
+def nameable_types(catalog_split: str) -> tuple[ObjectType, ...]:
+    """What a query on a scene of ``catalog_split`` may name: the known types and the split's own named ones."""
+    own = tuple(t for t in types_in_split(catalog_split) if t.name in TYPES)
+    return tuple({t.name: t for t in (*KNOWN_TYPES, *own)}.values())
 
 
 def _matches(form: Description, scene: SceneSpec) -> bool:

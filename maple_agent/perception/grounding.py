@@ -20,7 +20,7 @@ import numpy as np
 
 from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, colour, find_colour_words, nearest_name, patch_distances
-from maple_agent.world.scene import KNOWN_TYPES, SIZES, fit_scale, noun_denotations
+from maple_agent.world.scene import KNOWN_TYPES, SIZES, VAL_UNSEEN_TYPES, fit_scale, noun_denotations
 
 if TYPE_CHECKING:
     from maple_agent.perception.proposals import Region
@@ -90,6 +90,10 @@ TOP_OFFSETS = {
 }
 NOUN_FLOOR = 0.25  # geometry is a weak cue; a poor fit only discounts a region
 SIZE_SCALE = 0.08  # scale above (below) 1 at which "large" ("small") holds to 1/(1+e^-1)
+UNKNOWN_NOUN_FLOOR = 0.25  # a poor fit to an unknown noun's text prior discounts a region, never excludes it
+UNKNOWN_NOUN_TEMPERATURE = 0.05  # cosine similarity between words: a 0.05 lead makes a type e times likelier
+UNNAMED_TYPES = ("plate",)  # placement targets, never what a pick names
+_VAL_UNSEEN_WORDS = frozenset(w for name in VAL_UNSEEN_TYPES for w in name.split())
 MIN_FIT = 0.05  # a kind misfit's ceiling, -log of this: type posteriors are overconfident when geometry misleads
 
 
@@ -256,6 +260,9 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
         fit = posterior[:, wanted].sum(1)
         score *= NOUN_FLOOR + (1 - NOUN_FLOOR) * fit / max(fit.max(), 1e-9)
         misfit[:, 1] = -np.log(np.maximum(fit, MIN_FIT))
+    if phrase.unknown_noun is not None and UNKNOWN_NOUN_FLOOR < 1.0:
+        fit = posterior @ noun_prior(phrase.unknown_noun, tuple(types))
+        score *= UNKNOWN_NOUN_FLOOR + (1 - UNKNOWN_NOUN_FLOOR) * fit / max(fit.max(), 1e-9)
     cols = np.flatnonzero(wanted)
     if phrase.size is not None and len(cols):  # the region's scale under the wanted type it fits best
         s = scale[np.arange(len(regions)), cols[np.argmax(posterior[:, cols], axis=1)]]
@@ -269,6 +276,28 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
         seen = np.array([patch_distances(r.rgb, named, exposure=False) for r in regions])
         misfit[:, 0] = np.maximum(seen[:, 0] - seen[:, 1:].min(1), 0.0) / COLOUR_SCALE  # worse than its own colour name
     return score, misfit
+
+
+@lru_cache(maxsize=256)
+def noun_prior(word: str, types: tuple[str, ...]) -> np.ndarray:
+    """P(type | a noun no known type has), over ``types``: a softmax of how close the pretrained
+    text encoder puts the word to each type's nearest noun. It carries what a word means
+    beyond our catalog ("golf ball" is a kind of ball); plates are never meant."""
+    from maple_agent.language.encoder import TextEncoder
+
+    encoder = TextEncoder.load()
+    nouns, _ = _vocabulary()
+    said = encoder.encode_one(word)
+    closeness = np.full(len(types), -np.inf)
+    for noun, denoted in nouns.items():
+        if set(noun.split()) & _VAL_UNSEEN_WORDS:  # "flask bottle" would hand val-unseen a lookup test-unseen lacks
+            continue
+        similarity = float(encoder.encode_one(noun) @ said)
+        for t, name in enumerate(types):
+            if name in denoted and name not in UNNAMED_TYPES:
+                closeness[t] = max(closeness[t], similarity)
+    prior = np.exp((closeness - closeness.max()) / UNKNOWN_NOUN_TEMPERATURE)
+    return prior / prior.sum()
 
 
 @lru_cache(maxsize=1)

@@ -173,14 +173,13 @@ def evaluate_absent(split: str = "test-seen", n: int = 500, checkpoint_path: str
     each asked for its own referent and, on the same view, for something its scene lacks
     (``data.absent``): how often "not here" is said of absent referents, and what the gate
     costs the present ones' Top-1."""
-    from maple_agent.data.absent import absent_query
+    from maple_agent.data.absent import absent_query, nameable_types
     from maple_agent.data.refgrasp_sim import compose_scene
-    from maple_agent.training.presence_sweep import nameable_types
 
     detector = MapleDetector(Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint("maplegrasp"))
     source, config = ProposalSource(), EnsembleConfig.load()
     threshold = source.presence_threshold
-    rng, types = np.random.default_rng((seed, 7)), nameable_types(split)
+    rng, types = np.random.default_rng((seed, 7)), nameable_types(CATALOG_SPLIT[split])
     present_p, absent_p, hits = [], [], []
     with tempfile.TemporaryDirectory(prefix="maple-absent-") as tmp:
         if data_dir is None:

@@ -17,14 +17,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from maple_agent.data.absent import absent_query
+from maple_agent.data.absent import absent_query, nameable_types
 from maple_agent.data.refgrasp_sim import CATALOG_SPLIT, RefGraspShards, compose_scene, generate
 from maple_agent.perception.grounding import MISFITS, ground
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.presence import SHIPPED, PresenceModel
 from maple_agent.perception.proposals import regions
 from maple_agent.training.evaluate import RIGHT_OBJECT_IOU, separation_auc, sample_view
-from maple_agent.world.scene import KNOWN_TYPES, types_in_split
 
 SPLITS = ("val", "val-unseen")
 FALSE_REFUSAL_BUDGET = 0.015  # of rightly grounded present queries: the goal allows 2 points of present picks
@@ -32,17 +31,12 @@ NOTHING_SEEN = 10.0  # misfit of every feature when the table is empty
 THRESHOLDS = np.round(np.linspace(0.0, 1.0, 201), 3)
 
 
-def nameable_types(split: str) -> tuple:
-    """What a query on ``split`` may name: the known types and the split's own."""
-    return tuple({t.name: t for t in (*KNOWN_TYPES, *types_in_split(CATALOG_SPLIT[split]))}.values())
-
-
 def paired_misfits(shards, split: str, seed: int = 0, progress: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(2N, len(MISFITS)) misfits of the top region for each sample's own query and its absent
     twin; whether the referent was present; and whether the top region was the referent (mask
     IoU ≥ ``RIGHT_OBJECT_IOU``). Samples without an absent twin are skipped."""
     rng = np.random.default_rng((seed, 7))
-    types = nameable_types(split)
+    types = nameable_types(CATALOG_SPLIT[split])
     misfits, present, right = [], [], []
     found, last_seed = [], None
     for i in tqdm(range(len(shards)), desc=f"presence {split}", disable=not progress):
