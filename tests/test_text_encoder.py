@@ -39,7 +39,7 @@ def test_same_numbers_as_sentence_transformers(encoder):
 
 
 def test_deterministic_and_cached(encoder):
-    texts = ["jar", "golf ball", "crimson"]
+    texts = ["teapot", "golf ball", "crimson"]
     np.testing.assert_array_equal(encoder.encode(texts), encoder.encode(texts))
     one = encoder.encode_one("golf ball")
     assert encoder.encode_one("golf ball") is one and not one.flags.writeable

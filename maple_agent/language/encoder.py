@@ -167,9 +167,9 @@ def _load(model_dir: Path) -> TextEncoder:
 
 
 # The sanity table: a noun the detector never learnt (or a paraphrase), the known word it should
-# land near, and a known word it should not.
+# land near, and a known word it should not. No test-unseen type's word: those stay unread.
 PAIRS = [
-    ("jar", "can", "ball"), ("jar", "pot", "plate"), ("flask", "bottle", "plate"), ("golf ball", "ball", "mug"),
+    ("flask", "bottle", "plate"), ("golf ball", "ball", "mug"),
     ("dumbbell", "weight", "bottle"), ("teapot", "mug", "block"), ("soda can", "can", "ball"), ("apple", "ball", "can"),
     ("crimson", "red", "blue"),
 ]
