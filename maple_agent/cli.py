@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     benches = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)
     grasp = benches.add_parser("grasp-exec", help="pick objects with ground-truth (oracle) grasps")
     grasp.add_argument("--trials", type=int, default=20)
-    grasp.add_argument("--split", default="seen", choices=["seen", "unseen", "all", "novel"])
+    grasp.add_argument("--split", default="seen", choices=["seen", "val-unseen", "unseen", "novel", "all"])
     grasp.add_argument("--clutter", default="single", choices=["single", "cluttered"])
     grasp.add_argument("--pose-noise", type=_pair, default=(0.0, 0.0), metavar="CM,DEG", help="perturb the grasp by up to CM sideways and DEG about its axis")
     grasp.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="tilt the approach away from vertical")

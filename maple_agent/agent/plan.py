@@ -62,7 +62,7 @@ class _Closed(BaseModel):
 class SceneDefaults(_Closed):
     """The scene a plan is meant for; ``maple-agent run --seed`` overrides the seed."""
 
-    split: Literal["seen", "unseen", "all"] = "seen"
+    split: Literal["seen", "val-unseen", "unseen", "novel", "all"] = "seen"
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     n_objects: int = Field(default=1, ge=1, le=12)
 

@@ -141,7 +141,7 @@ def add_tool_commands(subparsers: argparse._SubParsersAction) -> None:
     skill.add_argument("name", metavar="NAME", help=f"one of: {', '.join(REGISTRY.names())}")
     skill.add_argument("--args", default="{}", metavar="JSON", help="the tool's arguments as a JSON object (validated by the tool)")
     skill.add_argument("--seed", type=int, default=0)
-    skill.add_argument("--split", default="seen", choices=["seen", "unseen", "all"])
+    skill.add_argument("--split", default="seen", choices=["seen", "val-unseen", "unseen", "novel", "all"])
     skill.add_argument("--objects", type=int, default=4, help="objects on the table (1-12)")
     skill.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
     skill.add_argument("--log-dir", default=None, help="write the episode log here (default: none)")
