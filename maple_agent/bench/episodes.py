@@ -45,7 +45,7 @@ DETECT_TOOLS = {"maplegrasp": "detect_grasp", "maplegrasp+ensemble": "ensemble_m
 LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline",
           "cascade": "The plan as shipped (fallbacks)"}
 ZERO_SHOT_MAX_K = 4
-GOALS = {("seen", "single"): 0.90, ("seen", "cluttered"): 0.85, ("unseen", "cluttered"): 0.70, ("novel", "single"): 0.85}
+GOALS = {("seen", "single"): 0.98, ("seen", "cluttered"): 0.95, ("unseen", "cluttered"): 0.80, ("novel", "single"): 0.85}
 UNSEEN_COLOUR_GOAL = 0.60  # every cell, with colour words the network never read
 ABSENT_FALSE_PICK_GOAL = 0.05  # of trials whose referent is absent
 CLUTTER_OBJECTS = (5, 10)

@@ -299,9 +299,10 @@ def evaluate(
     return figures
 
 
-GOALS = {  # issue 3's: (figure, the goal, whether it is a floor) per test split
+GOALS = {  # (figure, the goal, whether it is a floor) per test split
     "test-seen": (("top1", 0.90, True), ("mask_iou", 0.85, True), ("latency_ms_median", 40.0, False)),
     "test-unseen": (("top1", 0.75, True), ("latency_ms_median", 40.0, False)),
+    "test-novel": (("top1", 0.70, True), ("latency_ms_median", 40.0, False)),
 }
 
 
