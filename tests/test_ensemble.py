@@ -28,7 +28,7 @@ from maple_agent.training import ensemble_sweep
 from maple_agent.training.evaluate import evaluate_shards
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Pose
 from maple_agent.world import profiles
-from maple_agent.world.scene import CATALOG, ObjectSpec, SceneSpec
+from maple_agent.world.scene import KNOWN_TYPES, ObjectSpec, SceneSpec
 
 
 def build(world, *objects: tuple[str, str, float, float]):
@@ -125,7 +125,7 @@ def test_parser_splits_target_relation_and_anchors():
     q = parse("Get the small crimson cylindrical object between the blue box and the teal mug.")
     assert (q.target.size, q.target.colour.name, q.target.shape, q.relation) == ("small", "crimson", "cylindrical", "between")
     assert [(a.noun, a.colour.name) for a in q.anchors] == [("box", "blue"), ("mug", "teal")]
-    assert parse("Grasp the golf ball on the far left.").target.noun == "golf ball"
+    assert parse("Grasp the coffee mug on the far left.").target.noun == "coffee mug"
     assert parse("Can you grab the can behind the red block?").relation == "behind"
     with pytest.raises(ToolInputError):
         parse("?!")
@@ -212,12 +212,12 @@ def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geom
 
 
 def test_a_mask_reads_as_the_type_it_looks_like_and_the_table_sends_those_grasps_to_geometry(world):
-    view, truth = build(world, ("bottle", "red", 0.5, 0.15), ("can", "blue", 0.5, -0.12), ("flask", "green", 0.62, 0.0))
+    view, truth = build(world, ("bottle", "red", 0.5, 0.15), ("can", "blue", 0.5, -0.12), ("wedge", "green", 0.62, 0.0))
     masks = {o.label.split()[-1]: view.instance_ids == o.instance_id for o in truth}
-    assert {kind: looks_like(view, mask) for kind, mask in masks.items()} == {"bottle": "bottle", "can": "can", "flask": "flask"}
+    assert {kind: looks_like(view, mask) for kind, mask in masks.items()} == {"bottle": "bottle", "can": "can", "wedge": "wedge"}
     assert looks_like(view, np.zeros_like(masks["can"])) is None  # nothing above the table to measure
     network = [Grasp2D(10.0, 10.0, 0.0, 12.0, 4.0, 0.9)]  # confident: only the table can overrule it
-    config = EnsembleConfig(geometric_types=("bottle", "flask"))
+    config = EnsembleConfig(geometric_types=("bottle", "wedge"))
     for kind, mask in masks.items():
         grasps, why = choose_grasps(view, mask.astype(np.float32), network, config)
         if kind == "can":
@@ -343,7 +343,7 @@ def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(t
     assert (loaded.top_k, loaded.threshold, loaded.grasp_threshold) == setting
     detector = MapleDetector(checkpoint_path)
     assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=loaded, progress=False)["top1"] == pytest.approx(summary["val_unseen_top1"])
-    every = tuple(kind.name for kind in CATALOG)  # and with a type table that sends every grasp to geometry
+    every = tuple(kind.name for kind in KNOWN_TYPES)  # and with a type table that sends every grasp to geometry
     swept = ensemble_sweep.collect(detector, unseen, ProposalSource(), progress=False).score(*setting, every)["top1"]
     assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=replace(loaded, geometric_types=every), progress=False)["top1"] == pytest.approx(swept)
     assert summary["checkpoint_sha256"] == detector.sha256 and summary["n"] == {"val": 12, "val-unseen": 12}

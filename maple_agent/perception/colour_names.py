@@ -3,13 +3,13 @@
 The lexicon is the xkcd colour survey (949 names people actually use, CC0) plus the CSS
 named colours, so "crimson", "navy", "teal" or "burnt orange" have a meaning although the
 grasp network never read them. Matching is done in CIELAB, where distances follow what
-people see; a camera's exposure scales every pixel by an unknown gain (the simulator's
-overhead camera reads about 1.6x the albedo), so the fit lets the patch's linear RGB be
-rescaled by a gain and charges a price for it: little for darkening (shade and
+people see. A word's Lab is what the camera reads of that paint (``as_seen``: the
+simulator's scene is lit about 2.8x brighter than the paint, clipped at 1); a camera's
+exposure may still differ, so the ranking fit lets the patch's linear RGB be rescaled by a
+gain and charges a price for it: little for darkening (shade and
 over-exposure both brighten a surface beyond its name) and more for brightening, so white
 still beats grey for "white". Without the gain a dark named colour ("navy") would fit a
-black object better than a well-lit blue one. Prices were picked on rendered val scenes:
-94 % of 12 basic and 25 other colour words pick the right one of four objects.
+black object better than a well-lit blue one.
 """
 
 from __future__ import annotations

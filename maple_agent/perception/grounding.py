@@ -4,9 +4,11 @@ The parser reads the RefGraspNet grammar (noun, colour, size, shape, and one rel
 leftmost / rightmost / nearest / furthest, left of / right of / behind / in front of /
 next to X, between X and Y) but takes any colour of the lexicon, so it reads "the
 crimson can" as readily as "the red can". A noun or shape word is grounded by geometry
-alone: each catalog type's footprint, height, roundness, centre drop and top offset at its
+alone: each seen type's footprint, height, roundness, centre drop and top offset at its
 possible scales gives a likelihood, and a word's score is the posterior of the types it
-denotes. Spatial words are world-frame facts seen from the robot: left = +y, behind = +x.
+denotes; a noun no seen type has is kept and weighed by the text encoder's prior over the
+seen types. Spatial words are world-frame facts seen from the robot: left = +y, behind = +x.
+Besides a ranking, every region gets its absolute misfit to the query, for ``presence``.
 """
 
 from __future__ import annotations
