@@ -3,10 +3,12 @@
 The lexicon is the xkcd colour survey (949 names people actually use, CC0) plus the CSS
 named colours, so "crimson", "navy", "teal" or "burnt orange" have a meaning although the
 grasp network never read them. Matching is done in CIELAB, where distances follow what
-people see. A word's Lab is what the camera reads of that paint (``as_seen``: the
-simulator's scene is lit about 2.8x brighter than the paint, clipped at 1); a camera's
-exposure may still differ, so the ranking fit lets the patch's linear RGB be rescaled by a
-gain and charges a price for it: little for darkening (shade and
+people see. Ranking regions for a word uses the word's own colour and lets exposure
+vary; judging whether a region is that colour at all (is it here? is this what was asked
+for?) uses what the camera reads of that paint (``as_seen``: the simulator's scene is lit
+about 2.8x brighter than the paint, clipped at 1) at the camera's own exposure. A camera's
+exposure scales every pixel by an unknown gain, so the ranking fit lets the patch's linear
+RGB be rescaled by a gain and charges a price for it: little for darkening (shade and
 over-exposure both brighten a surface beyond its name) and more for brightening, so white
 still beats grey for "white". Without the gain a dark named colour ("navy") would fit a
 black object better than a well-lit blue one.
@@ -71,7 +73,8 @@ def delta_e(lab: np.ndarray, reference: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class ColourWord:
     name: str
-    lab: np.ndarray  # what the camera reads of a surface painted this colour (``as_seen``)
+    lab: np.ndarray  # the name's own colour; ranking regions against it, exposure free, is what val prefers
+    seen: np.ndarray  # what the camera reads of a surface painted this colour (``as_seen``): for absolute judgements
 
 
 # The overhead camera's response to paint, linear: seen = gain * paint + offset, clipped at 1
@@ -91,7 +94,7 @@ def _normalise(name: str) -> str:
 
 @lru_cache(maxsize=1)
 def lexicon() -> dict[str, ColourWord]:
-    """Every colour name (lower case, words separated by one space, 'gray' spelt 'grey'), as the camera sees it."""
+    """Every colour name (lower case, words separated by one space, 'gray' spelt 'grey')."""
     from matplotlib.colors import CSS4_COLORS, XKCD_COLORS, to_rgb
 
     names: dict[str, ColourWord] = {}
@@ -99,7 +102,8 @@ def lexicon() -> dict[str, ColourWord]:
         for raw, hex_value in table.items():
             name = _normalise(raw.removeprefix("xkcd:"))
             if name:
-                names[name] = ColourWord(name, as_seen(np.array(to_rgb(hex_value))))
+                rgb = np.array(to_rgb(hex_value))
+                names[name] = ColourWord(name, rgb8_to_lab(rgb * 255.0), as_seen(rgb))
     return names
 
 
@@ -150,10 +154,11 @@ BASIC_NAMES = ("black", "white", "red", "green", "yellow", "blue", "brown", "pur
 
 
 def nearest_name(rgb_pixels: np.ndarray, names: tuple[str, ...] = BASIC_NAMES) -> str:
-    """The one of ``names`` (lexicon names) that fits a patch best."""
-    return names[int(np.argmin(patch_distances(rgb_pixels, _labs(names))))]
+    """The one of ``names`` (lexicon names) the patch looks most like to this camera."""
+    return names[int(np.argmin(patch_distances(rgb_pixels, seen_labs(names), exposure=False)))]
 
 
 @lru_cache(maxsize=8)
-def _labs(names: tuple[str, ...]) -> np.ndarray:
-    return np.stack([colour(n).lab for n in names])
+def seen_labs(names: tuple[str, ...]) -> np.ndarray:
+    """(K, 3) what the camera reads of each of ``names``."""
+    return np.stack([colour(n).seen for n in names])

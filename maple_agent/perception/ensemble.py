@@ -3,37 +3,22 @@
 When the network's mask confidence is below τ, the second source's candidate with the
 highest IoU with the network's mask (or, when none overlaps, the source's best) becomes
 the pooling mask: the network's features are pooled with it before the grasp heads, so
-grasps come from the network and the object's extent from the second source. τ, how
-many of the source's ranked candidates take part, and the grasp half's τ_q (below) are
-set by ``maple-agent eval ensemble-sweep`` on the val splits (seen types, and unseen types
-on seeds of their own) and shipped in ``checkpoints/ensemble.json``, with the checkpoint
-they were swept for.
+grasps come from the network and the object's extent from the second source. τ, how many
+candidates take part, τ_q and the geometric types (below) are set by ``maple-agent eval
+ensemble-sweep`` on val and val-unseen and shipped in ``checkpoints/ensemble.json``.
 
-One addition to the paper's rule: a query with words the network never learnt (they reach
-it as <unk>, "the crimson can", or as the never-trained embedding of an unseen type's
-noun, "the dumbbell") counts as unsure whatever its confidence, because the network's
-confidence says how sure it is of *some* object, not that it understood which; and then
-the source's best candidate is pooled, not the one overlapping the network's mask most,
-because that mask was found without the words that pick the object out (measured on
-queries with unseen colour words: overlap picked the wrong one of two cans). The sweep
-scores the rule with this part in it: val-unseen's queries name unseen things.
+One addition to the paper's rule: a query with words the network never learnt ("the
+crimson can", a held-out type's noun) counts as unsure whatever its confidence, because
+that confidence says how sure it is of *some* object, not that it understood which; then
+the source's best candidate is pooled, since the network's mask was found without the
+words that pick the object out.
 
 The same rule for the grasp (``choose_grasps``): the network's grasps stand unless it is
 unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
-it never learnt (an unread word that is no colour name: "the dumbbell", a shape its grasp
-heads never saw); then the grasps come from the pooled mask's geometry, as the zero-shot
-baseline's do. On 400 fresh test-unseen samples (seed 77), where the pooled mask was
-right (331), the network's best grasp succeeded 59 % of the time and the geometric one
-97 %; on test-seen (368 of 400) 90 % against 80 %: the network keeps the grasp where it is sure.
-τ_q is swept with τ: val says what the rule costs on seen shapes, val-unseen what it buys
-on shapes the network never saw (``ensemble_sweep``).
-
-And by what the pooled mask looks like: its geometry read as a catalog type (footprint,
-height, fill, centre drop: ``proposals.looks_like``, no words needed), the grasps come from
-geometry for the types in ``geometric_types``. The network's grasp heads are weakest on
-some shapes whatever their quality says (a bottle's neck, a wedge's slope), and an unseen
-thing that looks like a brick is grasped like one. The sweep keeps a type only where
-geometry beats the network on val and val-unseen together by a sign test.
+it never learnt; then the grasps come from the pooled mask's geometry, as the zero-shot
+baseline's do. They also do when the pooled mask looks like one of ``geometric_types``
+(``proposals.looks_like``: its geometry read as a seen type, no words needed), the types
+whose grasps geometry gets right more often than the network on both val splits.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, colour, find_colour_words, nearest_name, patch_distances
+from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, find_colour_words, nearest_name, patch_distances, seen_labs
 from maple_agent.world.scene import KNOWN_TYPES, SIZES, VAL_UNSEEN_TYPES, fit_scale, noun_denotations
 
 if TYPE_CHECKING:
@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 GENERIC = ("object", "thing", "item", "one")
 FILLER = ("please", "now", "thanks", "there", "here")  # said after the head noun, never one
 COLOUR_HEADS = frozenset(BASIC_NAMES) | {"cyan", "gray"}  # colour words that may end a phrase ("the red")
+OWN_COLOURS = (*BASIC_NAMES, "cyan")  # what a region may be called before a query's colour word is weighed against it
 SIZE_WORDS = {"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}
 SUPERLATIVE_WORDS = {"leftmost": "leftmost", "rightmost": "rightmost", "nearest": "nearest", "closest": "nearest",
                      "furthest": "furthest", "farthest": "furthest"}
@@ -274,7 +275,7 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
     if phrase.colour is not None:
         d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
-        named = np.stack([phrase.colour.lab, *_basic_labs()])
+        named = np.stack([phrase.colour.seen, *seen_labs(OWN_COLOURS)])
         seen = np.array([patch_distances(r.rgb, named, exposure=False) for r in regions])
         misfit[:, 0] = np.maximum(seen[:, 0] - seen[:, 1:].min(1), 0.0) / COLOUR_SCALE  # worse than its own colour name
     return score, misfit
@@ -300,12 +301,6 @@ def noun_prior(word: str, types: tuple[str, ...]) -> np.ndarray:
                 closeness[t] = max(closeness[t], similarity)
     prior = np.exp((closeness - closeness.max()) / UNKNOWN_NOUN_TEMPERATURE)
     return prior / prior.sum()
-
-
-@lru_cache(maxsize=1)
-def _basic_labs() -> np.ndarray:
-    """The colours a region may be called by before a query's colour word is weighed against it."""
-    return np.stack([colour(name).lab for name in (*BASIC_NAMES, "cyan")])
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

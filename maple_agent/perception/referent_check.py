@@ -3,38 +3,22 @@
 Once an object is in the hand it can no longer be pointed at, but what it looked like on
 the table can still be read: ``verify_grasp`` hands this module the region that vanished
 from the grasp's observation (a ``proposals.Region``, measured on the *before* image) and
-the query that made the grasp. The query's target phrase (``grounding.parse``) says what
-was asked; each word that can be checked on one region alone is checked:
+the query that made the grasp. Each word that can be checked on one region alone is:
 
-* **colour**, the strongest cue: the CIELAB ΔE (``colour_names``) between the region's
-  median colour and the named colour as the camera would show it on some face of an
-  object, against the same for the best term of another colour category (the eleven basic
-  terms and cyan, the catalog's twelfth; a word like "crimson" belongs to its nearest
-  term's category). "As the camera would show it": the named paint through the camera's
-  calibrated response (``colour_names.as_seen``), lit by any of ``SHADING`` before the
-  sensor clips, so that a bright orange's shaded slope still reads orange, not brown
-  (``appearance_distances``). A region that fits another category by ``COLOUR_MARGIN`` ΔE
-  better than the named colour, which itself fits worse than ``COLOUR_FLOOR`` ΔE, is of
-  another colour. Pairs the camera cannot tell apart (pink and white, grey and white,
-  yellow and orange in bright light) are rarely caught; that is the price of never
-  refusing a right pick.
-* **noun and shape words**, weak cues: grounding's type posteriors from the region's
-  footprint, height, fill, centre drop and top offset. Only a posterior below
-  ``NOUN_FLOOR`` for every type the word can mean is a mismatch: geometry confuses
-  neighbouring types (a can and a tin, a box and a carton), so only a plain contradiction
-  (a ball for "the book") counts.
-* **size words** are relative to the other objects on the table, and **relations** ("left
-  of the bowl", "the leftmost") to where things were: neither can be checked on the held
-  object alone, so both are skipped, and said so.
+* **colour**, the strongest cue: the CIELAB ΔE between the region's median colour and the
+  named paint as the camera would show it (``colour_names.as_seen``) on some face of an
+  object, lit by any of ``SHADING`` before the sensor clips (a bright orange's shaded slope
+  still reads orange), against the best term of another colour category. A region that
+  fits another category by ``COLOUR_MARGIN`` better, while the named colour fits worse than
+  ``COLOUR_FLOOR``, is of another colour.
+* **noun and shape words**, weak cues: grounding's type posteriors. Only a posterior below
+  ``NOUN_FLOOR`` for every type the word can mean is a mismatch (a ball for "the book").
+* **size words** and **relations** cannot be checked on the held object alone: skipped,
+  and said so.
 
-Conservative on purpose: a false "mismatch" on a right pick costs a put-back and a retry
-(and, repeated, a failed task), a missed one leaves the old behaviour. The thresholds were
-set on seen-type scenes only: each seen object's colour against all twelve colour words
-(300 scenes, 1189 objects: the worst right fit 8 ΔE short of ``COLOUR_MARGIN``), and
-``python -m maple_agent.bench.referent_check --scenes 200 --seed 0``, right and
-deliberately wrong oracle picks: 0/200 false mismatches; wrong picks missed 2/62 where the
-colour named differs, 35/121 where only the noun does, 17/17 where neither does (size or
-relation only). On fresh seeds (``--scenes 100 --seed 1``): 0/100, 0/29, 12/61, 10/10.
+Conservative on purpose: a false "mismatch" costs a put-back and a retry, a missed one
+leaves the old behaviour. Thresholds were set on seen-type scenes only
+(``python -m maple_agent.bench.referent_check``).
 """
 
 from __future__ import annotations
