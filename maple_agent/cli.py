@@ -156,24 +156,25 @@ def build_parser() -> argparse.ArgumentParser:
     perception.set_defaults(func=_cmd_eval_perception)
     from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
 
-    sweep = evaluations.add_parser("ensemble-sweep", help="set ensembling's τ, top_k, τ_q and geometric types on val and val-unseen and record them")
-    sweep.add_argument("--n", type=int, default=2000, help="samples per split to generate and sweep on")
-    sweep.add_argument("--seed", type=int, default=0)
+    def val_sweep(name: str, summary: str, func) -> argparse.ArgumentParser:
+        """A verb that sets something on val and val-unseen, from fresh samples or given shards."""
+        parser = evaluations.add_parser(name, help=summary)
+        parser.add_argument("--n", type=int, default=2000, help="samples per split to generate and set it on")
+        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument("--data", help="use these val shards instead of generating fresh ones")
+        parser.add_argument("--unseen-data", help="use these val-unseen shards instead of generating fresh ones")
+        parser.add_argument("--json", action="store_true")
+        parser.set_defaults(func=func)
+        return parser
+
+    sweep = val_sweep("ensemble-sweep", "set ensembling's τ, top_k, τ_q and geometric types on val and val-unseen and record them",
+                      _cmd_eval_sweep)
     sweep.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
-    sweep.add_argument("--data", help="sweep on these val shards instead of generating fresh ones")
-    sweep.add_argument("--unseen-data", help="sweep on these val-unseen shards instead of generating fresh ones")
     sweep.add_argument("--out", default=str(ENSEMBLE_FILE), help="where the setting goes (default: the shipped file)")
-    sweep.add_argument("--json", action="store_true")
-    sweep.set_defaults(func=_cmd_eval_sweep)
-    presence = evaluations.add_parser("presence-sweep", help="fit the presence model ('not here') and set its threshold on val and val-unseen")
-    presence.add_argument("--n", type=int, default=2000, help="samples per split to generate and fit on")
-    presence.add_argument("--seed", type=int, default=0)
-    presence.add_argument("--data", help="fit on these val shards instead of generating fresh ones")
-    presence.add_argument("--unseen-data", help="fit on these val-unseen shards instead of generating fresh ones")
+    presence = val_sweep("presence-sweep", "fit the presence model ('not here') and set its threshold on val and val-unseen",
+                         _cmd_eval_presence)
     presence.add_argument("--out", help="where the model goes (default: the shipped file)")
     presence.add_argument("--plot-dir", default="bench_out", help="where presence_curve.png goes")
-    presence.add_argument("--json", action="store_true")
-    presence.set_defaults(func=_cmd_eval_presence)
     card = evaluations.add_parser("card", help="re-measure a shipped checkpoint's model-card figures with this code (its weights stay)")
     card.add_argument("--checkpoint", help="a shipped checkpoint (default: maple_agent/checkpoints/maplegrasp.pt)")
     card.add_argument("--n", type=int, default=500, help="fresh test samples per split")
