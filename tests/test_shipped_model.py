@@ -10,16 +10,13 @@ from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
 # On this fixed set (96 samples, seed 7) the shipped model (stage 12) measures Top-1 0.844 /
-# mask IoU 0.875 on test-seen and 0.302 / 0.452 on test-unseen, each grasp's angle read from
-# its neighbourhood (0.823 on test-seen when it was read at the peak pixel; stage 11: 0.812 /
-# 0.851 and 0.292 / 0.459; 96 samples move by ±4 points, n=500 says 0.862). The floors sit a
-# little below, so the test catches a broken checkpoint, loader or pipeline, not noise; the
-# test-seen floor is the issue's goal for this test (Top-1 >= 0.7). Test-unseen's nouns are
-# words the network never learnt (see the model card): ensembling, not the network, is meant
-# to carry those.
-TOP1_FLOOR = {"test-seen": 0.70, "test-unseen": 0.24}
-MASK_IOU_FLOOR = {"test-seen": 0.80, "test-unseen": 0.43}
-ENSEMBLE_TOP1_FLOOR = 0.68  # test-unseen with the shipped ensembling: measured 0.854 (stage 12, ramps closed along their ridge; stage 11: 0.833)
+# mask IoU 0.875 on test-seen, and 0.354 / 0.584 on val-unseen (held-out types a unit test may
+# read; 96 samples move by ±4 points). The floors sit a little below, so the test catches a
+# broken checkpoint, loader or pipeline, not noise. Held-out types' nouns are words the
+# network never learnt: ensembling, not the network, is meant to carry those.
+TOP1_FLOOR = {"test-seen": 0.70, "val-unseen": 0.28}
+MASK_IOU_FLOOR = {"test-seen": 0.80, "val-unseen": 0.50}
+ENSEMBLE_TOP1_FLOOR = 0.72  # val-unseen with the shipped ensembling: measured 0.844
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +43,7 @@ def fixed_set(tmp_path_factory):
     return of
 
 
-@pytest.mark.parametrize("split", ["test-seen", "test-unseen"])
+@pytest.mark.parametrize("split", ["test-seen", "val-unseen"])
 def test_shipped_model_grasps_what_it_is_told(detector, split, fixed_set):
     figures = evaluate_shards(detector, fixed_set(split), progress=False)
     assert figures["n"] == 96
@@ -55,9 +52,9 @@ def test_shipped_model_grasps_what_it_is_told(detector, split, fixed_set):
 
 
 def test_ensembling_carries_the_types_the_network_never_saw(detector, fixed_set):
-    figures = evaluate_shards(detector, fixed_set("test-unseen"), progress=False, method="maplegrasp+ensemble")
+    figures = evaluate_shards(detector, fixed_set("val-unseen"), progress=False, method="maplegrasp+ensemble")
     assert figures["top1"] >= ENSEMBLE_TOP1_FLOOR, figures
-    assert figures["top1"] > evaluate_shards(detector, fixed_set("test-unseen"), progress=False)["top1"] + 0.2, figures
+    assert figures["top1"] > evaluate_shards(detector, fixed_set("val-unseen"), progress=False)["top1"] + 0.2, figures
 
 
 def test_the_latency_bench_times_two_pipelines_and_the_two_layouts_rank_the_same_grasps(tmp_path, checkpoint_path):
