@@ -43,7 +43,7 @@ from maple_agent.agent.plan import (
     with_scene,
     with_vars,
 )
-from maple_agent.errors import MapleAgentError, PlanError, PlanNotAllowed, PlanReferenceError
+from maple_agent.errors import MapleAgentError, PlanError, PlanNotAllowed, PlanReferenceError, WrongObject
 from maple_agent.skills.toolbox import Toolbox
 
 ENSEMBLE_TOOL = "ensemble_masks"
@@ -405,6 +405,8 @@ class Runner:
                 if last:
                     why = "not a retried kind" if not retried else f"{policy.max_attempts} attempts used"
                     self.toolbox.log("error", f"{where}: attempt {attempt.number} failed ({failure.kind}); giving up: {why}")
+                    if kind_in(failure.kind, (WrongObject.kind,)):  # not what was asked for: it goes back, not away with the hand
+                        self._put_back(failure, started, _Attempt(attempt.number + 1, attempt.parent), where)
                     self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=False, rungs=rungs))
                     raise
                 self.toolbox.log(

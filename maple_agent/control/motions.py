@@ -171,7 +171,7 @@ class Motions:
     def close(self, timeout: float = 1.5) -> GripReport:
         """Ramp the jaw shut until it stalls on something or closes on nothing."""
         s = self.settings
-        command = self.world.jaw_width()
+        command = min(self.world.jaw_width(), self.world.robot.max_width)  # a finger pushed past its limit reads wider
         t0, still = self.world.time, 0
         previous = command
         while self.world.time - t0 < timeout:
