@@ -215,7 +215,7 @@ def run(
         "clutter": clutter,
         "colour_words": "unseen" if unseen_colours else "as generated",
         "trials": len(run_),
-        "skipped": len(episodes) - len(run_),
+        "skipped": sum("skipped" in e for e in episodes),
         "seed": seed,
         "checkpoint": shared.get("checkpoint"),
         "checkpoint_sha256": getattr(shared.get("detector"), "sha256", None),

@@ -1,6 +1,6 @@
 """Queries whose referent is not in the scene: "the red can" where no can is red.
 
-Three kinds, equally often: a type the scene lacks ("the mug"), a present type in a colour
+Three kinds, drawn equally often: a type the scene lacks ("the mug"), a present type in a colour
 none of its instances has ("the green can" beside a red can), and a colour nothing has ("the
 pink object"). Nouns come from the types a split may name, so a val query never says a
 test-unseen type's name. Truth is read from the scene's spec, which is what the objects are.
@@ -29,19 +29,23 @@ def _matches(form: Description, scene: SceneSpec) -> bool:
 
 
 def absent_description(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> Description | None:
-    """A noun and/or colour description that fits no object of ``scene``; None when the draw finds none."""
-    kind = KINDS[rng.integers(len(KINDS))]
+    """A noun and/or colour description that fits no object of ``scene``: of a kind drawn at
+    random, or of the next kind when that one has none here; None when no kind has one."""
     colours = [c.name for c in COLOURS]
     nameable = [t for t in types if t.graspable]
-    if kind == "generic":
-        options = [Description(None, colour=c) for c in colours]
-    else:
-        present = {o.type_name for o in scene.objects}
-        pool = [t for t in nameable if (t.name in present) == (kind == "colour")]
-        options = [Description(noun, colour=c) for t in pool for noun in nouns_for(t.name)
-                   for c in (colours if kind == "colour" else (None, *colours))]
-    options = [f for f in options if not _matches(f, scene)]
-    return options[rng.integers(len(options))] if options else None
+    present = {o.type_name for o in scene.objects}
+    first = int(rng.integers(len(KINDS)))
+    for kind in KINDS[first:] + KINDS[:first]:
+        if kind == "generic":
+            options = [Description(None, colour=c) for c in colours]
+        else:
+            pool = [t for t in nameable if (t.name in present) == (kind == "colour")]
+            options = [Description(noun, colour=c) for t in pool for noun in nouns_for(t.name)
+                       for c in (colours if kind == "colour" else (None, *colours))]
+        options = [f for f in options if not _matches(f, scene)]
+        if options:
+            return options[rng.integers(len(options))]
+    return None
 
 
 def absent_query(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> str | None:
