@@ -159,7 +159,7 @@ def check_referent(query: str, region: Region) -> ReferentCheck:
         return ReferentCheck(True, 0.5, [], "too little of it to see", asked, [], [*skipped, f"only {pixels} pixels to read"],
                              {"pixels": float(pixels)})
     seen_colour, seen_type, posterior = describe(region)
-    saw = f"a {seen_colour} {seen_type}-like object"
+    saw = f"{'an' if seen_colour[0] in 'aeiou' else 'a'} {seen_colour} {seen_type}-like object"
     checked, reasons, p_match = [], [], []
     evidence: dict[str, float | str] = {"seen_colour": seen_colour, "seen_type": seen_type, "pixels": float(pixels)}
 

@@ -83,7 +83,7 @@ def write_model_card(path: str | Path, meta: dict, figures: list[dict], last_los
         "## Data",
         f"- RefGraspNet (synthetic, this repo): {meta.get('train_samples', '?')} training samples from `{config.get('data')}`",
         *_data_lines(config.get("data", "")),
-        "- seen object types only; test-unseen uses the held-out 30 % of types, on seeds never trained on",
+        "- seen object types only; of the held-out 30 % of types, val-unseen holds three (for choosing settings) and test-unseen the other four, on seeds never trained on; no table reads a test-unseen type",
         "",
         "## Training",
         f"- command: `{config.get('command') or 'maple-agent train --config ...'}`",
