@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import BASIC_NAMES, ColourWord, find_colour_words, nearest_name, patch_distances, seen_labs
+from maple_agent.perception.colour_names import (BASIC_NAMES, ColourWord, colour, delta_e, find_colour_words, nearest_name,
+                                                patch_distances, seen_labs)
 from maple_agent.world.scene import KNOWN_TYPES, SIZES, VAL_UNSEEN_TYPES, fit_scale, noun_denotations
 
 if TYPE_CHECKING:
@@ -275,9 +276,11 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
     if phrase.colour is not None:
         d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
-        named = np.stack([phrase.colour.seen, *seen_labs(OWN_COLOURS)])
+        said = np.stack([phrase.colour.seen, *seen_labs(colour_terms(phrase.colour))])
+        named = np.concatenate([said, seen_labs(OWN_COLOURS)])
         seen = np.array([patch_distances(r.rgb, named, exposure=False) for r in regions])
-        misfit[:, 0] = np.maximum(seen[:, 0] - seen[:, 1:].min(1), 0.0) / COLOUR_SCALE  # worse than its own colour name
+        # worse than the region's own colour name, the word fitting as itself or as its terms ("amber": orange, yellow)
+        misfit[:, 0] = np.maximum(seen[:, :len(said)].min(1) - seen[:, len(said):].min(1), 0.0) / COLOUR_SCALE
     return score, misfit
 
 
@@ -301,6 +304,20 @@ def noun_prior(word: str, types: tuple[str, ...]) -> np.ndarray:
                 closeness[t] = max(closeness[t], similarity)
     prior = np.exp((closeness - closeness.max()) / UNKNOWN_NOUN_TEMPERATURE)
     return prior / prior.sum()
+
+
+@lru_cache(maxsize=256)
+def _colour_terms(name: str) -> tuple[str, ...]:
+    word = colour(name)
+    by_name = OWN_COLOURS[int(np.argmin(delta_e(np.stack([colour(n).lab for n in OWN_COLOURS]), word.lab)))]
+    by_sight = OWN_COLOURS[int(np.argmin(delta_e(seen_labs(OWN_COLOURS), word.seen)))]
+    return tuple(dict.fromkeys((by_name, by_sight)))
+
+
+def colour_terms(word: ColourWord) -> tuple[str, ...]:
+    """The ones of ``OWN_COLOURS`` a colour word belongs to: itself when it is one; else the
+    nearest by its own colour and the nearest as the camera reads it ("amber": orange, yellow)."""
+    return (word.name,) if word.name in OWN_COLOURS else _colour_terms(word.name)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
