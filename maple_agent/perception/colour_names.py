@@ -75,6 +75,7 @@ class ColourWord:
     name: str
     lab: np.ndarray  # the name's own colour; ranking regions against it, exposure free, is what val prefers
     seen: np.ndarray  # what the camera reads of a surface painted this colour (``as_seen``): for absolute judgements
+    paint: np.ndarray  # the name's linear RGB, before any camera
 
 
 # The overhead camera's response to paint, linear: seen = gain * paint + offset, clipped at 1
@@ -103,7 +104,7 @@ def lexicon() -> dict[str, ColourWord]:
             name = _normalise(raw.removeprefix("xkcd:"))
             if name:
                 rgb = np.array(to_rgb(hex_value))
-                names[name] = ColourWord(name, rgb8_to_lab(rgb * 255.0), as_seen(rgb))
+                names[name] = ColourWord(name, rgb8_to_lab(rgb * 255.0), as_seen(rgb), srgb_to_linear(rgb))
     return names
 
 

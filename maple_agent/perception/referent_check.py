@@ -24,18 +24,16 @@ leaves the old behaviour. Thresholds were set on seen-type scenes only
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
-from maple_agent.errors import ToolInputError
 from maple_agent.perception.colour_names import (
     _LINEAR_BYTES,
     BASIC_NAMES,
     CAMERA_GAIN,
     CAMERA_OFFSET,
     ColourWord,
-    _normalise,
+    colour,
     delta_e,
     linear_to_lab,
     srgb_to_linear,
@@ -85,20 +83,9 @@ def _types_for(phrase: NounPhrase) -> set[str] | None:
     return wanted
 
 
-@lru_cache(maxsize=None)
 def paint(name: str) -> np.ndarray:
-    """The linear RGB of the paint a colour word names (the xkcd survey's reading, else CSS's),
-    before the camera's exposure: ``colour_names.lexicon`` keeps only what the camera reads."""
-    from matplotlib.colors import CSS4_COLORS, XKCD_COLORS, to_rgb
-
-    found = None
-    for table in (CSS4_COLORS, XKCD_COLORS):  # the survey's reading wins, as in the lexicon
-        for raw, hex_value in table.items():
-            if _normalise(raw.removeprefix("xkcd:")) == name:
-                found = hex_value
-    if found is None:
-        raise ToolInputError(f"unknown colour name {name!r}")
-    return srgb_to_linear(np.array(to_rgb(found)))
+    """The linear RGB of the paint a colour word names, before the camera's exposure."""
+    return colour(name).paint
 
 
 def appearance_distances(rgb_pixels: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
