@@ -14,6 +14,8 @@ a relation to other objects (left of X, right of X, behind X, in front of X, nex
 between X and Y) always makes it L4, because grounding it needs a second object found
 first; the anchors' own words are not counted. So L1 is a bare noun ("the can"), L2 one
 modifier ("the red can", "the cylindrical object"), L3 two ("the leftmost red can").
+Superlatives are also said of height (tallest, shortest) and bulk, the box volume
+(largest, smallest); each counts one, as leftmost does.
 
 Novel objects (``world.novel``) have no category noun and no shape word: they are said with
 a generic head and colour, size, position and relations ("the large red object left of the
@@ -27,9 +29,10 @@ robot, which is also the overhead image's vertical).
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from enum import IntEnum
 from itertools import combinations, product
 
@@ -50,7 +53,7 @@ from maple_agent.world.world import ObjectState
 
 SIZE_WORDS = ("small", "large")  # "medium" is never said
 GENERIC_HEADS = ("object", "thing", "item")
-SUPERLATIVES = ("leftmost", "rightmost", "nearest", "furthest")
+SUPERLATIVES = ("leftmost", "rightmost", "nearest", "furthest", "tallest", "shortest", "largest", "smallest")
 DIRECTIONS = ("left_of", "right_of", "behind", "in_front_of")
 ANCHORED = (*DIRECTIONS, "next_to", "between")
 RELATIONS = (*SUPERLATIVES, *ANCHORED)
@@ -58,6 +61,8 @@ RELATIONS = (*SUPERLATIVES, *ANCHORED)
 _DIRECTION_AXES = {"left_of": (1, 1.0), "right_of": (1, -1.0), "behind": (0, 1.0), "in_front_of": (0, -1.0)}
 
 SUPERLATIVE_MARGIN = 0.03  # m: the extreme object must beat the runner-up by this much
+HEIGHT_MARGIN = 0.02  # m: the tallest (shortest) must beat the runner-up by this much
+VOLUME_MARGIN = 0.4  # log box volume: the largest (smallest) must be about 1.5× the runner-up
 DIRECTION_MARGIN = 0.04  # m: "left of X" needs at least this much offset along y
 NEXT_TO_GAP = (0.07, 0.12)  # m between footprints: clearly next to / clearly not
 LARGE_SCALE = (1.09, 1.02)  # scale at or above which "large" holds / at or below which it fails
@@ -77,6 +82,10 @@ RELATION_PHRASES: dict[str, tuple[str, ...]] = {
     "rightmost": ("rightmost {np}", "{np} on the far right"),
     "nearest": ("nearest {np}", "{np} closest to you"),
     "furthest": ("furthest {np}", "{np} furthest from you"),
+    "tallest": ("tallest {np}",),
+    "shortest": ("shortest {np}",),
+    "largest": ("largest {np}",),
+    "smallest": ("smallest {np}",),
     "left_of": ("{np} to the left of {a}", "{np} left of {a}"),
     "right_of": ("{np} to the right of {a}", "{np} right of {a}"),
     "behind": ("{np} behind {a}",),
@@ -187,6 +196,15 @@ class Description:
             return 4
         return min(len(self.attributes), 4)
 
+    def to_json(self) -> str:
+        """The form as JSON, stored beside each sample so its text can be said again in other words."""
+        return json.dumps(asdict(self), separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str) -> Description:
+        data = json.loads(text)
+        return cls(**{**data, "anchors": tuple(Anchor(**a) for a in data["anchors"])})
+
 
 @dataclass(frozen=True)
 class Expression:
@@ -216,6 +234,8 @@ class SceneFacts:
         self.xy = np.array([o.pose.position[:2] for o in self.objects])
         self.radius = np.array([0.5 * np.hypot(*o.dims[:2]) for o in self.objects])
         self.scale = np.array([o.dims[0] / base_size(o.type_name, o.shape_id)[0] for o in self.objects])
+        self.height = np.array([o.dims[2] for o in self.objects])
+        self.log_volume = np.log([np.prod(o.dims) for o in self.objects])
         self._cache: dict[tuple, np.ndarray] = {}
 
     def index(self, instance_id: int) -> int:
@@ -291,15 +311,20 @@ class SceneFacts:
     def superlative(self, relation: str, candidates: np.ndarray) -> np.ndarray:
         """Truth of "the <relation> one" among objects not excluded by ``candidates``."""
         x, y = self.xy[:, 0], self.xy[:, 1]
-        value = {"leftmost": y, "rightmost": -y, "nearest": -x, "furthest": x}[relation]
+        value, margin = {
+            "leftmost": (y, SUPERLATIVE_MARGIN), "rightmost": (-y, SUPERLATIVE_MARGIN),
+            "nearest": (-x, SUPERLATIVE_MARGIN), "furthest": (x, SUPERLATIVE_MARGIN),
+            "tallest": (self.height, HEIGHT_MARGIN), "shortest": (-self.height, HEIGHT_MARGIN),
+            "largest": (self.log_volume, VOLUME_MARGIN), "smallest": (-self.log_volume, VOLUME_MARGIN),
+        }[relation]
         inside = np.flatnonzero(candidates > Truth.FALSE)
         result = np.full(len(self.objects), Truth.FALSE, dtype=np.int8)
         for i in inside:
             others = value[inside[inside != i]]
             best = others.max() if len(others) else -np.inf
-            if value[i] > best + SUPERLATIVE_MARGIN:
+            if value[i] > best + margin:
                 result[i] = Truth.TRUE
-            elif value[i] >= best - SUPERLATIVE_MARGIN:
+            elif value[i] >= best - margin:
                 result[i] = Truth.MAYBE
         return result
 
@@ -432,11 +457,14 @@ def phrase(form: Description, rng: np.random.Generator) -> str:
     return TEMPLATES[rng.integers(len(TEMPLATES))].format(np=said)
 
 
-def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator, k: int = 2) -> list[Expression]:
+def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator, k: int = 2,
+          phrasing_rng: np.random.Generator | None = None) -> list[Expression]:
     """Up to ``k`` expressions for ``target``, from different bands when there are enough.
 
     Bands are drawn uniformly among those available for this target, so the far more
-    numerous relational (L4) descriptions do not crowd out the short ones.
+    numerous relational (L4) descriptions do not crowd out the short ones. The words are
+    drawn from ``phrasing_rng`` (default: ``rng``), so with a stream of its own, saying the
+    same forms in other words never changes which forms are chosen.
     """
     forms = describe(objects, target)
     by_band: dict[int, list[Description]] = {}
@@ -450,7 +478,8 @@ def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator,
     if len(chosen) < k and bands:
         rest = [f for f in by_band[bands[0]] if f not in chosen]
         chosen += [rest[i] for i in rng.permutation(len(rest))[: k - len(chosen)]]
-    return [Expression(phrase(f, rng), f.band, f.attributes, f, target) for f in chosen]
+    phrasing_rng = rng if phrasing_rng is None else phrasing_rng
+    return [Expression(phrase(f, phrasing_rng), f.band, f.attributes, f, target) for f in chosen]
 
 
 def _vocabulary(types: tuple[ObjectType, ...] = CATALOG) -> list[str]:

@@ -255,6 +255,7 @@ def _sample(frame: Frame, objects: list[ObjectState], target: ObjectState, expre
         "rects": rects,
         "grasps6d": grasps6d,
         "text": expression.text,
+        "form": expression.form.to_json(),
         "band": np.int8(expression.band),
         "intrinsics": np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32),
         "camera_pose": np.concatenate([frame.camera.position, frame.camera.quat]).astype(np.float32),
@@ -272,6 +273,7 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
     objects = world.ground_truth()
     frame = downsample(world.observe(("overhead",)).view("overhead"))
     rng = np.random.default_rng((seed, 1))  # its own stream: phrasing never shifts the layout
+    phrasing_rng = np.random.default_rng((seed, 2))  # and the words never shift which forms are chosen
     visible = [
         o
         for o in objects
@@ -281,7 +283,7 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
     for i in rng.permutation(len(visible)):
         if targets == TARGETS_PER_SCENE:
             break
-        expressions = refer(objects, visible[i].instance_id, rng, k=EXPRESSIONS_PER_TARGET)
+        expressions = refer(objects, visible[i].instance_id, rng, k=EXPRESSIONS_PER_TARGET, phrasing_rng=phrasing_rng)
         targets += bool(expressions)
         samples += [_sample(frame, objects, visible[i], e, seed) for e in expressions]
     return samples
@@ -289,7 +291,7 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
 
 # -- shards ----------------------------------------------------------------------------------------
 
-TEXT_FIELDS = ("text", "target_type")
+TEXT_FIELDS = ("text", "form", "target_type")
 
 
 @dataclass(frozen=True)
@@ -468,7 +470,8 @@ class RefGraspShards(torch.utils.data.Dataset):
         local = index - (self.ends[shard - 1] if shard else 0)
         item = {key: values[local] for key, values in self._shard(shard).items()}
         for key in TEXT_FIELDS:
-            item[key] = str(item[key])
+            if key in item:  # shards written before forms were stored have none
+                item[key] = str(item[key])
         return item
 
     def __getstate__(self) -> dict:
