@@ -8,6 +8,8 @@ import re
 from pathlib import Path
 
 from maple_agent.data.expressions import nouns_for
+from maple_agent.language import vocabulary
+from maple_agent.language.reference import parse
 from maple_agent.perception import grounding
 from maple_agent.perception.ensemble import SHIPPED as ENSEMBLE_FILE
 from maple_agent.perception.presence import SHIPPED as PRESENCE_FILE
@@ -34,13 +36,16 @@ def test_the_held_out_types_split_into_disjoint_val_and_test_types():
 
 
 def test_the_second_sources_tables_and_words_know_no_test_unseen_type():
-    nouns, shapes = grounding._vocabulary()
+    known = vocabulary.KNOWN
     names, _, _ = grounding._prototypes()
-    assert not _named(nouns) and not _named(shapes) and not _named(names)
+    assert not _named(known.spoken) and not _named(known.plurals) and not _named(known.shapes) and not _named(names)
+    tables = (vocabulary.SUPERLATIVE_PHRASES, vocabulary.ANCHORED_PHRASES, vocabulary.SIZE_ALIASES, vocabulary.HEADS,
+              vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS)
+    assert not any(_named(table) for table in tables)
     assert not _named(grounding.CENTRE_DROPS) and not _named(grounding.TOP_OFFSETS)
     assert not _named(t.name for t in KNOWN_TYPES)
     for kind in TEST_UNSEEN_TYPES:  # a test type's name is a word the source never learnt
-        assert grounding.parse(f"the {kind}").target.noun is None
+        assert parse(f"the {kind}").target.noun is None
 
 
 def test_the_swept_settings_name_no_test_unseen_type():

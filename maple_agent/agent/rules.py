@@ -1,7 +1,7 @@
 """The rule-based planner: one English instruction to a checked plan.
 
-It reads four kinds of instruction, with the object phrases of the RefGraspNet grammar
-(noun, colour, size, shape, one spatial relation; ``maple_agent.data.expressions``):
+It reads four kinds of instruction; their object phrases (noun, colour, size, shape, one
+spatial relation) are read by the language layer's one parser (``language.reference``):
 
 - pick:  "pick up the red can", "Can you grab the mug behind the box?"
 - place: "put the red can on the blue plate" (also onto, on top of, in, into)
@@ -27,9 +27,11 @@ from typing import Literal
 
 import maple_agent.skills.toolbox  # noqa: F401  (registers the tools the plans name)
 from maple_agent.agent.plan import Plan, check_plan, load_plan
-from maple_agent.data.expressions import ANCHORED, DENOTATIONS, GENERIC_HEADS, RELATION_PHRASES, SIZE_WORDS, SUPERLATIVES
-from maple_agent.errors import InstructionError
-from maple_agent.world.scene import CATALOG, COLOURS
+from maple_agent.errors import InstructionError, ToolInputError
+from maple_agent.language.catalog import COLOURS
+from maple_agent.language.phrasing import GRAMMAR
+from maple_agent.language.reference import NounPhrase, parse
+from maple_agent.language.vocabulary import EVERY, SIZE_ALIASES, plural
 
 TaskKind = Literal["pick", "place", "clear"]
 
@@ -39,10 +41,6 @@ MIN_CONFIDENCE = 0.5  # a clear loop ends when the mask confidence drops below t
 PICK_RETRY = {"max_attempts": 4, "ladder": ["next_grasp", "reobserve", "ensemble"]}
 CLEAR_RETRY = {"max_attempts": 3, "ladder": ["next_grasp", "reobserve"]}
 
-COLOUR_WORDS = {c.name: c.name for c in COLOURS} | {"gray": "grey"}
-SIZE_ALIASES = {w: w for w in SIZE_WORDS} | {"big": "large", "little": "small", "tiny": "small"}
-SHAPES = sorted({tuple(t.shape.split()) for t in CATALOG}, key=len, reverse=True)
-ARTICLES = ("the", "a", "an", "this", "that", "these", "those")
 PRONOUNS = (("it",), ("them",), ("that", "one"), ("this", "one"), ("that",), ("this",))
 POLITE = (("can", "you"), ("could", "you"), ("would", "you"), ("will", "you"), ("now",), ("then",))
 # Verb phrases, longest first when matched; the kind they start.
@@ -58,30 +56,8 @@ VERBS: dict[tuple[str, ...], TaskKind] = {
 PREPOSITIONS = (("on", "top", "of"), ("onto",), ("on",), ("into",), ("in",), ("inside",), ("atop",))
 QUANTIFIERS = (("all", "of", "the"), ("all", "the"), ("all",), ("every",), ("each",), ("any",), ("the",))
 SEQUENCE = ((",", "and", "then"), (",", "then"), ("and", "then"), ("then",), (",", "after", "that"), ("after", "that"), (";",))
-# Extra ways to say the superlatives, besides the grammar's own (RELATION_PHRASES).
-EXTRA_RELATION_PHRASES = {
-    "nearest": ("closest {np}", "{np} nearest to you", "{np} nearest you"),
-    "furthest": ("farthest {np}", "{np} farthest from you"),
-    "left_of": ("{np} on the left of {a}",),
-    "right_of": ("{np} on the right of {a}",),
-}
-
-
-def _singular_nouns() -> dict[tuple[str, ...], str | None]:
-    """Every noun the catalog knows, and its plural, as words → the noun (None: a generic head)."""
-    nouns: dict[tuple[str, ...], str | None] = {}
-    for noun in (*DENOTATIONS, *GENERIC_HEADS, "one"):
-        words = tuple(noun.split())
-        said = noun if noun in DENOTATIONS else None
-        nouns[words] = said
-        last = words[-1]
-        for plural in (last + "s", last + "es"):
-            nouns.setdefault((*words[:-1], plural), said)
-    return nouns
-
-
-NOUNS = _singular_nouns()
-PLURAL = {words for words in NOUNS if words[-1] not in {w.split()[-1] for w in (*DENOTATIONS, *GENERIC_HEADS, "one")}}
+# Words a misread phrase's word may have been meant as ("blok": block).
+KNOWN_WORDS = (*(c.name for c in COLOURS), *SIZE_ALIASES, *EVERY.shapes, *EVERY.spoken)
 
 
 @dataclass(frozen=True)
@@ -106,7 +82,7 @@ class ObjectPhrase:
         if self.relation is None:
             return head
         anchors = {key: f"the {a.text}" for key, a in zip("ab", self.anchors)}
-        return RELATION_PHRASES[self.relation][0].format(np=head, **anchors)
+        return GRAMMAR.relations[self.relation][0].format(np=head, **anchors)
 
     @property
     def query(self) -> str:
@@ -154,86 +130,41 @@ def _strip(words: list[str], prefixes) -> list[str]:
     return words
 
 
-def _relation_patterns() -> list[tuple[str, re.Pattern]]:
-    """(relation, regex over the joined words) for every way the relations are said, longest first."""
-    patterns = []
-    for relation in (*SUPERLATIVES, *ANCHORED):
-        for said in (*RELATION_PHRASES[relation], *EXTRA_RELATION_PHRASES.get(relation, ())):
-            regex = re.escape(said)
-            for key in ("np", "a", "b"):
-                regex = regex.replace(re.escape("{" + key + "}"), f"(?P<{key}>.+?)")
-            patterns.append((relation, re.compile(f"^{regex}$")))
-    return sorted(patterns, key=lambda p: -len(p[1].pattern))
-
-
-RELATION_PATTERNS = _relation_patterns()
-
-
 # -- object phrases ---------------------------------------------------------------------------
 def parse_phrase(words: list[str], plural: bool = False) -> ObjectPhrase:
-    """An object phrase ("the small red can left of the blue box") to its attributes."""
+    """An object phrase ("the small red can left of the blue box") to its attributes; every
+    word of it must be read (the parser ignores what it does not know; a planner may not)."""
     words = [w for w in words if w not in (",", ";")]
     if tuple(words) in PRONOUNS:
         return IT
-    words = _strip(words, [(a,) for a in ARTICLES])
     if not words:
         raise _Unread([], "no object named")
-    joined = " ".join(words)
-    first_error = None
-    for relation, pattern in RELATION_PATTERNS:
-        match = pattern.match(joined)
-        if not match:
-            continue
-        try:
-            head = _head(match.group("np").split(), plural)
-            anchors = tuple(parse_phrase(match.group(k).split()) for k in ("a", "b") if k in pattern.groupindex)
-        except _Unread as error:
-            first_error = first_error or _Unread([f"relation {relation!r}", *error.understood], error.problem)
-            continue
-        if IT in anchors:
-            continue
-        return replace(head, relation=relation, anchors=anchors)
     try:
-        return _head(words, plural)
-    except _Unread as error:
-        raise (first_error or error) from None
+        reference = parse(" ".join(words), EVERY)
+    except ToolInputError as error:
+        raise _Unread([], error.message) from None
+    head = _checked(reference.target, plural, [])
+    said = [f"relation {reference.relation!r}"] if reference.relation else []
+    anchors = tuple(_checked(a, False, said) for a in reference.anchors)
+    return replace(head, relation=reference.relation, anchors=anchors)
 
 
-def _head(words: list[str], plural: bool) -> ObjectPhrase:
-    """Modifiers and a head noun: "small red can", "flat round object", "green blocks" (plural)."""
-    words = _strip(words, [(a,) for a in ARTICLES])
-    noun_words = next((words[i:] for i in range(len(words)) if tuple(words[i:]) in NOUNS), None)
-    modifiers = words[: len(words) - len(noun_words)] if noun_words else words
-    found: dict[str, str] = {}
-    understood: list[str] = []
-    i = 0
-    while i < len(modifiers):
-        word = modifiers[i]
-        shape = next((s for s in SHAPES if tuple(modifiers[i:i + len(s)]) == s), None)
-        if word in COLOUR_WORDS:
-            key, value, width = "colour", COLOUR_WORDS[word], 1
-        elif word in SIZE_ALIASES:
-            key, value, width = "size", SIZE_ALIASES[word], 1
-        elif shape is not None:
-            key, value, width = "shape", " ".join(shape), len(shape)
-        else:
-            known = [*COLOUR_WORDS, *SIZE_ALIASES, *(" ".join(s) for s in SHAPES), *(" ".join(n) for n in NOUNS if n not in PLURAL)]
-            close = difflib.get_close_matches(word, known, n=2, cutoff=0.75)
-            guess = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
-            raise _Unread(understood, f"{word!r} is not a colour, size, shape or object noun I know{guess}")
-        if key in found:
-            raise _Unread(understood, f"two {key}s ({found[key]!r} and {value!r})")
-        found[key] = value
-        understood.append(f"{key} {value!r}")
-        i += width
-    if noun_words is None:
+def _checked(phrase: NounPhrase, many: bool, before: list[str]) -> ObjectPhrase:
+    """The planner's phrase, or ``_Unread`` naming the first word it does not know."""
+    found = {"colour": phrase.colour.name if phrase.colour else None, "size": phrase.size, "shape": phrase.shape}
+    understood = [*before, *(f"{key} {value!r}" for key, value in found.items() if value)]
+    unknown = (*phrase.unread, *filter(None, [phrase.unknown_noun]))
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], KNOWN_WORDS, n=2, cutoff=0.75)
+        guess = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+        raise _Unread(understood, f"{unknown[0]!r} is not a colour, size, shape or object noun I know{guess}")
+    if phrase.noun is None and not phrase.generic:
         raise _Unread(understood, "no object noun (e.g. can, block, mug, object)")
-    if tuple(noun_words) in PLURAL and not plural:
-        raise _Unread(understood, f"{' '.join(noun_words)!r} is plural; name one object, or say 'clear all the ...'")
-    noun = NOUNS[tuple(noun_words)]
-    if noun is None and "colour" not in found and "shape" not in found:
-        raise _Unread(understood, f"{' '.join(noun_words)!r} alone names nothing; add a colour or a shape")
-    return ObjectPhrase(noun=noun, **found)
+    if phrase.plural and not many:
+        raise _Unread(understood, f"{plural(phrase.noun or 'object')!r} is plural; name one object, or say 'clear all the ...'")
+    if phrase.noun is None and phrase.colour is None and phrase.shape is None:
+        raise _Unread(understood, f"{'objects' if phrase.plural else 'object'!r} alone names nothing; add a colour or a shape")
+    return ObjectPhrase(noun=phrase.noun, **found)
 
 
 # -- clauses and instructions ------------------------------------------------------------------

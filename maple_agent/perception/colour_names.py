@@ -1,8 +1,8 @@
 """Colour words → CIELAB, and how well a patch of pixels fits a colour word.
 
-The lexicon is the xkcd colour survey (949 names people actually use, CC0) plus the CSS
-named colours, so "crimson", "navy", "teal" or "burnt orange" have a meaning although the
-grasp network never read them. Matching is done in CIELAB, where distances follow what
+The words and the paint each one names are the language layer's (``language.colours``:
+the xkcd survey and the CSS names), so "crimson", "navy", "teal" or "burnt orange" have a
+meaning although the grasp network never read them. Matching is done in CIELAB, where distances follow what
 people see. Ranking regions for a word uses the word's own colour and lets exposure
 vary; judging whether a region is that colour at all (is it here? is this what was asked
 for?) uses what the camera reads of that paint (``as_seen``: the simulator's scene is lit
@@ -16,14 +16,14 @@ black object better than a well-lit blue one.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
-from maple_agent.errors import ToolInputError
+from maple_agent.language.colours import BASIC_NAMES, colour_name
+from maple_agent.language.colours import find_colour_words as find_colour_words  # the ensemble rule's, read here until it moves
 
 GAINS = np.geomspace(1 / 24, 4.0, 49)  # exposure gains tried, in linear RGB
 DARKEN_PRICE, BRIGHTEN_PRICE = 6.0, 16.0  # ΔE charged per unit of |log gain|
@@ -89,51 +89,12 @@ def as_seen(rgb: np.ndarray) -> np.ndarray:
     return linear_to_lab(np.clip(CAMERA_GAIN * srgb_to_linear(np.asarray(rgb, float)) + CAMERA_OFFSET, 0.0, 1.0))
 
 
-def _normalise(name: str) -> str:
-    return " ".join(re.findall(r"[a-z]+", name.lower().replace("gray", "grey")))
-
-
-@lru_cache(maxsize=1)
-def lexicon() -> dict[str, ColourWord]:
-    """Every colour name (lower case, words separated by one space, 'gray' spelt 'grey')."""
-    from matplotlib.colors import CSS4_COLORS, XKCD_COLORS, to_rgb
-
-    names: dict[str, ColourWord] = {}
-    for table in (CSS4_COLORS, XKCD_COLORS):  # the survey's reading wins over CSS's
-        for raw, hex_value in table.items():
-            name = _normalise(raw.removeprefix("xkcd:"))
-            if name:
-                rgb = np.array(to_rgb(hex_value))
-                names[name] = ColourWord(name, rgb8_to_lab(rgb * 255.0), as_seen(rgb), srgb_to_linear(rgb))
-    return names
-
-
-@lru_cache(maxsize=1)
-def _longest_name() -> int:
-    return max(len(n.split()) for n in lexicon())
-
-
-def find_colour_words(words: list[str]) -> list[tuple[int, int, ColourWord]]:
-    """Colour names in a word list, longest first: (start, end, word) spans that do not overlap."""
-    names = lexicon()
-    found, i = [], 0
-    while i < len(words):
-        for n in range(min(_longest_name(), len(words) - i), 0, -1):
-            phrase = " ".join(words[i : i + n]).replace("gray", "grey")
-            if phrase in names:
-                found.append((i, i + n, names[phrase]))
-                i += n
-                break
-        else:
-            i += 1
-    return found
-
-
+@lru_cache(maxsize=1024)
 def colour(name: str) -> ColourWord:
-    word = lexicon().get(_normalise(name))
-    if word is None:
-        raise ToolInputError(f"unknown colour name {name!r}", hint="use a common colour word, e.g. 'red', 'navy', 'teal'")
-    return word
+    """A colour word's Lab, what the camera reads of its paint, and the paint (``ToolInputError``: no colour)."""
+    said = colour_name(name)
+    rgb = np.array(said.rgb)
+    return ColourWord(said.name, rgb8_to_lab(rgb * 255.0), as_seen(rgb), srgb_to_linear(rgb))
 
 
 def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray, exposure: bool = True) -> np.ndarray:
@@ -148,10 +109,6 @@ def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray, exposure: bo
     price = np.where(log_gain < 0, -DARKEN_PRICE * log_gain, BRIGHTEN_PRICE * log_gain)
     cost = delta_e(labs[:, None], np.atleast_2d(references)[None]) + price[:, None]
     return cost.min(axis=0)
-
-
-BASIC_NAMES = ("black", "white", "red", "green", "yellow", "blue", "brown", "purple", "pink", "orange", "grey")
-# Berlin and Kay's eleven basic colour terms: what a reader of a log calls a patch's colour
 
 
 def nearest_name(rgb_pixels: np.ndarray, names: tuple[str, ...] = BASIC_NAMES) -> str:

@@ -31,6 +31,7 @@ import numpy as np
 
 from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
+from maple_agent.language.catalog import KNOWN_TYPES
 from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.perception.maplegrasp.text import words
@@ -38,7 +39,6 @@ from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.types import CameraView, Grasp2D
-from maple_agent.world.scene import KNOWN_TYPES
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "ensemble.json"
 

@@ -1,45 +1,36 @@
 """Ground a referring expression on measured regions: parse it, score every region.
 
-The parser reads the RefGraspNet grammar (noun, colour, size, shape, and one relation:
-leftmost / rightmost / nearest / furthest, left of / right of / behind / in front of /
-next to X, between X and Y) but takes any colour of the lexicon, so it reads "the
-crimson can" as readily as "the red can". A noun or shape word is grounded by geometry
-alone: each seen type's footprint, height, roundness, centre drop and top offset at its
-possible scales gives a likelihood, and a word's score is the posterior of the types it
-denotes; a noun no seen type has is kept and weighed by the text encoder's prior over the
-seen types. Spatial words are world-frame facts seen from the robot: left = +y, behind = +x.
+The words are read by the language layer's one parser (``language.reference``) with the
+seen types' vocabulary (``language.vocabulary.KNOWN``): noun, colour (any of the lexicon,
+so "the crimson can" as readily as "the red can"), size, shape, and one relation:
+leftmost / rightmost / nearest / furthest, tallest / shortest / largest / smallest, left
+of / right of / behind / in front of / next to X, between X and Y. A noun or shape word is
+grounded by geometry alone: each seen type's footprint, height, roundness, centre drop and
+top offset at its possible scales gives a likelihood, and a word's score is the posterior
+of the types it denotes; a noun no seen type has is kept and weighed by the text encoder's
+prior over the seen types. Spatial words are world-frame facts seen from the robot: left =
++y, behind = +x; tallest is a region's height, largest its bulk (footprint area × height).
 Besides a ranking, every region gets its absolute misfit to the query, for ``presence``.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import (BASIC_NAMES, ColourWord, colour, delta_e, find_colour_words, nearest_name,
-                                                patch_distances, seen_labs)
-from maple_agent.world.scene import KNOWN_TYPES, SIZES, VAL_UNSEEN_TYPES, fit_scale, noun_denotations
+from maple_agent.language.catalog import KNOWN_TYPES, SIZES, VAL_UNSEEN_TYPES, fitted_scale
+from maple_agent.language.colours import BASIC_NAMES
+from maple_agent.language.reference import NounPhrase, Reference, parse
+from maple_agent.language.vocabulary import KNOWN, SUPERLATIVES
+from maple_agent.perception.colour_names import colour, delta_e, nearest_name, patch_distances, seen_labs
 
 if TYPE_CHECKING:
     from maple_agent.perception.proposals import Region
 
-GENERIC = ("object", "thing", "item", "one")
-FILLER = ("please", "now", "thanks", "there", "here")  # said after the head noun, never one
-COLOUR_HEADS = frozenset(BASIC_NAMES) | {"cyan", "gray"}  # colour words that may end a phrase ("the red")
 OWN_COLOURS = (*BASIC_NAMES, "cyan")  # what a region may be called before a query's colour word is weighed against it
-SIZE_WORDS = {"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}
-SUPERLATIVE_WORDS = {"leftmost": "leftmost", "rightmost": "rightmost", "nearest": "nearest", "closest": "nearest",
-                     "furthest": "furthest", "farthest": "furthest"}
-SUPERLATIVE_PHRASES = {"on the far left": "leftmost", "on the far right": "rightmost", "closest to you": "nearest",
-                       "nearest to you": "nearest", "furthest from you": "furthest", "farthest from you": "furthest"}
-ANCHORED_PHRASES = (("to the left of", "left_of"), ("left of", "left_of"), ("to the right of", "right_of"),
-                    ("right of", "right_of"), ("behind", "behind"), ("in front of", "in_front_of"),
-                    ("next to", "next_to"), ("beside", "next_to"))
 AXES = {"left_of": (1, 1.0), "right_of": (1, -1.0), "behind": (0, 1.0), "in_front_of": (0, -1.0)}
 EXTREMES = {"leftmost": (1, 1.0), "rightmost": (1, -1.0), "nearest": (0, -1.0), "furthest": (0, 1.0)}
 
@@ -48,6 +39,8 @@ FILL_SIGMA = 0.12
 ROUND_FILL, SQUARE_FILL = 0.80, 0.95
 COLOUR_SCALE = 6.0  # ΔE: a region this much worse than the best fit keeps 1/e of its score
 SUPERLATIVE_SCALE = 0.03  # m behind the extreme region: 1/e
+HEIGHT_SCALE = 0.02  # m below the tallest (above the shortest) region: 1/e
+BULK_SCALE = 0.4  # log box volume below the largest (above the smallest) region: 1/e, about 1.5 times smaller
 DROP_SIGMA = 0.08  # spread of the centre drop around a type's (0.3–0.5 for flasks in clutter)
 # Each type's centre drop (``proposals.centre_drop``) alone under the overhead camera:
 # ``python -m maple_agent.world.profiles`` (its first table). It tells an open cup from a
@@ -101,106 +94,6 @@ _VAL_UNSEEN_WORDS = frozenset(w for name in VAL_UNSEEN_TYPES for w in name.split
 MIN_FIT = 0.05  # a kind misfit's ceiling, -log of this: type posteriors are overconfident when geometry misleads
 
 
-@dataclass(frozen=True)
-class NounPhrase:
-    """What a query says about one object; ``unknown_noun`` is a head noun no known type has
-    ("the teapot", "the red apple"): it names something, so it is kept, not dropped."""
-
-    noun: str | None = None
-    colour: ColourWord | None = None
-    size: str | None = None
-    shape: str | None = None
-    unknown_noun: str | None = None
-
-
-@dataclass(frozen=True)
-class ParsedQuery:
-    target: NounPhrase
-    relation: str | None = None
-    anchors: tuple[NounPhrase, ...] = ()
-
-
-@lru_cache(maxsize=1)
-def _vocabulary() -> tuple[dict[str, frozenset[str]], tuple[str, ...]]:
-    """Nouns and shape words of the types this source may know (``KNOWN_TYPES``: seen ones)."""
-    nouns = noun_denotations(KNOWN_TYPES)
-    shapes = tuple(sorted({t.shape for t in KNOWN_TYPES}, key=lambda s: -len(s.split())))
-    return nouns, shapes
-
-
-def _words(text: str) -> list[str]:
-    return re.findall(r"[a-z]+", text.lower())
-
-
-def parse_noun_phrase(words: list[str]) -> NounPhrase:
-    """Head noun (longest known noun, last one wins), size, shape, then colour words among the
-    rest. Without a known noun, the phrase's last word is its head unless it is generic, a size,
-    a shape or a basic colour word: "the red apple" names an apple, red, not the colour apple."""
-    nouns, shapes = _vocabulary()
-    words = list(words)
-    while words and words[-1] in FILLER:
-        words.pop()
-    used = [False] * len(words)
-    noun = size = shape = unknown = None
-
-    def take(phrases, start: int) -> str | None:
-        for phrase in phrases:
-            n = len(phrase.split())
-            if " ".join(words[start : start + n]) == phrase and not any(used[start : start + n]):
-                used[start : start + n] = [True] * n
-                return phrase
-        return None
-
-    by_length = sorted(nouns, key=lambda s: -len(s.split()))
-    for i in range(len(words)):
-        noun = take(by_length, i) or noun
-    for i in range(len(words)):
-        shape = take(shapes, i) or shape
-        if not used[i] and words[i] in SIZE_WORDS:
-            size, used[i] = SIZE_WORDS[words[i]], True
-    if noun is None and words and not used[-1] and words[-1] not in GENERIC and words[-1] not in COLOUR_HEADS:
-        unknown, used[-1] = words[-1], True
-    rest = [w if not u and w not in GENERIC else "" for w, u in zip(words, used)]
-    colours = find_colour_words(rest)
-    return NounPhrase(noun, colours[-1][2] if colours else None, size, shape, unknown)
-
-
-def _after_article(text: str) -> list[str]:
-    words = _words(text)
-    return words[words.index("the") + 1 :] if "the" in words else words
-
-
-def parse(query: str) -> ParsedQuery:
-    """The query's target phrase, relation and anchor phrases."""
-    text = " ".join(_words(query))
-    if not text:
-        raise ToolInputError(f"query {query!r} has no words")
-    relation, anchors = None, ()
-    between = re.search(r"\bbetween (.+?) and (.+)$", text)
-    if between:
-        relation = "between"
-        anchors = (parse_noun_phrase(_after_article(between[1])), parse_noun_phrase(_after_article(between[2])))
-        text = text[: between.start()]
-    else:
-        for phrase, name in ANCHORED_PHRASES:
-            found = re.search(rf"\b{phrase} (.+)$", text)
-            if found:
-                relation, anchors = name, (parse_noun_phrase(_after_article(found[1])),)
-                text = text[: found.start()]
-                break
-    if relation is None:
-        for phrase, name in SUPERLATIVE_PHRASES.items():
-            if re.search(rf"\b{phrase}\b", text):
-                relation, text = name, re.sub(rf"\b{phrase}\b", " ", text)
-                break
-    if relation is None:
-        for word, name in SUPERLATIVE_WORDS.items():
-            if re.search(rf"\b{word}\b", text):
-                relation, text = name, re.sub(rf"\b{word}\b", " ", text)
-                break
-    return ParsedQuery(parse_noun_phrase(_after_article(text)), relation, anchors)
-
-
 # -- geometry → catalog types ------------------------------------------------------------------
 @lru_cache(maxsize=1)
 def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -208,7 +101,7 @@ def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
     names, features, scales = [], [], []
     for kind in KNOWN_TYPES:
         for wanted in SIZES.values():
-            s = fit_scale(kind, wanted)
+            s = fitted_scale(kind, wanted)
             sx, sy, sz = (d * s for d in kind.size)
             names.append(kind.name)
             features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz), ROUND_FILL if kind.round else SQUARE_FILL,
@@ -250,16 +143,10 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
     """How well each region fits a noun phrase: a score in (0, 1] relative to the best fit
     (for ranking), and absolute misfit (R, 2) — colour, and kind (noun, shape and size); 0 is
     a perfect fit — that says whether the phrase fits anything at all (for ``presence``)."""
-    nouns, _ = _vocabulary()
     score = np.ones(len(regions))
     misfit = np.zeros((len(regions), 2))
-    wanted = [True] * len(types)
-    if phrase.noun is not None:
-        wanted = [t in nouns[phrase.noun] for t in types]
-    if phrase.shape is not None:
-        words = set(phrase.shape.split())
-        shaped = {k.name for k in KNOWN_TYPES if words <= set(k.shape.split())}
-        wanted = [w and t in shaped for w, t in zip(wanted, types)]
+    denoted = KNOWN.denoted(phrase.noun, phrase.shape)
+    wanted = [denoted is None or t in denoted for t in types]
     if not all(wanted):
         fit = posterior[:, wanted].sum(1)
         score *= NOUN_FLOOR + (1 - NOUN_FLOOR) * fit / max(fit.max(), 1e-9)
@@ -274,9 +161,10 @@ def phrase_scores(phrase: NounPhrase, regions: list[Region], types: list[str], p
         score *= size_fit
         misfit[:, 1] += -np.log(np.maximum(size_fit, MIN_FIT))
     if phrase.colour is not None:
-        d = np.array([patch_distances(r.rgb, phrase.colour.lab)[0] for r in regions])
+        word = colour(phrase.colour.name)
+        d = np.array([patch_distances(r.rgb, word.lab)[0] for r in regions])
         score *= np.exp(-(d - d.min()) / COLOUR_SCALE)
-        said = np.stack([phrase.colour.seen, *seen_labs(colour_terms(phrase.colour))])
+        said = np.stack([word.seen, *seen_labs(colour_terms(word.name))])
         named = np.concatenate([said, seen_labs(OWN_COLOURS)])
         seen = np.array([patch_distances(r.rgb, named, exposure=False) for r in regions])
         # worse than the region's own colour name, the word fitting as itself or as its terms ("amber": orange, yellow)
@@ -292,10 +180,9 @@ def noun_prior(word: str, types: tuple[str, ...]) -> np.ndarray:
     from maple_agent.language.encoder import TextEncoder
 
     encoder = TextEncoder.load()
-    nouns, _ = _vocabulary()
     said = encoder.encode_one(word)
     closeness = np.full(len(types), -np.inf)
-    for noun, denoted in nouns.items():
+    for noun, denoted in KNOWN.nouns.items():
         if set(noun.split()) & _VAL_UNSEEN_WORDS:  # "flask bottle" would hand val-unseen a lookup test-unseen lacks
             continue
         similarity = float(encoder.encode_one(noun) @ said)
@@ -307,17 +194,15 @@ def noun_prior(word: str, types: tuple[str, ...]) -> np.ndarray:
 
 
 @lru_cache(maxsize=256)
-def _colour_terms(name: str) -> tuple[str, ...]:
+def colour_terms(name: str) -> tuple[str, ...]:
+    """The ones of ``OWN_COLOURS`` a colour word belongs to: itself when it is one; else the
+    nearest by its own colour and the nearest as the camera reads it ("amber": orange, yellow)."""
+    if name in OWN_COLOURS:
+        return (name,)
     word = colour(name)
     by_name = OWN_COLOURS[int(np.argmin(delta_e(np.stack([colour(n).lab for n in OWN_COLOURS]), word.lab)))]
     by_sight = OWN_COLOURS[int(np.argmin(delta_e(seen_labs(OWN_COLOURS), word.seen)))]
     return tuple(dict.fromkeys((by_name, by_sight)))
-
-
-def colour_terms(word: ColourWord) -> tuple[str, ...]:
-    """The ones of ``OWN_COLOURS`` a colour word belongs to: itself when it is one; else the
-    nearest by its own colour and the nearest as the camera reads it ("amber": orange, yellow)."""
-    return (word.name,) if word.name in OWN_COLOURS else _colour_terms(word.name)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -357,7 +242,20 @@ class Grounding:
 MISFITS = ("colour", "kind", "relation")  # the target's and its anchors' colour and kind misfits add up
 
 
-def ground(query: str | ParsedQuery, regions: list[Region]) -> Grounding:
+def superlative_values(relation: str, regions: list[Region]) -> tuple[np.ndarray, float]:
+    """What a superlative makes largest in the region it names, per region, and the lead over
+    a region at which that region keeps 1/e of its score."""
+    if relation in EXTREMES:
+        axis, sign = EXTREMES[relation]
+        return sign * np.array([r.centre[axis] for r in regions]), SUPERLATIVE_SCALE
+    height = np.array([r.height for r in regions])
+    if relation in ("tallest", "shortest"):
+        return (height if relation == "tallest" else -height), HEIGHT_SCALE
+    bulk = np.log(np.maximum(np.array([r.long_side * r.short_side for r in regions]) * height, 1e-9))
+    return (bulk if relation == "largest" else -bulk), BULK_SCALE
+
+
+def ground(query: str | Reference, regions: list[Region]) -> Grounding:
     """Rank every region for the query; each label names the region's colour in basic terms
     and the type it looks like, "red can"."""
     parsed = parse(query) if isinstance(query, str) else query
@@ -368,11 +266,10 @@ def ground(query: str | ParsedQuery, regions: list[Region]) -> Grounding:
     misfit = np.zeros((len(regions), len(MISFITS)))
     misfit[:, :2] = phrase_misfit
     xy = np.array([r.centre[:2] for r in regions])
-    if parsed.relation in EXTREMES:
-        axis, sign = EXTREMES[parsed.relation]
+    if parsed.relation in SUPERLATIVES:
+        value, lead = superlative_values(parsed.relation, regions)
         inside = score >= 0.5 * score.max()
-        value = sign * xy[:, axis]
-        score = score * np.where(inside, np.exp(-(value[inside].max() - value) / SUPERLATIVE_SCALE), 0.02)
+        score = score * np.where(inside, np.exp(-(value[inside].max() - value) / lead), 0.02)
     elif parsed.relation is not None:
         chosen: list[int] = []
         for phrase in parsed.anchors:

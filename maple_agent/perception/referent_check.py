@@ -27,20 +27,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from maple_agent.perception.colour_names import (
-    _LINEAR_BYTES,
-    BASIC_NAMES,
-    CAMERA_GAIN,
-    CAMERA_OFFSET,
-    ColourWord,
-    colour,
-    delta_e,
-    linear_to_lab,
-    srgb_to_linear,
-)
-from maple_agent.perception.grounding import NounPhrase, parse, type_posteriors
+from maple_agent.language.colours import BASIC_NAMES
+from maple_agent.language.reference import NounPhrase, parse
+from maple_agent.language.vocabulary import KNOWN, POSITIONAL
+from maple_agent.perception.colour_names import _LINEAR_BYTES, CAMERA_GAIN, CAMERA_OFFSET, colour, delta_e, linear_to_lab, srgb_to_linear
+from maple_agent.perception.grounding import type_posteriors
 from maple_agent.perception.proposals import Region
-from maple_agent.world.scene import KNOWN_TYPES, noun_denotations
 
 COLOUR_TERMS = (*BASIC_NAMES, "cyan")  # what a region's colour is compared among
 SHADING = np.geomspace(0.2, 2.0, 31)  # light on a face relative to the table's: turned away (< 1) or shiny (> 1)
@@ -70,19 +62,6 @@ def _phrase_words(phrase: NounPhrase) -> str:
     return " ".join(w for w in words if w)
 
 
-def _types_for(phrase: NounPhrase) -> set[str] | None:
-    """The catalog types the phrase's noun and shape word allow (None: they allow any)."""
-    wanted: set[str] | None = None
-    if phrase.noun is not None:
-        nouns = noun_denotations(KNOWN_TYPES)
-        wanted = set(nouns.get(phrase.noun, ()))
-    if phrase.shape is not None:
-        words = set(phrase.shape.split())
-        shaped = {k.name for k in KNOWN_TYPES if words <= set(k.shape.split())}
-        wanted = shaped if wanted is None else wanted & shaped
-    return wanted
-
-
 def paint(name: str) -> np.ndarray:
     """The linear RGB of the paint a colour word names, before the camera's exposure."""
     return colour(name).paint
@@ -106,20 +85,20 @@ def appearance_distances(rgb_pixels: np.ndarray, names: tuple[str, ...]) -> np.n
     return delta_e(linear_to_lab(lit), patch).min(axis=0)
 
 
-def colour_category(named: ColourWord) -> str:
+def colour_category(name: str) -> str:
     """The colour term a colour word belongs to: itself when it is one, else the nearest
     paint ("crimson": red)."""
-    if named.name in COLOUR_TERMS:
-        return named.name
+    if name in COLOUR_TERMS:
+        return name
     labs = linear_to_lab(np.stack([paint(n) for n in COLOUR_TERMS]))
-    return COLOUR_TERMS[int(np.argmin(delta_e(labs, linear_to_lab(paint(named.name)[None])[0])))]
+    return COLOUR_TERMS[int(np.argmin(delta_e(labs, linear_to_lab(paint(name)[None])[0])))]
 
 
-def colour_fit(rgb: np.ndarray, named: ColourWord) -> tuple[float, float, str]:
+def colour_fit(rgb: np.ndarray, name: str) -> tuple[float, float, str]:
     """(ΔE to the named colour, ΔE to the best term of another category, that term) for a patch."""
-    category = colour_category(named)
+    category = colour_category(name)
     others = tuple(n for n in COLOUR_TERMS if n != category)
-    d = appearance_distances(rgb, (named.name, *others))
+    d = appearance_distances(rgb, (name, *others))
     best = int(np.argmin(d[1:]))
     return float(d[0]), float(d[1 + best]), others[best]
 
@@ -137,8 +116,10 @@ def check_referent(query: str, region: Region) -> ReferentCheck:
     target = parsed.target
     asked = _phrase_words(target)
     skipped = []
-    if parsed.relation is not None:
+    if parsed.relation in POSITIONAL or parsed.anchors:
         skipped.append(f"relation {parsed.relation}: where it stood, not what it is")
+    elif parsed.relation is not None:
+        skipped.append(f"relation {parsed.relation}: relative to the other objects")
     if target.size is not None:
         skipped.append(f"size {target.size}: relative to the other objects")
     pixels = int(np.asarray(region.mask).sum())
@@ -151,7 +132,7 @@ def check_referent(query: str, region: Region) -> ReferentCheck:
     evidence: dict[str, float | str] = {"seen_colour": seen_colour, "seen_type": seen_type, "pixels": float(pixels)}
 
     if target.colour is not None:
-        named, other, other_name = colour_fit(region.rgb, target.colour)
+        named, other, other_name = colour_fit(region.rgb, target.colour.name)
         margin = named - other
         evidence.update(colour_delta_e=named, colour_best_other=other_name, colour_margin=margin)
         checked.append(f"colour {target.colour.name}")
@@ -162,7 +143,7 @@ def check_referent(query: str, region: Region) -> ReferentCheck:
             reasons.append(f"it looks {other_name}, not {target.colour.name} "
                            f"(ΔE {named:.0f} to {target.colour.name}, {other:.0f} to {other_name})")
 
-    wanted = _types_for(target)
+    wanted = KNOWN.denoted(target.noun, target.shape)
     if wanted is not None and not wanted:
         skipped.append(f"{asked}: no catalog type has that noun and shape")
     elif wanted is not None:
