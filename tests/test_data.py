@@ -9,7 +9,6 @@ import torch
 
 from maple_agent.data.expressions import (
     DENOTATIONS,
-    TEMPLATES,
     VOCABULARY,
     Anchor,
     Description,
@@ -22,6 +21,7 @@ from maple_agent.data.expressions import (
 )
 from maple_agent.data.refgrasp_sim import (
     MAX_SEED,
+    SAYS_AGAIN,
     SPLIT_SEED_OFFSET,
     SPLITS,
     RefGraspShards,
@@ -33,6 +33,7 @@ from maple_agent.data.refgrasp_sim import (
     scene_seed,
 )
 from maple_agent.errors import ToolInputError
+from maple_agent.language.phrasing import TRAIN
 from maple_agent.training.train import TrainConfig, training_sampler
 from maple_agent.types import CameraIntrinsics, Pose
 from maple_agent.world.scene import SIZES, TYPES, UNSEEN_TYPES
@@ -170,7 +171,7 @@ def test_every_expression_identifies_its_target_on_composed_scenes():
                 bands.add(expression.band)
                 starts.add(" ".join(tokenize(expression.text)[:2]))
     assert bands == {1, 2, 3, 4}
-    assert len(starts) >= len(TEMPLATES) - 1, starts
+    assert len(starts) >= len(TRAIN.templates) - 1, starts
 
 
 def test_tokenize_lowercases_and_splits_on_non_letters():
@@ -212,7 +213,7 @@ def test_scaled_intrinsics_project_like_the_full_image_downsampled():
 
 
 def test_seed_ranges_never_overlap_between_splits():
-    ordered = sorted(SPLITS, key=SPLIT_SEED_OFFSET.get)
+    ordered = sorted((s for s in SPLITS if s not in SAYS_AGAIN), key=SPLIT_SEED_OFFSET.get)  # those say another's scenes
     for lower, upper in zip(ordered, ordered[1:]):
         assert scene_seed(lower, MAX_SEED - 1, 9999, 999) < scene_seed(upper, 0, 0, 0)
 

@@ -9,7 +9,6 @@ from maple_agent.control.motions import Motions
 from maple_agent.data.expressions import (
     GENERIC_HEADS,
     SIZE_WORDS,
-    TEMPLATES,
     VOCABULARY,
     describe,
     identifies,
@@ -17,8 +16,10 @@ from maple_agent.data.expressions import (
     referents,
     tokenize,
 )
-from maple_agent.data.refgrasp_sim import MAX_SEED, SEED_STRIDE, SPLIT_SEED_OFFSET, SPLITS, RefGraspShards, compose_scene, generate
+from maple_agent.data.refgrasp_sim import (MAX_SEED, SAYS_AGAIN, SEED_STRIDE, SPLIT_SEED_OFFSET, SPLITS, RefGraspShards,
+                                           compose_scene, generate)
 from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.language.phrasing import TRAIN
 from maple_agent.types import Pose
 from maple_agent.world.novel import KINDS, novel_shape
 from maple_agent.world.oracle import oracle_grasps
@@ -39,7 +40,7 @@ from maple_agent.world.world import ObjectState
 
 # Words that name a catalog type or shape (a template's "Can you ..." is not the noun "can").
 CATALOG_WORDS = {w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in tokenize(phrase)} - set(SIZE_WORDS)
-TEMPLATE_WORDS = {w for template in TEMPLATES for w in tokenize(template.replace("{np}", ""))}
+TEMPLATE_WORDS = {w for template in TRAIN.templates for w in tokenize(template.replace("{np}", ""))}
 
 
 def states_of(spec: SceneSpec) -> list[ObjectState]:
@@ -92,7 +93,7 @@ def test_novel_objects_are_in_no_table_and_no_other_split():
                 assert names and names <= {NOVEL.name, "plate"} and NOVEL.name in names
             else:
                 assert NOVEL.name not in names, split
-    ends = sorted((SPLIT_SEED_OFFSET[s], SPLIT_SEED_OFFSET[s] + MAX_SEED * SEED_STRIDE) for s in SPLITS)
+    ends = sorted((SPLIT_SEED_OFFSET[s], SPLIT_SEED_OFFSET[s] + MAX_SEED * SEED_STRIDE) for s in SPLITS if s not in SAYS_AGAIN)
     assert all(a[1] <= b[0] for a, b in zip(ends, ends[1:])), "test-novel's seeds meet no other split's"
 
 

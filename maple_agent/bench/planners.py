@@ -2,7 +2,8 @@
 
 1. **Parsing.** Instructions of the four kinds (pick, place, sequence, clear) are
    generated from seeded scenes: the objects are named by the RefGraspNet grammar
-   (``maple_agent.data.expressions``: every band, relations included) and said in
+   (``maple_agent.data.expressions``: every band, relations included; in its first words,
+   ``language.phrasing.GRAMMAR``, which the rule planner reads) and said in
    varied verb templates. An instruction counts as parsed when the planner's tasks equal
    the ones it was generated from, attribute for attribute. Goal: ≥ 0.95.
 2. **Episodes.** The episode benchmark's episodes (``bench episodes``: same seeds, same
@@ -24,8 +25,9 @@ import numpy as np
 
 from maple_agent.agent.rules import ObjectPhrase, Task, parse_instruction, plan_instruction
 from maple_agent.bench import episodes as episode_bench
-from maple_agent.data.expressions import Description, noun_phrase, phrase, refer
+from maple_agent.data.expressions import Description, refer
 from maple_agent.errors import MapleAgentError
+from maple_agent.language.phrasing import GRAMMAR, noun_phrase, say
 from maple_agent.types import Pose
 from maple_agent.world.scene import sample_scene
 from maple_agent.world.world import ObjectState
@@ -65,7 +67,7 @@ def phrasings(n: int, seed: int = 0) -> list[tuple[str, str, list[Task]]]:
     while len(found) < n:
         scene_seed += 1
         objects = _objects(scene_seed, rng)
-        named = [e for o in objects for e in refer(objects, o.instance_id, rng, k=1)]
+        named = [e for o in objects for e in refer(objects, o.instance_id, rng, k=1, phrasing=GRAMMAR)]
         if len(named) < 2:
             continue
         kind = KINDS[len(found) % len(KINDS)]
@@ -75,12 +77,12 @@ def phrasings(n: int, seed: int = 0) -> list[tuple[str, str, list[Task]]]:
             found.append((kind, a.text, [Task("pick", pa)]))
         elif kind == "place":
             template = PLACE_TEMPLATES[rng.integers(len(PLACE_TEMPLATES))]
-            text = template.format(a=noun_phrase(a.form, rng), b=noun_phrase(b.form, rng))
+            text = template.format(a=noun_phrase(a.form, rng, GRAMMAR), b=noun_phrase(b.form, rng, GRAMMAR))
             found.append((kind, text, [Task("place", pa, pb)]))
         elif kind == "sequence":
             template = SEQUENCE_TEMPLATES[rng.integers(len(SEQUENCE_TEMPLATES))]
-            text = template.format(a=noun_phrase(a.form, rng), b=noun_phrase(b.form, rng),
-                                   sa=phrase(a.form, rng), sb=phrase(b.form, rng))
+            text = template.format(a=noun_phrase(a.form, rng, GRAMMAR), b=noun_phrase(b.form, rng, GRAMMAR),
+                                   sa=say(a.form, rng, GRAMMAR), sb=say(b.form, rng, GRAMMAR))
             found.append((kind, text, [Task("pick", pa), Task("pick", pb)]))
         else:
             target = objects[int(rng.integers(len(objects)))]

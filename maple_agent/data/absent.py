@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from maple_agent.data.expressions import DENOTATIONS, Description, nouns_for, phrase
+from maple_agent.data.expressions import DENOTATIONS, Description, nouns_for
+from maple_agent.language.phrasing import GRAMMAR, say
 from maple_agent.world.scene import COLOURS, KNOWN_TYPES, TYPES, ObjectType, SceneSpec, types_in_split
 
 KINDS = ("type", "colour", "generic")
@@ -49,6 +50,7 @@ def absent_description(scene: SceneSpec, rng: np.random.Generator, types: tuple[
 
 
 def absent_query(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> str | None:
-    """An instruction about something the scene does not hold, said as the grammar says it."""
+    """An instruction about something the scene does not hold, said in the first grammar
+    (the presence model's settings were swept on it)."""
     form = absent_description(scene, rng, types)
-    return phrase(form, rng) if form is not None else None
+    return say(form, rng, GRAMMAR) if form is not None else None

@@ -39,8 +39,7 @@ from itertools import combinations, product
 import numpy as np
 
 from maple_agent.errors import ToolInputError
-from maple_agent.language.catalog import DENOTATIONS
-from maple_agent.language.vocabulary import ANCHORED, DIRECTIONS, RELATIONS, SIZE_WORDS, SUPERLATIVES, spoken_nouns
+from maple_agent.language.phrasing import GRAMMAR, TRAIN, Phrasing, say
 from maple_agent.world.scene import (
     CATALOG,
     COLOURS,
@@ -48,11 +47,17 @@ from maple_agent.world.scene import (
     UNSEEN_TYPES,
     ObjectType,
     base_size,
+    noun_denotations,
     object_type,
 )
 from maple_agent.world.world import ObjectState
 
-GENERIC_HEADS = ("object", "thing", "item")
+SIZE_WORDS = ("small", "large")  # "medium" is never said
+GENERIC_HEADS = TRAIN.generic_heads  # the first, "object", also heads a novel anchor
+SUPERLATIVES = ("leftmost", "rightmost", "nearest", "furthest", "tallest", "shortest", "largest", "smallest")
+DIRECTIONS = ("left_of", "right_of", "behind", "in_front_of")
+ANCHORED = (*DIRECTIONS, "next_to", "between")
+RELATIONS = (*SUPERLATIVES, *ANCHORED)
 # (world axis, sign) each direction measures along
 _DIRECTION_AXES = {"left_of": (1, 1.0), "right_of": (1, -1.0), "behind": (0, 1.0), "in_front_of": (0, -1.0)}
 
@@ -64,31 +69,7 @@ NEXT_TO_GAP = (0.07, 0.12)  # m between footprints: clearly next to / clearly no
 LARGE_SCALE = (1.09, 1.02)  # scale at or above which "large" holds / at or below which it fails
 SMALL_SCALE = (0.85, 0.95)  # scale at or below which "small" holds / at or above which it fails
 
-TEMPLATES = (
-    "Grasp the {np}.",
-    "Pick up the {np}.",
-    "Hand me the {np}.",
-    "Get the {np}.",
-    "I need the {np}.",
-    "Can you grab the {np}?",
-)
-# How each relation is said; "{np}" is the target's noun phrase, "{a}"/"{b}" the anchors'.
-RELATION_PHRASES: dict[str, tuple[str, ...]] = {
-    "leftmost": ("leftmost {np}", "{np} on the far left"),
-    "rightmost": ("rightmost {np}", "{np} on the far right"),
-    "nearest": ("nearest {np}", "{np} closest to you"),
-    "furthest": ("furthest {np}", "{np} furthest from you"),
-    "tallest": ("tallest {np}",),
-    "shortest": ("shortest {np}",),
-    "largest": ("largest {np}",),
-    "smallest": ("smallest {np}",),
-    "left_of": ("{np} to the left of {a}", "{np} left of {a}"),
-    "right_of": ("{np} to the right of {a}", "{np} right of {a}"),
-    "behind": ("{np} behind {a}",),
-    "in_front_of": ("{np} in front of {a}",),
-    "next_to": ("{np} next to {a}", "{np} beside {a}"),
-    "between": ("{np} between {a} and {b}",),
-}
+RELATION_PHRASES = GRAMMAR.relations  # the generator's first grammar, which the rule planner reads
 
 
 class Truth(IntEnum):
@@ -108,10 +89,27 @@ def _words(phrase: str) -> frozenset[str]:
     return frozenset(tokenize(phrase))
 
 
+def _spoken_synonyms(kind: ObjectType) -> tuple[str, ...]:
+    """Synonyms safe to say: none that contains a size word or another type's name.
+
+    "small sphere" (golf ball) would read as size + noun, and "tin can" or "flask bottle"
+    name another catalog type; saying them would make the grammar ambiguous.
+    """
+    other_names = {t.name for t in CATALOG if t.name != kind.name}
+    return tuple(
+        s
+        for s in kind.synonyms
+        if not _words(s) & set(SIZE_WORDS) and not any(_words(n) <= _words(s) for n in other_names)
+    )
+
+
 def nouns_for(type_name: str) -> tuple[str, ...]:
     """Category nouns the grammar may use for a type: its name first, then its synonyms; none for novel objects."""
     kind = object_type(type_name)
-    return () if kind is NOVEL else spoken_nouns(kind)
+    return () if kind is NOVEL else (kind.name, *_spoken_synonyms(kind))
+
+
+DENOTATIONS = noun_denotations()
 
 
 @dataclass(frozen=True)
@@ -121,10 +119,6 @@ class Anchor:
     instance_id: int
     noun: str
     colour: str | None = None
-
-    @property
-    def phrase(self) -> str:
-        return f"the {self.colour} {self.noun}" if self.colour else f"the {self.noun}"
 
 
 @dataclass(frozen=True)
@@ -419,31 +413,14 @@ def describe(objects: Sequence[ObjectState], target: int) -> list[Description]:
     return [f for f in unique if _is_minimal(f, found)]
 
 
-def noun_phrase(form: Description, rng: np.random.Generator) -> str:
-    """Say a description as a noun phrase without its article ("red can left of the blue box")."""
-    head = form.noun if form.noun is not None else GENERIC_HEADS[rng.integers(len(GENERIC_HEADS))]
-    said = " ".join(w for w in (form.size, form.colour, form.shape, head) if w is not None)
-    if form.relation is not None:
-        options = RELATION_PHRASES[form.relation]
-        anchors = {key: a.phrase for key, a in zip("ab", form.anchors)}
-        said = options[rng.integers(len(options))].format(np=said, **anchors)
-    return said
-
-
-def phrase(form: Description, rng: np.random.Generator) -> str:
-    """Say a description inside one of the instruction templates."""
-    said = noun_phrase(form, rng)
-    return TEMPLATES[rng.integers(len(TEMPLATES))].format(np=said)
-
-
 def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator, k: int = 2,
-          phrasing_rng: np.random.Generator | None = None) -> list[Expression]:
+          phrasing_rng: np.random.Generator | None = None, phrasing: Phrasing = TRAIN) -> list[Expression]:
     """Up to ``k`` expressions for ``target``, from different bands when there are enough.
 
     Bands are drawn uniformly among those available for this target, so the far more
     numerous relational (L4) descriptions do not crowd out the short ones. The words are
     drawn from ``phrasing_rng`` (default: ``rng``), so with a stream of its own, saying the
-    same forms in other words never changes which forms are chosen.
+    same forms in other words (or in another ``phrasing``) never changes which forms are chosen.
     """
     forms = describe(objects, target)
     by_band: dict[int, list[Description]] = {}
@@ -458,16 +435,15 @@ def refer(objects: Sequence[ObjectState], target: int, rng: np.random.Generator,
         rest = [f for f in by_band[bands[0]] if f not in chosen]
         chosen += [rest[i] for i in rng.permutation(len(rest))[: k - len(chosen)]]
     phrasing_rng = rng if phrasing_rng is None else phrasing_rng
-    return [Expression(phrase(f, phrasing_rng), f.band, f.attributes, f, target) for f in chosen]
+    return [Expression(say(f, phrasing_rng, phrasing), f.band, f.attributes, f, target) for f in chosen]
 
 
 def _vocabulary(types: tuple[ObjectType, ...] = CATALOG) -> list[str]:
-    fragments = [*TEMPLATES, *GENERIC_HEADS, *SIZE_WORDS, *(c.name for c in COLOURS)]
-    fragments += [p for phrases in RELATION_PHRASES.values() for p in phrases]
+    fragments = [*SIZE_WORDS, *(c.name for c in COLOURS)]
     fragments += [t.shape for t in types]
     fragments += [noun for t in types for noun in nouns_for(t.name)]
     fragments.append("the")  # anchors: "the blue box"
-    return sorted({w for f in fragments for w in tokenize(re.sub(r"\{\w+\}", " ", f))})
+    return sorted(TRAIN.words() | {w for f in fragments for w in tokenize(f)})
 
 
 VOCABULARY: list[str] = _vocabulary()

@@ -10,10 +10,15 @@ rectangles and as 6-DoF poses.
 test-novel holds only novel objects (``world.novel``, one generated shape each, never in
 training): each scene draws a few shapes and its objects share them as other scenes share types.
 
+test-paraphrase is test-seen said again in other words: the same scenes, targets and forms
+(the same seeds; forms are drawn apart from words), said in the held-out paraphrases
+(``language.paraphrase``), so the drop from test-seen to it is what new phrasing costs.
+
 Seeds: scene ``j`` of shard ``k`` of ``(split, seed)`` is seeded with
 ``SPLIT_SEED_OFFSET[split] + seed * SEED_STRIDE + k * SHARD_STRIDE + j``; the ranges
-never overlap between splits (seed < ``MAX_SEED``), and a shard depends only on its
-own seeds, so the output is the same for any number of workers.
+never overlap between splits (seed < ``MAX_SEED``) but for a split that says another's
+scenes again (``SAYS_AGAIN``), and a shard depends only on its own seeds, so the output is
+the same for any number of workers.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from tqdm import tqdm
 
 from maple_agent.data.expressions import Expression, refer
 from maple_agent.errors import ToolInputError
+from maple_agent.language.paraphrase import HELD_OUT
+from maple_agent.language.phrasing import TRAIN, Phrasing
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.scene import (
@@ -58,11 +65,14 @@ from maple_agent.world.world import ObjectState, World
 # val-unseen: held-out types of its own (``VAL_UNSEEN_TYPES``), for choosing settings that must
 # hold on shapes the network never saw; test-unseen's types are read by nothing but its reports;
 # test-novel's objects are of no type at all.
-SPLITS = ("train", "val", "val-unseen", "test-seen", "test-unseen", "test-novel")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-unseen": "unseen",
-                 "test-novel": "novel"}
+SPLITS = ("train", "val", "val-unseen", "test-seen", "test-paraphrase", "test-unseen", "test-novel")
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-paraphrase": "seen",
+                 "test-unseen": "unseen", "test-novel": "novel"}
+SAYS_AGAIN = {"test-paraphrase": "test-seen"}  # a split → the split whose scenes and forms it says in other words
 SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
                      "val-unseen": 5 * 10**10, "test-novel": 6 * 10**10}
+SPLIT_SEED_OFFSET |= {split: SPLIT_SEED_OFFSET[same] for split, same in SAYS_AGAIN.items()}
+PHRASINGS: dict[str, Phrasing] = {"test-paraphrase": HELD_OUT}  # how a split's forms are said; the others: TRAIN
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes
 SHARD_STRIDE = 1000  # most scenes one shard may use
 MAX_SEED = 1000  # seed * SEED_STRIDE stays below the next split's offset
@@ -283,7 +293,8 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
     for i in rng.permutation(len(visible)):
         if targets == TARGETS_PER_SCENE:
             break
-        expressions = refer(objects, visible[i].instance_id, rng, k=EXPRESSIONS_PER_TARGET, phrasing_rng=phrasing_rng)
+        expressions = refer(objects, visible[i].instance_id, rng, k=EXPRESSIONS_PER_TARGET, phrasing_rng=phrasing_rng,
+                            phrasing=PHRASINGS.get(split, TRAIN))
         targets += bool(expressions)
         samples += [_sample(frame, objects, visible[i], e, seed) for e in expressions]
     return samples
