@@ -26,8 +26,11 @@ POSITIONAL = ("leftmost", "rightmost", "nearest", "furthest")  # superlatives of
 SIZE_WORDS = ("small", "large")  # what the generator says ("medium" is never said)
 ARTICLES = ("the", "a", "an", "this", "that", "these", "those")
 FILLER = ("please", "now", "thanks", "there", "here")  # politeness and filler: never a word of the phrase
-RELATIVES = ("that", "which")  # "the can that is red": what follows is said of the head
-COPULAS = ("is", "are", "s")  # "that is", "that's"
+RELATIVES = ("that",)  # "the can that is red": what follows is said of the head
+COPULAS = ("is", "are")
+# No table holds a word only the held-out paraphrases say (``language.paraphrase``), save
+# "thanks", filler since before they were written: "which" and "'s" are read as any unknown
+# word is, ignored ("the can which is red" still reads as a red can).
 VIEWERS = ("you", "the robot")  # "closest to you", "nearest you", "furthest from the robot"
 
 
@@ -36,7 +39,7 @@ def _said(words: Mapping[str, str], phrasing: Mapping[str, Iterable[str]]) -> di
     return {**words, **{said: meant for meant, options in phrasing.items() for said in options}}
 
 
-def _relation_words(phrasing: Phrasing) -> tuple[dict[str, str], dict[str, str]]:
+def relation_phrases(phrasing: Phrasing) -> tuple[dict[str, str], dict[str, str]]:
     """(superlative phrases, anchored phrases) → relation, as a phrasing's relation templates say
     them: "closest {np}" and "{np} farthest away" are superlative, "{np} by {a}" anchored."""
     superlative, anchored = {}, {}
@@ -47,23 +50,24 @@ def _relation_words(phrasing: Phrasing) -> tuple[dict[str, str], dict[str, str]]
     return superlative, anchored
 
 
-_TRAINED_SUPERLATIVES, _TRAINED_ANCHORED = _relation_words(TRAIN)
 # Every way a relation is read, anywhere in a phrase: "the tallest can", "the can on the far left";
-# an anchored phrase is followed by its anchor (two for "between", joined by "and").
-SUPERLATIVE_PHRASES = {
+# an anchored phrase is followed by its anchor (two for "between", joined by "and"). This
+# module's own words, then the training phrasing's (which must mean the same where they meet).
+OWN_SUPERLATIVES = {
     "leftmost": "leftmost", "rightmost": "rightmost", "on the far left": "leftmost", "on the far right": "rightmost",
     "nearest": "nearest", "closest": "nearest", "furthest": "furthest", "farthest": "furthest",
     "tallest": "tallest", "highest": "tallest", "shortest": "shortest", "lowest": "shortest",
     "largest": "largest", "biggest": "largest", "smallest": "smallest", "tiniest": "smallest",
-    **_TRAINED_SUPERLATIVES,
 }
-ANCHORED_PHRASES = {
+OWN_ANCHORED = {
     "to the left of": "left_of", "on the left side of": "left_of", "on the left of": "left_of", "left of": "left_of",
     "to the right of": "right_of", "on the right side of": "right_of", "on the right of": "right_of", "right of": "right_of",
     "behind": "behind", "in back of": "behind", "in front of": "in_front_of",
     "next to": "next_to", "beside": "next_to", "near": "next_to", "by": "next_to", "between": "between",
-    **_TRAINED_ANCHORED,
 }
+TRAINED_SUPERLATIVES, TRAINED_ANCHORED = relation_phrases(TRAIN)
+SUPERLATIVE_PHRASES = {**OWN_SUPERLATIVES, **TRAINED_SUPERLATIVES}
+ANCHORED_PHRASES = {**OWN_ANCHORED, **TRAINED_ANCHORED}
 SIZE_ALIASES = _said({"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}, TRAIN.sizes)
 HEADS = tuple(dict.fromkeys(("object", "thing", "item", "one", *TRAIN.generic_heads)))  # generic heads: no category said
 # What instruction templates say after the phrase ("…, please", "… for me"): never part of it.
