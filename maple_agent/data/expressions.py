@@ -39,7 +39,9 @@ from itertools import combinations, product
 import numpy as np
 
 from maple_agent.errors import ToolInputError
+from maple_agent.language.catalog import DENOTATIONS
 from maple_agent.language.phrasing import GRAMMAR, TRAIN, Phrasing, say
+from maple_agent.language.vocabulary import ANCHORED, DIRECTIONS, RELATIONS, SIZE_WORDS, SUPERLATIVES, spoken_nouns
 from maple_agent.world.scene import (
     CATALOG,
     COLOURS,
@@ -47,17 +49,11 @@ from maple_agent.world.scene import (
     UNSEEN_TYPES,
     ObjectType,
     base_size,
-    noun_denotations,
     object_type,
 )
 from maple_agent.world.world import ObjectState
 
-SIZE_WORDS = ("small", "large")  # "medium" is never said
 GENERIC_HEADS = TRAIN.generic_heads  # the first, "object", also heads a novel anchor
-SUPERLATIVES = ("leftmost", "rightmost", "nearest", "furthest", "tallest", "shortest", "largest", "smallest")
-DIRECTIONS = ("left_of", "right_of", "behind", "in_front_of")
-ANCHORED = (*DIRECTIONS, "next_to", "between")
-RELATIONS = (*SUPERLATIVES, *ANCHORED)
 # (world axis, sign) each direction measures along
 _DIRECTION_AXES = {"left_of": (1, 1.0), "right_of": (1, -1.0), "behind": (0, 1.0), "in_front_of": (0, -1.0)}
 
@@ -89,27 +85,10 @@ def _words(phrase: str) -> frozenset[str]:
     return frozenset(tokenize(phrase))
 
 
-def _spoken_synonyms(kind: ObjectType) -> tuple[str, ...]:
-    """Synonyms safe to say: none that contains a size word or another type's name.
-
-    "small sphere" (golf ball) would read as size + noun, and "tin can" or "flask bottle"
-    name another catalog type; saying them would make the grammar ambiguous.
-    """
-    other_names = {t.name for t in CATALOG if t.name != kind.name}
-    return tuple(
-        s
-        for s in kind.synonyms
-        if not _words(s) & set(SIZE_WORDS) and not any(_words(n) <= _words(s) for n in other_names)
-    )
-
-
 def nouns_for(type_name: str) -> tuple[str, ...]:
     """Category nouns the grammar may use for a type: its name first, then its synonyms; none for novel objects."""
     kind = object_type(type_name)
-    return () if kind is NOVEL else (kind.name, *_spoken_synonyms(kind))
-
-
-DENOTATIONS = noun_denotations()
+    return () if kind is NOVEL else spoken_nouns(kind)
 
 
 @dataclass(frozen=True)
