@@ -19,6 +19,7 @@ from maple_agent.data.expressions import (
 from maple_agent.data.refgrasp_sim import (MAX_SEED, SAYS_AGAIN, SEED_STRIDE, SPLIT_SEED_OFFSET, SPLITS, RefGraspShards,
                                            compose_scene, generate)
 from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.language.catalog import noun_denotations
 from maple_agent.language.phrasing import TRAIN
 from maple_agent.types import Pose
 from maple_agent.world.novel import KINDS, novel_shape
@@ -32,7 +33,6 @@ from maple_agent.world.scene import (
     TYPES,
     ObjectSpec,
     SceneSpec,
-    noun_denotations,
     sample_scene,
     types_in_split,
 )
