@@ -301,6 +301,7 @@ def evaluate(
 
 GOALS = {  # (figure, the goal, whether it is a floor) per test split
     "test-seen": (("top1", 0.90, True), ("mask_iou", 0.85, True), ("latency_ms_median", 40.0, False)),
+    "test-paraphrase": (("top1", 0.85, True), ("latency_ms_median", 40.0, False)),
     "test-unseen": (("top1", 0.75, True), ("latency_ms_median", 40.0, False)),
     "test-novel": (("top1", 0.70, True), ("latency_ms_median", 40.0, False)),
 }
