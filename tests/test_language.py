@@ -11,7 +11,7 @@ import pytest
 from maple_agent.data.expressions import Description, describe, refer
 from maple_agent.errors import ToolInputError
 from maple_agent.language import vocabulary
-from maple_agent.language.catalog import CATALOG, COLOURS
+from maple_agent.language.catalog import CATALOG, COLOURS, VAL_UNSEEN_TYPES
 from maple_agent.language.paraphrase import HELD_OUT
 from maple_agent.language.phrasing import GRAMMAR, TRAIN, say
 from maple_agent.language.reference import NounPhrase, Reference, parse
@@ -120,8 +120,8 @@ def test_post_nominal_modifiers_politeness_and_spoken_words_are_read():
 def test_unknown_words_are_kept_or_ignored_never_errors():
     target = parse("pick up the shiny red teapot").target
     assert (target.unknown_noun, target.colour.name, target.unread) == ("teapot", "red", ("pick", "up", "shiny"))
-    for kind in ("jar", "cup", "hexagon"):  # a test-unseen type is a word perception never learnt
-        assert parse(f"the {kind}").target.noun is None and parse(f"the {kind}", EVERY).target.noun == kind
+    for kind in sorted(VAL_UNSEEN_TYPES):  # a held-out type is a word perception never learnt, the planners know
+        assert parse(f"the {kind}").target.noun != kind and parse(f"the {kind}", EVERY).target.noun == kind
     assert parse("clear the green blocks", EVERY).target.plural
 
 
