@@ -35,14 +35,12 @@ def _cmd_bench_grasp_exec(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from maple_agent.training.train import TrainConfig, ship, train
+    from maple_agent.training.train import load_chain, ship, train_chain
 
-    config = TrainConfig.from_file(
-        args.config, steps=args.steps, out=args.out, variant=args.variant, data=args.data[0] if args.data and len(args.data) == 1 else args.data,
-        seed=args.seed, threads=args.threads
-    )
-    config.command = "maple-agent " + " ".join(sys.argv[1:])
-    path = train(config)
+    overrides = dict(steps=args.steps, out=args.out, variant=args.variant, data=args.data[0] if args.data and len(args.data) == 1 else args.data,
+                     seed=args.seed, threads=args.threads, command="maple-agent " + " ".join(sys.argv[1:]))
+    config = load_chain(args.config, **overrides)[-1]
+    path = train_chain(args.config, **overrides)
     report = {"checkpoint": str(path)}
     if args.ship:
         report["shipped"] = str(ship(path, config, eval_n=args.ship_eval_n))
@@ -122,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_planner_commands(commands)
 
-    train = commands.add_parser("train", help="train MapleGrasp (two stages) from a config file; resumable")
+    train = commands.add_parser("train", help="train MapleGrasp (two stages) from a config file or a chain of them; resumable")
     train.add_argument("--config", required=True, help="YAML file, e.g. configs/maplegrasp.yaml")
     train.add_argument("--steps", type=int)
     train.add_argument("--out", help="run folder (state.pt, curves.jsonl, checkpoint.pt)")

@@ -14,7 +14,8 @@ from maple_agent.agent.runner import Runner
 from maple_agent.bench.episodes import plan_for
 from maple_agent.data.refgrasp_sim import RefGraspShards, downsample, generate, grasp_targets
 from maple_agent.errors import ToolInputError
-from maple_agent.perception.colour_names import colour, find_colour_words, nearest_name, rgb8_to_lab
+from maple_agent.language.colours import find_colour_words
+from maple_agent.perception.colour_names import colour, nearest_name, rgb8_to_lab
 from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import CENTRE_DROPS, TOP_OFFSETS, parse
@@ -298,11 +299,13 @@ def test_a_strip_split_off_an_object_joins_it_and_a_lone_one_stays():
     assert set(np.unique(absorbed[5:25, 5:28])) == {1} and set(np.unique(absorbed[30:32, 40:58])) == {3}
 
 
-def test_unread_names_are_the_unread_words_that_name_no_colour():
+def test_only_a_noun_no_seen_type_has_makes_the_rule_unsure():
     config = EnsembleConfig()
-    assert config.unread_names("the crimson dumbbell") == ["dumbbell"] and config.unsure_words("the crimson dumbbell") == ["crimson", "dumbbell"]
-    assert config.unread_names("grasp the burnt orange can") == [] and config.unread_names("the red can") == []
-    assert EnsembleConfig(unknown_words_unsure=False).unread_names("the dumbbell") == []
+    assert config.unknown_nouns("the crimson dumbbell") == ["dumbbell"]
+    assert config.unknown_nouns("the teapot left of the red flask") == ["teapot", "flask"]
+    for query in ("grasp the burnt orange can", "the red can", "could you grab the can that is red, please", "the red one"):
+        assert config.unknown_nouns(query) == []
+    assert EnsembleConfig(unknown_nouns_unsure=False).unknown_nouns("the dumbbell") == []
 
 
 def test_the_sweep_picks_the_best_mean_of_both_splits_within_the_budget_on_seen():
@@ -333,9 +336,9 @@ def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(t
     assert [r["grasp_threshold"] for r in written["grasp_table"]] == list(ensemble_sweep.GRASP_THRESHOLDS)
     assert {(r["top_k"], r["threshold"], r["grasp_threshold"]) for r in written["mask_table"] + written["grasp_table"]} >= {setting}
     assert summary["val_top1"] >= summary["val_top1_best"] - ensemble_sweep.COST_BUDGET >= summary["val_top1_network_alone"] - ensemble_sweep.COST_BUDGET
-    # at τ = 0 only unread words make the rule step in: never on val, on val-unseen for every query naming an unseen thing
+    # at τ = 0 only unknown nouns make the rule step in: never on val, on val-unseen for every query naming an unseen thing
     unseen = RefGraspShards(dirs["val-unseen"], "val-unseen")
-    unread = np.mean([bool(EnsembleConfig().unsure_words(str(unseen[i]["text"]))) for i in range(len(unseen))])
+    unread = np.mean([bool(EnsembleConfig().unknown_nouns(str(unseen[i]["text"]))) for i in range(len(unseen))])
     alone = [r for r in written["mask_table"] if r["threshold"] == 0.0]
     assert all(r["ensembled_fraction"] == 0.0 and r["unseen_ensembled_fraction"] == pytest.approx(unread) for r in alone) and unread > 0
     # the sweep's figures are the evaluated rule's: the same Top-1 on the same samples
@@ -385,8 +388,8 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         wrong = toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": other["observation_id"],
                                                 "mask_id": result["mask_id"]})
         assert wrong["error"]["kind"] == "invalid_input" and "was made from" in wrong["error"]["message"]
-        _, unread = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
-        assert unread.mask is not None and "vermilion" in unread.reason  # a word MapleGrasp never read: unsure
+        _, read = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
+        assert read.mask is None  # a colour word it never trained on is no sign it is lost
         _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell", EnsembleConfig(threshold=0.0))
         assert "dumbbell" in untrained.reason  # an unseen type's noun: in the vocabulary, never trained
         assert untrained.geometric and "dumbbell" in untrained.grasp_reason  # and a shape the grasp heads never saw

@@ -80,11 +80,14 @@ def tiny_model():
     return MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer))), tokenizer
 
 
+TEXTS = ["grasp the red can", "the blue box", "the leftmost can", "grasp the zebra"]
+
+
 def _batch(tokenizer, n=4):
     rng = np.random.default_rng(0)
     rgb = torch.from_numpy(rng.integers(0, 255, (n, 120, 160, 3), dtype=np.uint8))
     depth = torch.from_numpy(rng.uniform(0.8, 0.9, (n, 120, 160)).astype(np.float32))
-    ids = tokenizer.encode(["grasp the red can", "the blue box", "the leftmost can", "grasp the zebra"][:n])
+    ids = tokenizer.encode(TEXTS[:n])
     return normalise_input(rgb, depth), ids
 
 
@@ -130,16 +133,16 @@ def test_a_few_training_steps_lower_the_loss(tiny_model):
 
     model, tokenizer = tiny_model
     model = MapleGrasp(model.config)
-    image, ids = _batch(tokenizer)
+    image, _ = _batch(tokenizer)
     mask = torch.zeros(4, 1, 120, 160)
     mask[:, :, 40:70, 60:90] = 1
     maps = torch.from_numpy(np.stack([rects_to_maps(np.array([[75.0, 55.0, 0.3, 20.0, 6.0]]), (120, 160))] * 4))
     rgb = (image[:, :3].permute(0, 2, 3, 1) * 255).to(torch.uint8)
-    batch = {"rgb": rgb, "depth": torch.full((4, 120, 160), 0.85), "mask": mask, "maps": maps, "ids": ids}
+    batch = {"rgb": rgb, "depth": torch.full((4, 120, 160), 0.85), "mask": mask, "maps": maps, "text": TEXTS}
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = None
     for _ in range(15):
-        terms = losses(model, batch, alpha=10.0, grasp=True)
+        terms = losses(model, tokenizer, batch, alpha=10.0, grasp=True)
         optimiser.zero_grad()
         terms["total"].backward()
         optimiser.step()
@@ -309,3 +312,37 @@ def test_eval_says_which_of_a_test_splits_goals_its_figures_meet():
     assert {name: g["met"] for name, g in seen.items()} == {"top1": True, "mask_iou": False, "latency_ms_median": True}
     assert seen["top1"] == {"goal": 0.90, "measured": 0.91, "met": True}
     assert set(goals_met({"top1": 0.7, "latency_ms_median": 41.0}, "test-unseen")) == {"top1", "latency_ms_median"}
+
+
+def test_the_pretrained_branch_reads_every_word_and_round_trips(tmp_path):
+    from maple_agent.perception.maplegrasp.text import PretrainedReader
+
+    torch.manual_seed(0)
+    model = MapleGrasp(ModelConfig(vocabulary_size=0, text_encoder="all-minilm-l6-v2")).eval()
+    reader = PretrainedReader()
+    texts = ["grasp the red can", "could you grab the soda can, please?", "the pointy thing at the right end", "!!!"]
+    read = reader.encode(texts)
+    assert read.hidden.shape[0] == 4 and read.words[3].sum() == 0 and read.words[1].sum() == 7  # no words in "!!!"
+    assert reader.unknown("grasp the teapot") == [] and reader.unknown("grasp the ☃") == ["☃"]
+    image, _ = _batch(Tokenizer([]))
+    with torch.no_grad():
+        out = model(image, read)
+    assert out.mask_logits.shape == (4, 1, 120, 160) and torch.isfinite(out.mask_logits).all()  # a text of no words still reads
+    path = tmp_path / "minilm.pt"
+    checkpoint.save(path, model, reader, {})
+    loaded, loaded_reader, _ = checkpoint.load(path)
+    assert loaded.config.text_encoder == "all-minilm-l6-v2" and isinstance(loaded_reader, PretrainedReader)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(image, loaded_reader.encode(texts)).mask_logits, out.mask_logits)
+
+
+def test_distilling_the_adapter_makes_it_read_as_the_word_branch(tiny_model):
+    from maple_agent.training.train import TrainConfig, _token_words, distill_text
+
+    assert _token_words("Grasp the red-can.", [None, (0, 5), (6, 9), (10, 13), (13, 14), (14, 17), (17, 18), None]) == [-1, 0, 1, 2, -1, 3, -1, -1]
+    teacher, tokenizer = tiny_model
+    student = MapleGrasp(ModelConfig(vocabulary_size=0, text_encoder="all-minilm-l6-v2"))
+    config = TrainConfig(distill_steps=40, distill_lr=3e-3, batch_size=4, log_every=10, text_encoder="all-minilm-l6-v2", init_from="x")
+    curve = distill_text(student, teacher, tokenizer, TEXTS, config, progress=False)
+    assert [c["distill_step"] for c in curve] == [10, 20, 30, 40]
+    assert curve[-1]["token_mse"] < 0.5 * curve[0]["token_mse"] and curve[-1]["sentence_mse"] < 0.5 * curve[0]["sentence_mse"]

@@ -8,10 +8,11 @@ same seeded scenes and queries, alternating in blocks of ``BLOCK`` calls so that
 machine's drift falls on both alike while each runs as a user's would, its weights warm
 in cache; the figures are the medians, the speed-up is baseline median / pipeline median,
 and the grasps each ranks first are compared (a faster layout must not change the answer;
-the type table is there to change some). Goal (issue 3): ≤ 40 ms on 2 CPU cores, for the
-network.
+the type table is there to change some). ``text``: a query read for the first time (the
+pretrained encoder's reading cache emptied before every call) against one read before (a
+cache hit), on the same network. Goal (issue 3): ≤ 40 ms on 2 CPU cores, for the network.
 
-``maple-agent bench latency --frames 60 --json``, ``… --compare ensembling``
+``maple-agent bench latency --frames 60 --json``, ``… --compare ensembling``, ``… --compare text``
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from maple_agent.world.world import World
 
 GOAL_MS = 40.0
 BLOCK = 10  # frames a layout runs in a row: alternating every call would keep neither network's weights in cache
-COMPARISONS = ("layouts", "ensembling")
+COMPARISONS = ("layouts", "ensembling", "text")
 QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug", "hand me the small object next to the bowl")
 
 
@@ -53,6 +54,17 @@ def pipelines(compare: str, checkpoint: str | None = None) -> tuple[dict[str, De
         configs = {"ensembling": shipped, "without geometric types": replace(shipped, geometric_types=())}
         return ({name: (lambda view, query, c=c: ensemble_detect(detector, source, view, query, c)[0]) for name, c in configs.items()},
                 "without geometric types", "ensembling")
+    if compare == "text":
+        detector = MapleDetector(checkpoint)
+        encoder = getattr(detector.reader, "encoder", None)
+        if encoder is None:
+            raise ToolInputError("--compare text needs a checkpoint that reads with the pretrained encoder; this one has its own word branch")
+
+        def cold(view: CameraView, query: str) -> Detection:
+            encoder.forget()
+            return detector.detect(view, query)
+
+        return {"warm query": detector.detect, "cold query": cold}, "warm query", "cold query"
     raise ToolInputError(f"unknown comparison {compare!r}; choose one of {', '.join(COMPARISONS)}")
 
 
@@ -139,7 +151,7 @@ def _cmd(args: argparse.Namespace) -> int:
 
 def add_latency_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     """Add ``bench latency`` to the CLI's ``bench`` subparsers."""
-    bench = bench_subparsers.add_parser("latency", help="batch-1 latency: the shipped layout vs the default one, or ensembling's type table vs none")
+    bench = bench_subparsers.add_parser("latency", help="batch-1 latency: the shipped layout vs the default one, ensembling's type table vs none, or a query read cold vs warm")
     bench.add_argument("--compare", default="layouts", choices=list(COMPARISONS), help="which two pipelines to time")
     bench.add_argument("--frames", type=int, default=60, help="detections per pipeline")
     bench.add_argument("--scenes", type=int, default=3)

@@ -23,7 +23,6 @@ import cv2
 import numpy as np
 
 from maple_agent.language.colours import BASIC_NAMES, colour_name
-from maple_agent.language.colours import find_colour_words as find_colour_words  # the ensemble rule's, read here until it moves
 
 GAINS = np.geomspace(1 / 24, 4.0, 49)  # exposure gains tried, in linear RGB
 DARKEN_PRICE, BRIGHTEN_PRICE = 6.0, 16.0  # ΔE charged per unit of |log gain|

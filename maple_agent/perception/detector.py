@@ -62,12 +62,17 @@ class MapleDetector:
         if memory_format not in MEMORY_FORMATS:
             raise ToolInputError(f"unknown memory format {memory_format!r}; choose one of {', '.join(MEMORY_FORMATS)}")
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint()
-        self.model, self.tokenizer, self.meta = checkpoint.load(self.checkpoint_path)
+        self.model, self.reader, self.meta = checkpoint.load(self.checkpoint_path)
         self.memory_format = MEMORY_FORMATS[memory_format]
         self.model.to(memory_format=self.memory_format)
         self.sha256 = checkpoint.sha256(self.checkpoint_path)
         if threads:
             torch.set_num_threads(threads)
+
+    def unread(self, query: str) -> list[str]:
+        """The words of ``query`` this network cannot read: with the word reader every word it
+        was never trained on, with the pretrained encoder only what has no word piece."""
+        return self.reader.unknown(query)
 
     @property
     def params(self) -> int:
@@ -81,9 +86,9 @@ class MapleDetector:
         pool = None if pooling_mask is None else torch.from_numpy(pooling_mask.astype(np.float32))[None, None]
         with torch.inference_mode():
             if features is None:
-                ids = self.tokenizer.encode([query])
+                text = self.reader.encode([query])
                 image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
-                features = self.model.features(image.contiguous(memory_format=self.memory_format), ids)
+                features = self.model.features(image.contiguous(memory_format=self.memory_format), text)
             out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool, grasps=grasps)
         maps = None if out.grasp_maps is None else out.grasp_maps[0].numpy()
         return out.mask[0, 0].numpy(), maps, float(out.confidence[0]), features

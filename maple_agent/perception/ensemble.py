@@ -7,15 +7,16 @@ grasps come from the network and the object's extent from the second source. τ,
 candidates take part, τ_q and the geometric types (below) are set by ``maple-agent eval
 ensemble-sweep`` on val and val-unseen and shipped in ``checkpoints/ensemble.json``.
 
-One addition to the paper's rule: a query with words the network never learnt ("the
-crimson can", a held-out type's noun) counts as unsure whatever its confidence, because
-that confidence says how sure it is of *some* object, not that it understood which; then
-the source's best candidate is pooled, since the network's mask was found without the
-words that pick the object out.
+One addition to the paper's rule: a query that names a thing no seen type is (its parse
+has an unknown head noun: "the dumbbell", "the teapot") counts as unsure whatever its
+confidence, because that confidence says how sure the network is of *some* object, not that
+it knows what the noun looks like; then the source's best candidate is pooled. Words the
+network merely never met in training ("please", "crimson", "the one that is red") are no
+such sign: the pretrained text encoder reads them.
 
 The same rule for the grasp (``choose_grasps``): the network's grasps stand unless it is
 unsure of them too, when its best grasp's quality is below τ_q or the query names a thing
-it never learnt; then the grasps come from the pooled mask's geometry, as the zero-shot
+no seen type is; then the grasps come from the pooled mask's geometry, as the zero-shot
 baseline's do. They also do when the pooled mask looks like one of ``geometric_types``
 (``proposals.looks_like``: its geometry read as a seen type, no words needed), the types
 whose grasps geometry gets right more often than the network on both val splits.
@@ -29,12 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from maple_agent.data.expressions import TRAINED_VOCABULARY
 from maple_agent.errors import ToolInputError
 from maple_agent.language.catalog import KNOWN_TYPES
-from maple_agent.perception.colour_names import find_colour_words
 from maple_agent.perception.detector import Detection, MapleDetector
-from maple_agent.perception.maplegrasp.text import words
+from maple_agent.language.reference import parse
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
@@ -50,7 +49,7 @@ class EnsembleConfig:
     grasp_threshold: float = 0.0  # τ_q: below this best-grasp quality the grasps come from the mask's geometry
     geometric_types: tuple[str, ...] = ()  # what the pooled mask looks like when its grasps come from its geometry
     checkpoint_sha256: str | None = None  # the checkpoint τ was swept for
-    unknown_words_unsure: bool = True  # a query with words the network never read counts as unsure
+    unknown_nouns_unsure: bool = True  # a query naming a thing no seen type is counts as unsure
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.threshold <= 1.01:
@@ -63,19 +62,13 @@ class EnsembleConfig:
         if unknown:
             raise ToolInputError(f"ensemble geometric_types names no known (seen) type: {', '.join(unknown)}")
 
-    def unsure_words(self, query: str) -> list[str]:
-        """The words of ``query`` outside what the network was trained to read (none when
-        ``unknown_words_unsure`` is off): any makes the rule unsure."""
-        return [w for w in words(query) if w not in TRAINED_VOCABULARY] if self.unknown_words_unsure else []
-
-    def unread_names(self, query: str) -> list[str]:
-        """The unsure words that are no colour name: names of things the network never saw."""
-        said = words(query)
-        unread = [i for i, w in enumerate(said) if w not in TRAINED_VOCABULARY] if self.unknown_words_unsure else []
-        if not unread:
+    def unknown_nouns(self, query: str) -> list[str]:
+        """The head nouns of ``query`` (target and anchors) that no seen type has (none when
+        ``unknown_nouns_unsure`` is off): any makes the rule unsure of the mask and the grasps."""
+        if not self.unknown_nouns_unsure:
             return []
-        colours = {i for start, end, _ in find_colour_words(said) for i in range(start, end)}
-        return [said[i] for i in unread if i not in colours]
+        parsed = parse(query)
+        return [p.unknown_noun for p in (parsed.target, *parsed.anchors) if p.unknown_noun is not None]
 
     @classmethod
     def load(cls, path: str | Path = SHIPPED) -> EnsembleConfig:
@@ -103,14 +96,14 @@ class Choice:
 def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candidate], config: EnsembleConfig,
            force: bool = False, unread: list[str] | tuple[str, ...] = ()) -> Choice:
     """The paper's rule on one network mask and the source's ranked candidates; ``unread``:
-    the query's words the network never learnt (see ``EnsembleConfig.unsure_words``)."""
+    the query's nouns no seen type has (see ``EnsembleConfig.unknown_nouns``)."""
     if confidence >= config.threshold and not force and not unread:
         return Choice(None, f"confidence {confidence:.2f} >= τ {config.threshold:.2f}: the network's mask")
     pool = candidates[: config.top_k]
     if not pool:
         return Choice(None, "the second source proposed nothing: the network's mask")
     if unread:
-        return Choice(pool[0].mask, f"words the network never read ({', '.join(unread)}): the source's best", pool[0],
+        return Choice(pool[0].mask, f"names no seen type ({', '.join(unread)}): the source's best", pool[0],
                       mask_iou(network_mask, pool[0].mask))
     ious = [mask_iou(network_mask, c.mask) for c in pool]
     best = int(np.argmax(ious))
@@ -123,11 +116,11 @@ def choose_grasps(view: CameraView, mask: np.ndarray, network: list[Grasp2D], co
                   names: list[str] | tuple[str, ...] = (), k: int = 5) -> tuple[list[Grasp2D], str]:
     """The rule's grasp half on the pooled ``mask`` (view resolution): the network's ranked
     grasps, or the mask's geometric ones when the best is below τ_q, ``names`` (see
-    ``EnsembleConfig.unread_names``) are given, or the mask looks like one of
+    ``EnsembleConfig.unknown_nouns``) are given, or the mask looks like one of
     ``geometric_types``; returns the grasps and why."""
     best = network[0].quality if network else 0.0
     if names:
-        why = f"names the network never learnt ({', '.join(names)})"
+        why = f"names no seen type ({', '.join(names)})"
     elif best < config.grasp_threshold:
         why = f"best grasp quality {best:.2f} < τ_q {config.grasp_threshold:.2f}"
     elif config.geometric_types and (looks := looks_like(view, mask)) in config.geometric_types:
@@ -149,7 +142,7 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     already made of ``query`` on ``view`` (with or without grasps); ``candidates``: the
     source's, already proposed for it."""
     network = network or detector.detect(view, query, k=k, grasps=False)  # the grasp heads run once, on the mask the rule keeps
-    unread = config.unsure_words(query)
+    unread = config.unknown_nouns(query)
     confident = network.confidence >= config.threshold and not force and not unread
     if not confident and candidates is None:
         candidates = source.propose(view, query)
@@ -159,5 +152,5 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     else:
         pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
         detection = replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence)
-    grasps, why = choose_grasps(view, detection.mask, detection.grasps, config, config.unread_names(query), k)
+    grasps, why = choose_grasps(view, detection.mask, detection.grasps, config, unread, k)
     return replace(detection, grasps=grasps), replace(choice, geometric=grasps is not detection.grasps, grasp_reason=why)

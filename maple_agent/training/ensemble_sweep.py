@@ -4,7 +4,7 @@ Every sample of ``val`` (seen types) and ``val-unseen`` (the held-out types, on 
 seeds: never test-unseen's) is run once through the network and once through the second
 source; for each candidate count the chosen mask's pooled grasps and geometric grasp are
 computed once, so each setting (top_k, τ, τ_q) then only decides, per sample, which
-outcome counts, under the whole rule (``ensemble.choose``/``choose_grasps``, unread words
+outcome counts, under the whole rule (``ensemble.choose``/``choose_grasps``, unknown nouns
 included). Each setting gets its table of geometric types: what each used mask looks
 like is recorded with its outcome, and a type joins the table where geometric grasps beat
 the network's on both splits together by a sign test (``geometric_types``). Of the
@@ -65,17 +65,16 @@ class SplitOutcomes:
     (``Outcome``'s fields), so that scoring a setting is array selection only."""
 
     confidence: np.ndarray
-    unread: np.ndarray  # words the network never read: the source's mask, whatever the confidence
-    names: np.ndarray  # names of things it never learnt: geometric grasps, whatever their quality
+    unread: np.ndarray  # names no seen type has: the source's mask and geometric grasps, whatever the confidences
     network: dict[str, np.ndarray]  # with the network's own mask
     swapped: dict[int, dict[str, np.ndarray]]  # per top_k: with the rule's chosen candidate
 
     def rule(self, top_k: int, threshold: float, grasp_threshold: float) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
         """Per sample at one setting, before any type table: whether the mask was swapped, the
-        used outcome's columns, and whether τ_q or an unread name sent the grasp to geometry."""
+        used outcome's columns, and whether τ_q or an unknown noun sent the grasp to geometry."""
         swap = (self.confidence < threshold) | self.unread
         used = {name: np.where(swap, chosen, self.network[name]) for name, chosen in self.swapped[top_k].items()}
-        return swap, used, (used["best_quality"] < grasp_threshold) | self.names
+        return swap, used, (used["best_quality"] < grasp_threshold) | self.unread
 
     def duels(self, top_k: int, threshold: float, grasp_threshold: float) -> dict[str, np.ndarray]:
         """Per type the mask reads as: (wins, losses) of geometric grasps against the network's
@@ -127,16 +126,15 @@ def _outcome(sample: dict, view: CameraView, mask: np.ndarray, ranked: list) -> 
 def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource, top_ks=TOP_KS, batch_size: int = 32,
             progress: bool = True) -> SplitOutcomes:
     """Run every sample through the network and the source once, and score each outcome."""
-    rule = EnsembleConfig()  # only for which words it never read; the setting is what is swept
-    confidence, unread, names, network, swapped = [], [], [], [], {k: [] for k in top_ks}
+    rule = EnsembleConfig()  # only for which nouns no seen type has; the setting is what is swept
+    confidence, unread, network, swapped = [], [], [], {k: [] for k in top_ks}
     for start in tqdm(range(0, len(shards), batch_size), desc="sweep", unit="batch", disable=not progress):
         samples = [shards[i] for i in range(start, min(start + batch_size, len(shards)))]
         for sample, mask, maps, conf in zip(samples, *network_outputs(detector, samples)):
             text, view = str(sample["text"]), sample_view(sample)
-            unread_words = rule.unsure_words(text)
+            unread_words = rule.unknown_nouns(text)
             confidence.append(float(conf))
             unread.append(bool(unread_words))
-            names.append(bool(rule.unread_names(text)))
             network.append(_outcome(sample, view, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
             candidates = source.propose(view, text)
             outcomes: dict[int, Outcome] = {}
@@ -149,7 +147,7 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
                 if key not in outcomes:
                     outcomes[key] = _outcome(sample, view, choice.mask, pooled_grasps(detector, sample, choice.mask))
                 swapped[k].append(outcomes[key])
-    return SplitOutcomes(np.array(confidence), np.array(unread, bool), np.array(names, bool), _columns(network),
+    return SplitOutcomes(np.array(confidence), np.array(unread, bool), _columns(network),
                          {k: _columns(v) for k, v in swapped.items()})
 
 
@@ -193,7 +191,7 @@ def run(n: int = 2000, checkpoint_path: str | Path | None = None, out: str | Pat
     rows = grid(outcomes["val"], outcomes["val-unseen"])
     chosen = best(rows)
     setting = (chosen["top_k"], chosen["threshold"], chosen["grasp_threshold"])
-    alone = {split: s.score(TOP_KS[0], 0.0, 0.0)["top1"] for split, s in outcomes.items()}  # only unread words step in
+    alone = {split: s.score(TOP_KS[0], 0.0, 0.0)["top1"] for split, s in outcomes.items()}  # only unknown nouns step in
     result = {
         "threshold": chosen["threshold"],
         "top_k": chosen["top_k"],

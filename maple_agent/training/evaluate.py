@@ -115,9 +115,9 @@ def network_outputs(detector: MapleDetector, samples: list[dict]):
     """The network's masks, grasp maps and confidences for a batch of samples."""
     rgb = torch.from_numpy(np.stack([s["rgb"] for s in samples]))
     depth = torch.from_numpy(np.stack([s["depth"].astype(np.float32) for s in samples]))
-    ids = detector.tokenizer.encode([str(s["text"]) for s in samples])
+    text = detector.reader.encode([str(s["text"]) for s in samples])
     with torch.inference_mode():
-        out = detector.model(normalise_input(rgb, depth).contiguous(memory_format=detector.memory_format), ids)
+        out = detector.model(normalise_input(rgb, depth).contiguous(memory_format=detector.memory_format), text)
     return out.mask[:, 0].numpy(), out.grasp_maps.numpy(), out.confidence.numpy()
 
 
@@ -153,7 +153,7 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
                 scored.add(sample, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5))
                 continue
             text, view = str(sample["text"]), sample_view(sample)
-            unread = config.unsure_words(text)
+            unread = config.unknown_nouns(text)
             choice = None
             if confidence < config.threshold or unread:
                 choice = choose(mask, float(confidence), source.propose(view, text), config, unread=unread)
@@ -162,7 +162,7 @@ def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Seq
                 mask, ranked = choice.mask, pooled_grasps(detector, sample, choice.mask)
             else:
                 ranked = extract_grasps(maps, mask if (mask > 0.5).any() else None, k=5)
-            grasps, _ = choose_grasps(view, mask, ranked, config, config.unread_names(text))
+            grasps, _ = choose_grasps(view, mask, ranked, config, unread)
             scored.add(sample, mask, grasps, swapped=swapped, geometric=grasps is not ranked)
     return scored.figures()
 

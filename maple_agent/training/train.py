@@ -1,14 +1,25 @@
-"""Two-stage MapleGrasp training on RefGraspNet shards.
+"""Two-stage MapleGrasp training on RefGraspNet shards, one run or a chain of them.
 
 Stage I trains the mask branch (encoders, fusion, FPN, mask head) with the grasp heads
 frozen; stage II trains end to end with the weighted smooth L1 loss ``w = 1 + alpha·Q_gt``
 on the grasp maps (``standard-l1`` uses ``w = 1``). Seeded, resumable from ``state.pt``,
 with a progress bar, a JSONL log of the curves, a checkpoint and a model card.
+
+A run that moves a trained model onto the pretrained text encoder (``text_encoder``) first
+distils its text branch (``distill_steps``): the adapter learns, from the training texts
+alone, to give the token features and sentence the word branch gave, so the fusion layers
+it warm-starts keep working; images come after. ``rephrase`` says a share of the samples'
+forms again in the training phrasing on every draw, so the network meets free phrasing.
+
+A config file is one run, or a chain (``stages:``): the whole recipe of a shipped model, each
+stage warm-started from the one before and skipped when its checkpoint is already there, with
+the data folders it needs generated when missing.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -21,13 +32,14 @@ import yaml
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, RandomSampler, Sampler, WeightedRandomSampler
 from tqdm import tqdm
 
-from maple_agent.data.expressions import VOCABULARY
-from maple_agent.data.refgrasp_sim import RefGraspShards
+from maple_agent.data.expressions import VOCABULARY, Description
+from maple_agent.data.refgrasp_sim import RefGraspShards, generate
 from maple_agent.errors import ToolInputError
+from maple_agent.language.phrasing import TRAIN, say
 from maple_agent.perception.grasp_maps import TWO_ANGLES, rects_to_maps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import VARIANTS, MapleGrasp, ModelConfig, normalise_input
-from maple_agent.perception.maplegrasp.text import Tokenizer
+from maple_agent.perception.maplegrasp.text import TEXT_ENCODERS, PretrainedReader, Tokenizer, reader, words
 from maple_agent.world.scene import TYPES
 
 
@@ -47,6 +59,10 @@ class TrainConfig:
     init_from: str | None = None  # warm start: the weights of an earlier run's checkpoint (those that still fit)
     head_dilations: tuple[int, ...] = (1, 1)  # the grasp head's blocks (see ModelConfig)
     type_weights: dict[str, float] = field(default_factory=dict)  # draw weight per target type (others 1)
+    text_encoder: str = "words"  # what reads the query: the word branch or the pretrained encoder (text.py)
+    distill_steps: int = 0  # first train the text adapter to read as ``init_from``'s word branch did
+    distill_lr: float = 1e-3
+    rephrase: float = 0.0  # share of draws whose form is said again in the training phrasing
     threads: int = 2
     log_every: int = 50
     save_every: int = 500
@@ -55,17 +71,23 @@ class TrainConfig:
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides) -> TrainConfig:
-        path = Path(path)
-        if not path.is_file():
-            raise ToolInputError(f"no training config at {path}")
-        values = yaml.safe_load(path.read_text()) or {}
+        """One run's config; a chain's file gives its last stage (see ``load_chain``)."""
+        return load_chain(path, **overrides)[-1]
+
+    @classmethod
+    def checked(cls, where: str = "config", **values) -> TrainConfig:
         unknown = set(values) - set(cls.__dataclass_fields__)
         if unknown:
-            raise ToolInputError(f"unknown keys in {path}: {sorted(unknown)}")
-        values.update({k: v for k, v in overrides.items() if v is not None})
+            raise ToolInputError(f"unknown keys in {where}: {sorted(unknown)}")
         if "head_dilations" in values:
             values["head_dilations"] = tuple(int(d) for d in values["head_dilations"])
         config = cls(**values)
+        if config.text_encoder not in TEXT_ENCODERS:
+            raise ToolInputError(f"text_encoder must be one of {TEXT_ENCODERS}, got {config.text_encoder!r}")
+        if config.distill_steps and (config.text_encoder == "words" or not config.init_from):
+            raise ToolInputError("distill_steps needs text_encoder all-minilm-l6-v2 and an init_from model to distil from")
+        if not 0.0 <= config.rephrase <= 1.0:
+            raise ToolInputError(f"rephrase must lie in [0, 1], got {config.rephrase}")
         if config.variant not in VARIANTS:
             raise ToolInputError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
         unknown_types = set(config.type_weights) - set(TYPES)
@@ -76,11 +98,66 @@ class TrainConfig:
         return config
 
 
-class MapleSamples(Dataset):
-    """RefGraspNet samples as network inputs and dense targets."""
+CHAIN_KEYS = ("defaults", "data", "stages")
 
-    def __init__(self, shards: RefGraspShards, tokenizer: Tokenizer) -> None:
-        self.shards, self.tokenizer = shards, tokenizer
+
+def load_chain(path: str | Path, **overrides) -> list[TrainConfig]:
+    """The runs of a config file in order: one, or a chain's ``stages``, each with the chain's
+    ``defaults`` and warm-started from the stage before unless it names its own ``init_from``.
+    ``overrides`` (the command line's) apply to the last stage; ``threads`` to every one."""
+    path = Path(path)
+    if not path.is_file():
+        raise ToolInputError(f"no training config at {path}")
+    values = yaml.safe_load(path.read_text()) or {}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if "stages" not in values:
+        return [TrainConfig.checked(str(path), **{**values, **overrides})]
+    unknown = set(values) - set(CHAIN_KEYS)
+    if unknown:
+        raise ToolInputError(f"unknown keys in chain {path}: {sorted(unknown)}; a chain has {', '.join(CHAIN_KEYS)}")
+    runs: list[TrainConfig] = []
+    for i, stage in enumerate(values["stages"]):
+        merged = {**values.get("defaults", {}), **stage}
+        if runs and "init_from" not in stage:
+            merged["init_from"] = str(Path(runs[-1].out) / "checkpoint.pt")
+        if "threads" in overrides:
+            merged["threads"] = overrides["threads"]
+        if i == len(values["stages"]) - 1:
+            merged.update(overrides)
+        runs.append(TrainConfig.checked(f"{path} stage {i}", **merged))
+    return runs
+
+
+def chain_data(path: str | Path) -> dict[str, dict]:
+    """The data folders a chain file declares: folder → ``generate``'s ``n`` and ``seed``."""
+    values = yaml.safe_load(Path(path).read_text()) or {}
+    if "stages" not in values:
+        return {}  # a single run's ``data`` is its list of folders
+    return {str(folder): dict(spec) for folder, spec in (values.get("data") or {}).items()}
+
+
+def train_chain(path: str | Path, progress: bool = True, **overrides) -> Path:
+    """Train the stages of a config file after the last one whose checkpoint is there,
+    generating the declared data folders a stage needs first; returns the last checkpoint."""
+    runs, data = load_chain(path, **overrides), chain_data(path)
+    command = "maple-agent train --config " + str(path)
+    done = [i for i, run in enumerate(runs) if (Path(run.out) / "checkpoint.pt").is_file()]
+    for run in runs[done[-1] + 1 if done else 0 :]:
+        for folder in [run.data] if isinstance(run.data, str) else run.data:
+            if folder in data and not (Path(folder) / "manifest-train.json").is_file():
+                generate("train", int(data[folder]["n"]), folder, seed=int(data[folder]["seed"]), workers=run.threads)
+        run.command = run.command or command
+        train(run, progress)
+    return Path(runs[-1].out) / "checkpoint.pt"
+
+
+class MapleSamples(Dataset):
+    """RefGraspNet samples as network inputs and dense targets; the text stays a string, read
+    per batch by the model's reader (a frozen encoder caches each text's reading once)."""
+
+    def __init__(self, shards: RefGraspShards, rephrase: float = 0.0, seed: int = 0) -> None:
+        self.shards, self.rephrase = shards, rephrase
+        self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
         return len(self.shards)
@@ -93,8 +170,13 @@ class MapleSamples(Dataset):
             "depth": torch.from_numpy(s["depth"].astype(np.float32)),
             "mask": torch.from_numpy((s["mask"] > 0).astype(np.float32))[None],
             "maps": torch.from_numpy(maps),
-            "ids": self.tokenizer.encode([str(s["text"])])[0],
+            "text": self.text(s),
         }
+
+    def text(self, sample: dict) -> str:
+        if "form" in sample and self.rng.random() < self.rephrase:
+            return say(Description.from_json(sample["form"]), self.rng, TRAIN)
+        return str(sample["text"])
 
 
 def grasp_loss(predicted: torch.Tensor, maps: torch.Tensor, alpha: float, weighted: bool = True) -> torch.Tensor:
@@ -113,9 +195,10 @@ def grasp_loss(predicted: torch.Tensor, maps: torch.Tensor, alpha: float, weight
     return (weight * per_pixel).mean()
 
 
-def losses(model: MapleGrasp, batch: dict, alpha: float, grasp: bool, grasp_weight: float = 10.0) -> dict[str, torch.Tensor]:
+def losses(model: MapleGrasp, text_reader: Tokenizer | PretrainedReader, batch: dict, alpha: float, grasp: bool,
+           grasp_weight: float = 10.0) -> dict[str, torch.Tensor]:
     image = normalise_input(batch["rgb"], batch["depth"])
-    out = model(image, batch["ids"])
+    out = model(image, text_reader.encode(list(batch["text"])))
     mask = batch["mask"]
     bce = F.binary_cross_entropy_with_logits(out.mask_logits, mask)
     probability = torch.sigmoid(out.mask_logits)
@@ -136,6 +219,59 @@ def warm_start(model: MapleGrasp, warm: MapleGrasp) -> list[str]:
     fitting = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
     model.load_state_dict(fitting, strict=False)
     return sorted(set(ours) - set(fitting))
+
+
+def _token_words(text: str, spans: list[tuple[int, int] | None]) -> list[int]:
+    """For each encoder token, the index of the word-branch word it lies in (-1: none)."""
+    starts = [m.span() for m in re.finditer(r"[a-z]+", text.lower())][: len(words(text))]
+    index = []
+    for span in spans:
+        inside = [i for i, (a, b) in enumerate(starts) if span is not None and a <= span[0] < b]
+        index.append(inside[0] if inside else -1)
+    return index
+
+
+def distill_text(model: MapleGrasp, teacher: MapleGrasp, teacher_reader: Tokenizer, texts: list[str], config: TrainConfig,
+                 progress: bool = True) -> list[dict]:
+    """Train ``model.text`` (the adapter) so that each token reads as the teacher's word branch
+    read its word, and the sentence as its sentence (mean squared error, on ``texts``)."""
+    student_reader = PretrainedReader()
+    rng = np.random.default_rng(config.seed)
+    optimiser = torch.optim.AdamW(model.text.parameters(), lr=config.distill_lr, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.distill_lr, total_steps=config.distill_steps, pct_start=0.05)
+    teacher.eval()
+    curve = []
+    for step in tqdm(range(1, config.distill_steps + 1), desc="distil text", unit="step", disable=not progress):
+        batch = [texts[i] for i in rng.integers(len(texts), size=config.batch_size * 2)]
+        with torch.no_grad():
+            target_tokens, target_sentence, _ = teacher.text(teacher_reader.encode(batch))
+        read = student_reader.encode(batch)
+        tokens, sentence, _ = model.text(read)
+        align = torch.full(read.words.shape, -1, dtype=torch.long)
+        for row, text in enumerate(batch):
+            index = _token_words(text, student_reader.encoder.offsets(text))
+            align[row, : len(index)] = torch.tensor(index)
+        aligned = (align >= 0) & read.words & (align < target_tokens.shape[1])
+        wanted = target_tokens[torch.nonzero(aligned)[:, 0], align[aligned]]
+        token_loss = F.mse_loss(tokens[aligned], wanted)
+        sentence_loss = F.mse_loss(sentence, target_sentence)
+        optimiser.zero_grad(set_to_none=True)
+        (token_loss + sentence_loss).backward()
+        optimiser.step()
+        schedule.step()
+        if step % config.log_every == 0 or step == config.distill_steps:
+            curve.append({"distill_step": step, "token_mse": round(token_loss.item(), 5), "sentence_mse": round(sentence_loss.item(), 5)})
+    return curve
+
+
+def _texts(folders: list[str]) -> list[str]:
+    """Every stored text of the train shards in ``folders``, read without the images."""
+    found: list[str] = []
+    for folder in folders:
+        for file in sorted(Path(folder).glob("train-*.npz")):
+            with np.load(file, allow_pickle=False) as shard:
+                found += [str(t) for t in shard["text"]]
+    return found
 
 
 def _set_grasp_heads_trainable(model: MapleGrasp, trainable: bool) -> None:
@@ -159,20 +295,23 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     torch.set_num_threads(config.threads)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    tokenizer = Tokenizer(VOCABULARY)
+    text_reader = reader(config.text_encoder, VOCABULARY)
     # Shuffled access touches every shard: keep them all in RAM (~30 MB per 256 samples).
     folders = [config.data] if isinstance(config.data, str) else list(config.data)
     shards = [RefGraspShards(f, "train", cache_shards=1_000_000) for f in folders]
-    train_set = ConcatDataset([MapleSamples(s, tokenizer) for s in shards])
-    model = MapleGrasp(ModelConfig(vocabulary_size=len(tokenizer), variant=config.variant, head_dilations=config.head_dilations))
+    train_set = ConcatDataset([MapleSamples(s, config.rephrase, config.seed + i) for i, s in enumerate(shards)])
+    model = MapleGrasp(ModelConfig(vocabulary_size=len(text_reader.vocabulary), variant=config.variant, head_dilations=config.head_dilations,
+                                   text_encoder=config.text_encoder))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
-    warm_meta, fresh = None, []
-    if config.init_from:
-        warm, _, warm_meta = checkpoint.load(config.init_from)
-        fresh = warm_start(model, warm)
-    step, elapsed = 0, 0.0
+    warm_meta, fresh, distilled = None, [], []
     state_path = out / "state.pt"
+    if config.init_from:
+        warm, warm_reader, warm_meta = checkpoint.load(config.init_from)
+        fresh = warm_start(model, warm)
+        if config.distill_steps and not state_path.is_file():
+            distilled = distill_text(model, warm, warm_reader, _texts(folders), config, progress)
+    step, elapsed = 0, 0.0
     if state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state["model"])
@@ -193,7 +332,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
                 break
             in_stage2 = step >= stage1_steps
             _set_grasp_heads_trainable(model, in_stage2)
-            terms = losses(model, batch, config.alpha, grasp=in_stage2, grasp_weight=config.grasp_weight)
+            terms = losses(model, text_reader, batch, config.alpha, grasp=in_stage2, grasp_weight=config.grasp_weight)
             optimiser.zero_grad(set_to_none=True)
             terms["total"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -232,9 +371,10 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         "python": sys.version.split()[0],
         "warm_start": warm_meta,  # the earlier run this one continued, with its own config and time
         "fresh_weights": fresh,  # what the warm start could not fill (trained from scratch here)
+        "distilled": distilled[-1:] if distilled else None,  # the text adapter's last distillation losses
     }
     path = out / "checkpoint.pt"
-    checkpoint.save(path, model, tokenizer, meta)
+    checkpoint.save(path, model, text_reader, meta)
     return path
 
 

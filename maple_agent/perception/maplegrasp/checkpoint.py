@@ -13,7 +13,7 @@ import torch
 
 from maple_agent.errors import MapleAgentError
 from maple_agent.perception.maplegrasp.model import MapleGrasp, ModelConfig
-from maple_agent.perception.maplegrasp.text import Tokenizer
+from maple_agent.perception.maplegrasp.text import PretrainedReader, Tokenizer, reader
 
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints"
 FORMAT = "maplegrasp-v1"
@@ -38,7 +38,7 @@ def sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def save(path: str | Path, model: MapleGrasp, tokenizer: Tokenizer, meta: dict) -> None:
+def save(path: str | Path, model: MapleGrasp, tokenizer: Tokenizer | PretrainedReader, meta: dict) -> None:
     payload = {
         "format": FORMAT,
         "config": model.config.to_dict(),
@@ -53,8 +53,8 @@ def save(path: str | Path, model: MapleGrasp, tokenizer: Tokenizer, meta: dict) 
     tmp.replace(path)
 
 
-def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer, dict]:
-    """The model (in eval mode), its tokenizer and its metadata."""
+def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer | PretrainedReader, dict]:
+    """The model (in eval mode), the reader of its text branch and its metadata."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
@@ -73,7 +73,8 @@ def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer, dict]:
         model.load_state_dict(payload["state_dict"])
     except RuntimeError as error:
         raise CheckpointError(f"{path} does not match the MapleGrasp architecture: {str(error)[:300]}") from error
-    tokenizer = Tokenizer([w for w in payload["vocabulary"] if w not in ("<pad>", "<unk>")])
-    if tokenizer.vocabulary != payload["vocabulary"]:
+    words = [w for w in payload["vocabulary"] if w not in ("<pad>", "<unk>")]
+    text_reader = reader(model.config.text_encoder, words)
+    if text_reader.vocabulary != payload["vocabulary"]:
         raise CheckpointError(f"{path} has a malformed vocabulary")
-    return model.eval(), tokenizer, dict(payload["meta"])
+    return model.eval(), text_reader, dict(payload["meta"])

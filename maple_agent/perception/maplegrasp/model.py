@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from maple_agent.perception.maplegrasp.text import TextEncoder
+from maple_agent.perception.maplegrasp.text import TEXT_ENCODERS, text_branch
 
 VARIANTS = ("maplegrasp", "no-pooling", "standard-l1")
 
@@ -38,6 +38,7 @@ class ModelConfig:
     feature_dim: int = 48
     heads: int = 4
     head_dilations: tuple[int, ...] = (1, 1)  # the grasp head's blocks; (1, 1): the first shipped models
+    text_encoder: str = "words"  # what reads the query (see text.py); "words": the first shipped models
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -112,6 +113,8 @@ class MapleGrasp(nn.Module):
         super().__init__()
         if config.variant not in VARIANTS:
             raise ValueError(f"unknown variant {config.variant!r}; choose from {VARIANTS}")
+        if config.text_encoder not in TEXT_ENCODERS:
+            raise ValueError(f"unknown text encoder {config.text_encoder!r}; choose from {TEXT_ENCODERS}")
         self.config = config
         c0, c1, c2, c3 = config.widths
         fd = config.feature_dim
@@ -119,7 +122,7 @@ class MapleGrasp(nn.Module):
         self.stage1 = nn.Sequential(SeparableBlock(c0, c1, 2), SeparableBlock(c1, c1))  # 1/4
         self.stage2 = nn.Sequential(SeparableBlock(c1, c2, 2), SeparableBlock(c2, c2))  # 1/8
         self.stage3 = nn.Sequential(SeparableBlock(c2, c3, 2), SeparableBlock(c3, c3))  # 1/16
-        self.text = TextEncoder(config.vocabulary_size, config.text_dim)
+        self.text = text_branch(config.text_encoder, config.vocabulary_size, config.text_dim)
         self.fuse2 = TextFusion(c2, config.text_dim, config.heads, self_attention=False)
         self.fuse3 = TextFusion(c3, config.text_dim, config.heads, self_attention=True)
         self.lat3, self.lat2, self.lat1, self.lat0 = (nn.Conv2d(c, fd, 1) for c in (c3, c2, c1, c0))
@@ -133,9 +136,10 @@ class MapleGrasp(nn.Module):
             nn.Conv2d(32, 4, 1),
         )
 
-    def features(self, image: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Multimodal FPN features ``f`` at 1/2 scale and the sentence embedding."""
-        tokens, sentence, valid = self.text(ids)
+    def features(self, image: torch.Tensor, text) -> tuple[torch.Tensor, torch.Tensor]:
+        """Multimodal FPN features ``f`` at 1/2 scale and the sentence embedding; ``text`` is
+        what the checkpoint's reader made of the queries (token ids, or ``PretrainedText``)."""
+        tokens, sentence, valid = self.text(text)
         x0 = self.stem(_coords(image))
         x1 = self.stage1(x0)
         x2 = self.fuse2(self.stage2(x1), tokens, sentence, valid)
@@ -148,9 +152,9 @@ class MapleGrasp(nn.Module):
         p = F.interpolate(p, size=x0.shape[-2:], mode="bilinear", align_corners=False) + self.lat0(x0)
         return self.smooth(p), sentence
 
-    def forward(self, image: torch.Tensor, ids: torch.Tensor, pooling_mask: torch.Tensor | None = None) -> MapleOutput:
+    def forward(self, image: torch.Tensor, text, pooling_mask: torch.Tensor | None = None) -> MapleOutput:
         """``image`` (B, 4, H, W): RGB in [0,1] and depth in metres; ``pooling_mask`` (B, 1, H, W) optional."""
-        f, sentence = self.features(image, ids)
+        f, sentence = self.features(image, text)
         return self.decode(f, sentence, image.shape[-2:], pooling_mask)
 
     def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int], pooling_mask: torch.Tensor | None = None,
