@@ -348,3 +348,35 @@ def test_test_unseen_holds_only_unseen_types(tmp_path):
     data = RefGraspShards(tmp_path, "test-unseen")
     assert {data[i]["target_type"] for i in range(len(data))} <= UNSEEN_TYPES
     assert all(data[i]["scene_seed"] >= SPLIT_SEED_OFFSET["test-unseen"] for i in range(len(data)))
+
+
+def test_a_chain_trains_its_stages_in_order_each_warm_from_the_last(runs, tmp_path):
+    from maple_agent.perception.maplegrasp import checkpoint
+    from maple_agent.training.train import load_chain, train_chain
+
+    dirs, _ = runs
+    chain = tmp_path / "chain.yaml"
+    chain.write_text(
+        f"defaults: {{batch_size: 4, threads: 1, log_every: 1, stage1_fraction: 0.0}}\n"
+        f"data: {{{tmp_path / 'made'}: {{n: 8, seed: 3}}}}\n"
+        "stages:\n"
+        f"  - {{out: {tmp_path / 'words'}, data: {dirs[0]}, steps: 2, lr: 0.001}}\n"
+        f"  - {{out: {tmp_path / 'minilm'}, data: [{dirs[1]}, {tmp_path / 'made'}], steps: 2, lr: 0.001,\n"
+        "     text_encoder: all-minilm-l6-v2, distill_steps: 3, rephrase: 1.0}\n"
+    )
+    words, minilm = load_chain(chain, threads=1, steps=3)
+    assert minilm.init_from == str(tmp_path / "words" / "checkpoint.pt") and (words.steps, minilm.steps) == (2, 3)
+    path = train_chain(chain, progress=False)
+    model, reader, meta = checkpoint.load(path)
+    assert model.config.text_encoder == "all-minilm-l6-v2" and reader.unknown("the teapot") == []
+    assert meta["warm_start"]["train_config"]["out"] == str(tmp_path / "words") and len(meta["distilled"]) == 1
+    assert meta["train_samples"] == 24 + 8  # the declared folder was generated first
+    (tmp_path / "words" / "checkpoint.pt").unlink()
+    assert train_chain(chain, progress=False) == path  # the last stage is done: nothing before it is trained again
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("stages: [{steps: 1, text_encoder: all-minilm-l6-v2, distill_steps: 2}]\n")
+    with pytest.raises(ToolInputError, match="distill_steps needs"):
+        load_chain(bad)
+    bad.write_text("stages: []\nseeds: 3\n")
+    with pytest.raises(ToolInputError, match="unknown keys in chain"):
+        load_chain(bad)

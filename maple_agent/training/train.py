@@ -342,7 +342,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
             bar.update(1)
             if step % config.log_every == 0:
                 record = {"step": step, "stage": 2 if in_stage2 else 1, "lr": schedule.get_last_lr()[0]}
-                record.update({k: round(float(v), 5) for k, v in terms.items()})
+                record.update({k: round(v.item(), 5) for k, v in terms.items()})
                 record["seconds"] = round(time.perf_counter() - started, 1)
                 log.write(json.dumps(record) + "\n")
                 log.flush()
@@ -378,7 +378,7 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     return path
 
 
-CARD_SPLITS = ("test-seen", "test-unseen")
+CARD_SPLITS = ("test-seen", "test-paraphrase", "test-unseen")
 
 
 def ship(run_checkpoint: Path, config: TrainConfig, eval_n: int = 500) -> Path:
