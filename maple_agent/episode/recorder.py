@@ -157,6 +157,13 @@ def safe_episode_id(text: str) -> str:
     return candidate
 
 
+def caller_source(depth: int = 2) -> tuple[str, int]:
+    """(file, line) of the code that called the function that calls this: a log line's
+    source, taken where it is logged (a writer process would only see its own)."""
+    frame = sys._getframe(depth)
+    return frame.f_code.co_filename, frame.f_lineno
+
+
 def package_versions() -> dict[str, str]:
     """Versions of the packages an episode depends on (for ``/episode/meta``)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -553,7 +560,7 @@ class EpisodeRecorder:
             body = {"step": int(step), "tool": name, "attempt": int(attempt), "parent": None if parent is None else int(parent), "args": args or {}}
             self._emit("/tool/call", now, to_json(body), int(step))
             if int(attempt) > 1:
-                self._log(now, "info", f"step {step}: {name} attempt {attempt} (retry of step {parent})", __file__, 0)
+                self._log(now, "info", f"step {step}: {name} attempt {attempt} (retry of step {parent})")
 
     def tool_result(self, step: int, name: str, result: dict, duration_s: float, schema: dict) -> None:
         """Log the result and return once the whole step is written to the file."""
@@ -566,7 +573,7 @@ class EpisodeRecorder:
             body = {"step": int(step), "tool": name, "ok": ok, "result": result, "error": error, "duration_s": float(duration_s)}
             self._emit("/tool/result", now, to_json(body), int(step))
             if not ok and error is not None:
-                self._log(now, "warning", f"step {step}: {name} failed: {error.get('kind')}: {error.get('message')}", __file__, 0)
+                self._log(now, "warning", f"step {step}: {name} failed: {error.get('kind')}: {error.get('message')}")
             self._drain(block=True)
             self._writer.flush()
 
@@ -695,12 +702,13 @@ class EpisodeRecorder:
         number = "null" if step is None else str(step)
         return f'{{"sim_time":{sim_time!r},"step":{number},"joints":{{{",".join(parts)}}}}}'.encode()
 
-    def log(self, level: str, message: str) -> None:
+    def log(self, level: str, message: str, source: tuple[str, int] | None = None) -> None:
+        """A ``/log`` line; ``source`` (file, line) defaults to the caller's."""
         if level not in LOG_LEVELS:
             raise ToolInputError(f"log level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
-        caller = sys._getframe(1)
+        source = source or caller_source()
         with self._guard():
-            self._log(self._now(), level, str(message), caller.f_code.co_filename, caller.f_lineno)
+            self._log(self._now(), level, str(message), source)
 
     def close(self) -> None:
         """Write what is pending, the summary and the footer; idempotent."""
@@ -722,7 +730,7 @@ class EpisodeRecorder:
             try:
                 if self._broken is None:
                     if reason is not None:
-                        self._log(self._now(), "error", reason, __file__, 0)
+                        self._log(self._now(), "error", reason)
                     if self._robots:
                         self._serialize_robots()
                     if self._pending_state is not None:
@@ -803,7 +811,9 @@ class EpisodeRecorder:
             self._tool_schemas[(tool, direction)] = encoded
             self._emit("/tool/schema", now, to_json({"tool": tool, "direction": direction, "schema": inlined}), 0)
 
-    def _log(self, log_time: int, level: str, message: str, file: str, line: int) -> None:
+    def _log(self, log_time: int, level: str, message: str, source: tuple[str, int] | None = None) -> None:
+        """``source``: where the line was logged; the recorder's own lines name their line here."""
+        file, line = source or caller_source()
         data = fox.Log(
             timestamp=_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent", file=os.path.basename(file), line=int(line)
         ).encode()

@@ -10,16 +10,24 @@ episodes from 2.39 to 3.16 s). So a ``ProcessRecorder`` pickles each call's argu
 writes the step down a pipe to one long-lived writer process that runs an
 ``EpisodeRecorder`` per log: one log format, two places to write it.
 
-Durability is kept: when ``tool_result`` returns, the step is in the pipe, and a caller
-killed after that loses none of it, because the writer reads the pipe to its end, writes
-it all, adds a ``/log`` error line and leaves the log unfinished (no footer) for
-``maple-agent audit --recover``, as a killed in-process recorder does. A writer that
-fails (a full disk) says so, and the caller raises ``RecorderError`` at its next tool
-result or at ``close``; a writer that died is restarted for the next log.
+Durability: ``tool_result`` returns only once the writer says the step is in the file
+(``mcap.Writer.flush``: in the OS's hands), so a kill of the caller, of its process group
+or of the writer loses no step whose call returned. The writer runs in a session of its
+own, so a terminal hang-up, ``timeout``, Ctrl-C or a service stop that signals the
+caller's group leaves it running: it reads the pipe to its end, writes it all, adds a
+``/log`` error line and leaves the log unfinished (no footer) for ``maple-agent audit
+--recover``, as a killed in-process recorder does. The wait costs the caller the
+writer's last flush of each step (the PNGs were encoded while the step ran). A writer
+that fails (a full disk) or dies says so, and the caller raises ``RecorderError`` at that
+step's result or at ``close``; a writer that died is restarted for the next log.
+
+It is started as ``python -P -c`` with this package's own folder first on its path, so
+a stray ``maple_agent/`` in the current folder cannot run inside it.
 
 Wire: both pipes carry frames, an 8-byte little-endian length and a pickle. To the
-writer: ``(recorder id, method, args)``; back: ``("error", id, message)`` and
-``("closed", id, bytes written, writer CPU seconds, error or None)``.
+writer: ``(recorder id, method, args)``; back: ``("flushed", id, step)`` after each
+step's result, ``("error", id, message)`` and ``("closed", id, bytes written, writer
+CPU seconds, error or None)``.
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from maple_agent.episode.recorder import _OPEN, LOG_LEVELS, EpisodeRecorder, RecorderError, claim_log_file
+from maple_agent.episode.recorder import _OPEN, LOG_LEVELS, EpisodeRecorder, RecorderError, caller_source, claim_log_file
 from maple_agent.errors import ToolInputError
 from maple_agent.types import Observation, Pose
 
@@ -49,13 +57,23 @@ HEADER = struct.Struct("<Q")
 PIPE_BYTES = 1 << 20  # Linux's default limit for an unprivileged pipe: most of an observation in one write
 SEND_EARLY_BYTES = 8 << 20  # a step that queues more than this is sent before its result
 CLOSE_TIMEOUT_S = 120.0
+STEP_TIMEOUT_S = 60.0  # a writer that has not confirmed a step by then is reported as failed
+PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the folder holding the maple_agent the caller runs
+# The writer's entry point: this package's folder first on its path, never the current folder (-P).
+BOOT = "import sys; sys.path.insert(0, sys.argv[1]); from maple_agent.episode.writer_process import main; sys.exit(main())"
 
 
 class WriterProcess:
     """The writer process: started on first use, shared by a caller process's recorders."""
 
     def __init__(self) -> None:
-        self._process = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
+        self._process = subprocess.Popen(
+            [sys.executable, "-P", "-c", BOOT, PACKAGE_ROOT],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            close_fds=True,
+            start_new_session=True,  # a signal to the caller's process group must not take the log with it
+        )
         self._out = self._process.stdin.fileno()
         self._in = self._process.stdout.fileno()
         for fd in (self._out, self._in):
@@ -89,12 +107,12 @@ class WriterProcess:
             except OSError as error:
                 raise RecorderError(f"the episode writer process (pid {self.pid}) is gone: {error}", hint=self._exit_hint()) from error
 
-    def replies(self, recorder_id: int, until: str | None = None, timeout_s: float = CLOSE_TIMEOUT_S) -> list[tuple]:
-        """The replies that have come for ``recorder_id``; with ``until``, wait for one of that kind."""
+    def replies(self, recorder_id: int, until: tuple[str, ...] = (), timeout_s: float = CLOSE_TIMEOUT_S) -> list[tuple]:
+        """The replies that have come for ``recorder_id``; with ``until``, wait for one of those kinds."""
         deadline = time.monotonic() + timeout_s
         with self._reply_lock:
             while True:
-                waiting = until is not None and not any(r[0] == until for r in self._replies.get(recorder_id, []))
+                waiting = bool(until) and not any(r[0] in until for r in self._replies.get(recorder_id, []))
                 wait = max(deadline - time.monotonic(), 0.0) if waiting else 0.0
                 if not select.select([self._in], [], [], wait)[0]:
                     if waiting:
@@ -145,7 +163,7 @@ class ProcessRecorder:
     """An ``EpisodeRecorder`` that writes in the writer process; the same calls.
 
     The caller's share of each call is a pickle; ``tool_result`` sends the step and
-    returns, ``close`` waits until the log is finished.
+    returns once the writer has it in the file, ``close`` waits until the log is finished.
     """
 
     def __init__(self, path: str | Path, meta: dict, writer: WriterProcess | None = None) -> None:
@@ -161,6 +179,7 @@ class ProcessRecorder:
         self.caller_seconds = 0.0  # time spent inside recorder calls on the caller's thread
         self.encoder_cpu_seconds = 0.0  # the writer process's CPU time for this log (known at close)
         self.bytes_written = 0
+        self.steps_logged = 0  # step results the writer confirmed are in the file
         self._queue("open", (str(self.path), meta))
         self._send()
         _OPEN.add(self)
@@ -173,12 +192,18 @@ class ProcessRecorder:
         self._queue("tool_call", (step, name, args, attempt, parent, schema))
 
     def tool_result(self, step: int, name: str, result: dict, duration_s: float, schema: dict) -> None:
-        """Hand the step over; once this returns, a killed caller loses none of it."""
+        """Hand the step over and wait until it is in the file: after this, no kill loses it."""
         self._queue("tool_result", (step, name, result, duration_s, schema))
         start = time.perf_counter()
-        self._send()
-        self._raise_reported(self._writer.replies(self._id))
-        self.caller_seconds += time.perf_counter() - start
+        try:
+            self._send()
+            replies = self._writer.replies(self._id, until=("flushed", "error", "closed"), timeout_s=STEP_TIMEOUT_S)
+        except RecorderError as error:
+            self._error = self._error or error.message
+            raise
+        finally:
+            self.caller_seconds += time.perf_counter() - start
+        self._raise_reported(replies)
 
     def observation(self, observation_id: str, observation: Observation) -> None:
         self._queue("observation", (observation_id, _narrow_instance_ids(observation)))
@@ -200,10 +225,11 @@ class ProcessRecorder:
             raise ToolInputError("a frame must be a Pose or (position[3], quat_wxyz[4])")
         self._queue("robot_state", (float(sim_time), tuple(joints), tuple(frames), packed.tobytes()))
 
-    def log(self, level: str, message: str) -> None:
+    def log(self, level: str, message: str, source: tuple[str, int] | None = None) -> None:
+        """A ``/log`` line; ``source`` (file, line) defaults to the caller's, never the writer's."""
         if level not in LOG_LEVELS:
             raise ToolInputError(f"log level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
-        self._queue("log", (level, str(message)))
+        self._queue("log", (level, str(message), source or caller_source()))
 
     def close(self) -> None:
         """Send what is queued and wait until the writer has finished the log; idempotent."""
@@ -215,7 +241,7 @@ class ProcessRecorder:
         _OPEN.discard(self)
         try:
             self._send()
-            replies = self._writer.replies(self._id, until="closed")
+            replies = self._writer.replies(self._id, until=("closed",))
         finally:
             self.caller_seconds += time.perf_counter() - start
         self._raise_reported(replies)
@@ -245,11 +271,17 @@ class ProcessRecorder:
         with self._lock:  # held through the write, so batches reach the pipe in the order they were queued
             frames, self._frames, self._queued = self._frames, [], 0
             if frames:
-                self._writer.send(frames)
+                try:
+                    self._writer.send(frames)
+                except RecorderError as error:
+                    self._error = self._error or error.message  # later calls fail at once, not on a dead pipe
+                    raise
 
     def _raise_reported(self, replies: list[tuple]) -> None:
         for reply in replies:
-            if reply[0] == "closed":
+            if reply[0] == "flushed":
+                self.steps_logged += 1
+            elif reply[0] == "closed":
                 _, _, self.bytes_written, self.encoder_cpu_seconds, error = reply
                 self._error = self._error or error
             elif reply[0] == "error":
@@ -332,6 +364,9 @@ def serve(stream, reply) -> None:
                 continue
             elif method == "robot_state" and recorder_id in recorders:
                 _unpack_robot_state(recorders[recorder_id], *args)
+            elif method == "tool_result" and recorder_id in recorders:
+                recorders[recorder_id].tool_result(*args)
+                reply(("flushed", recorder_id, args[0]))
             elif recorder_id in recorders:
                 getattr(recorders[recorder_id], method)(*args)
         except Exception as exc:  # noqa: BLE001 - reported to the caller, who raises it
@@ -359,9 +394,17 @@ def main() -> int:
     out = sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but replies on the reply pipe
 
+    gone = False
+
     def reply(message: tuple) -> None:
-        out.write(pack_frame(message))
-        out.flush()
+        nonlocal gone
+        if gone:
+            return
+        try:
+            out.write(pack_frame(message))
+            out.flush()
+        except OSError:  # the caller died: keep writing what its pipe still holds
+            gone = True
 
     serve(sys.stdin.buffer, reply)
     return 0
