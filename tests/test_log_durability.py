@@ -1,0 +1,152 @@
+"""The episode log's promise: a kill loses at most the step in flight.
+
+Real callers in their own process groups, killed with ``os.killpg`` (SIGKILL, SIGHUP,
+SIGTERM: a terminal hang-up, ``timeout``, a service stop) or with the writer killed
+alone, at seeded moments; then ``maple-agent audit --recover`` and the official ``mcap``
+reader must find every step whose call returned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from maple_agent.episode.audit import read_episode
+from maple_agent.episode.commands import add_audit_commands
+from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess
+
+TESTS = Path(__file__).resolve().parent
+
+CALLER = """
+import sys, time
+import numpy as np
+sys.path.insert(0, {tests!r})
+from test_episode import synthetic_observation
+from maple_agent.episode.recorder import RecorderError
+from maple_agent.episode.writer_process import open_recorder
+recorder = open_recorder({path!r}, {{"episode_id": "killed", "seed": 1}})
+print("writer", recorder.writer_pid, flush=True)
+for step in range(400):
+    recorder.tool_call(step, "observe", {{"n": step}}, 1, None, {{"type": "object"}})
+    recorder.observation(f"obs-{{step}}", synthetic_observation(0.1 * step, shift=step % 5))
+    recorder.robot_state(0.1 * step, {{"joint1": 0.1 * step}}, {{}}, np.full(32, float(step)))
+    try:
+        recorder.tool_result(step, "observe", {{"ok": True, "observation_id": f"obs-{{step}}"}}, 0.001, {{"type": "object"}})
+    except RecorderError as error:
+        print("lost", step, flush=True)
+        continue
+    print("returned", step, flush=True)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+def _wait_gone(pid: int, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while _alive(pid):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"process {pid} still running after {timeout_s} s")
+        time.sleep(0.02)
+
+
+def _recover(path: Path) -> dict:
+    parser = argparse.ArgumentParser()
+    add_audit_commands(parser.add_subparsers())
+    args = parser.parse_args(["audit", str(path), "--recover", "--json"])
+    assert args.func(args) == 0
+    return args
+
+
+def _run_and_kill(tmp_path: Path, seed: int, target: str, sig: signal.Signals) -> tuple[list[int], Path]:
+    """Start a caller, kill its group (or its writer) after a seeded number of steps and a
+    seeded delay; return the steps whose ``tool_result`` returned, and the log."""
+    rng = random.Random(seed)
+    path = tmp_path / f"killed-{seed}.mcap"
+    script = tmp_path / f"caller-{seed}.py"
+    script.write_text(CALLER.format(tests=str(TESTS), path=str(path)))
+    caller = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                              start_new_session=True, cwd=tmp_path)
+    words = caller.stdout.readline().split()
+    assert words[0] == "writer", words
+    writer_pid = int(words[1])
+    returned: list[int] = []
+    wait_steps = rng.randint(0, 5)
+    while len(returned) < wait_steps:
+        line = caller.stdout.readline().split()
+        assert line, "the caller ended early"
+        if line[0] == "returned":
+            returned.append(int(line[1]))
+    time.sleep(rng.uniform(0.0, 0.05))
+    if target == "group":
+        os.killpg(caller.pid, sig)
+    else:
+        os.kill(writer_pid, sig)
+        time.sleep(rng.uniform(0.05, 0.2))  # the caller runs on without its writer
+        os.killpg(caller.pid, signal.SIGKILL)
+    for line in caller.stdout:  # what it printed before it died
+        words = line.split()
+        if words and words[0] == "returned":
+            returned.append(int(words[1]))
+    caller.wait(timeout=30)
+    _wait_gone(writer_pid)
+    return returned, path
+
+
+@pytest.mark.parametrize("target", ["group", "writer"])
+def test_every_returned_step_survives_a_kill(tmp_path, target):
+    signals = [signal.SIGKILL, signal.SIGHUP, signal.SIGTERM]
+    for seed in range(6):
+        sig = signals[seed % len(signals)]
+        returned, path = _run_and_kill(tmp_path, seed, target, sig)
+        if path.stat().st_size == 0:  # a writer killed before its first write: nothing had returned
+            assert not returned, f"seed {seed}: steps {returned} returned into an empty log"
+            continue
+        _recover(path)
+        episode = read_episode(path)
+        finished = {s.step for s in episode.steps if s.finished and s.ok}
+        missing = sorted(set(returned) - finished)
+        assert not missing, f"seed {seed}, {target} {sig.name}: steps {missing} returned but are not in the log"
+        assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in returned}
+        with open(path, "rb") as stream:  # the official reader agrees
+            tool_results = [json.loads(m.data)["step"] for _, c, m in make_reader(stream).iter_messages(topics=["/tool/result"])]
+        assert set(returned) <= set(tool_results)
+
+
+def test_the_writer_outlives_a_group_kill_and_says_why_the_log_ends(tmp_path):
+    returned, path = _run_and_kill(tmp_path, 11, "group", signal.SIGHUP)
+    episode = read_episode(path)
+    assert set(returned) <= {s.step for s in episode.steps}
+    assert episode.logs and "without closing its log" in episode.logs[-1].message
+
+
+def test_a_stray_maple_agent_folder_in_the_current_folder_never_runs_in_the_writer(tmp_path, monkeypatch):
+    stray = tmp_path / "maple_agent"
+    (stray / "episode").mkdir(parents=True)
+    marker = tmp_path / "stray-ran"
+    (stray / "__init__.py").write_text(f"open({str(marker)!r}, 'w').write('imported')\nraise SystemExit(3)\n")
+    (stray / "episode" / "__init__.py").write_text("")
+    (stray / "episode" / "writer_process.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\nraise SystemExit(3)\n")
+    monkeypatch.chdir(tmp_path)
+    writer = WriterProcess()
+    with ProcessRecorder(tmp_path / "real.mcap", {"episode_id": "real"}, writer=writer) as recorder:
+        recorder.tool_call(0, "observe", {}, 1, None, {"type": "object"})
+        recorder.tool_result(0, "observe", {"ok": True}, 0.0, {"type": "object"})
+        assert recorder.steps_logged == 1
+    assert not marker.exists()
+    assert [s.step for s in read_episode(tmp_path / "real.mcap").steps] == [0]
