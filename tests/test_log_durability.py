@@ -13,6 +13,7 @@ import json
 import os
 import random
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -21,9 +22,11 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from maple_agent.episode import mcap_scan
 from maple_agent.episode.audit import read_episode
 from maple_agent.episode.commands import add_audit_commands
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess
+from maple_agent.errors import ToolInputError
 
 TESTS = Path(__file__).resolve().parent
 
@@ -150,3 +153,69 @@ def test_a_stray_maple_agent_folder_in_the_current_folder_never_runs_in_the_writ
         assert recorder.steps_logged == 1
     assert not marker.exists()
     assert [s.step for s in read_episode(tmp_path / "real.mcap").steps] == [0]
+
+
+# -- audit --recover on damaged files ------------------------------------------------------------
+def _finished_log(tmp_path: Path, name: str = "whole.mcap") -> Path:
+    sys.path.insert(0, str(TESTS))
+    from test_episode import META, run_synthetic_episode
+
+    from maple_agent.episode.recorder import EpisodeRecorder
+
+    path = tmp_path / name
+    with EpisodeRecorder(path, META) as recorder:
+        run_synthetic_episode(recorder)
+    return path
+
+
+def _official_topics(path: Path) -> list[str]:
+    with open(path, "rb") as stream:
+        return sorted({channel.topic for _, channel, _ in make_reader(stream).iter_messages()})
+
+
+def test_a_flipped_bit_in_the_summary_renames_no_channel(tmp_path):
+    path = _finished_log(tmp_path)
+    topics = sorted(c.topic for c in mcap_scan.read(path).channels.values())
+    data = bytearray(path.read_bytes())
+    at = data.rindex(b"/camera/overhead/calibration")  # the summary's copy (the last one in the file)
+    data[at + len("/camera/over")] ^= 0x01  # 'h' -> 'i'
+    path.write_bytes(bytes(data))
+    contents = mcap_scan.read(path)
+    assert sorted(c.topic for c in contents.channels.values()) == topics
+    assert any("summary fails its CRC" in p for p in contents.report.problems)
+    _recover(path)
+    assert _official_topics(path) == topics and "/camera/overiead/calibration" not in _official_topics(path)
+
+
+@pytest.mark.parametrize("change", [+1000, -7, 1 << 40])
+def test_a_chunk_whose_length_field_alone_is_damaged_is_kept(tmp_path, change):
+    path = _finished_log(tmp_path)
+    before = mcap_scan.read(path)
+    chunk = sorted({m.offset for m in before.messages})[1]
+    data = bytearray(path.read_bytes())
+    (length,) = struct.unpack_from("<Q", data, chunk + 1)
+    struct.pack_into("<Q", data, chunk + 1, length + change)
+    path.write_bytes(bytes(data))
+    after = mcap_scan.read(path)
+    assert len(after.messages) == len(before.messages)
+    assert any("damaged length field" in p for p in after.report.problems)
+    _recover(path)
+    assert [s.step for s in read_episode(path).steps] == [0, 1, 2, 3, 4]
+    with open(path, "rb") as stream:
+        assert make_reader(stream).get_summary().statistics.message_count == len(before.messages)
+
+
+def test_recover_never_overwrites_an_earlier_unfinished_copy(tmp_path, capsys):
+    path = _finished_log(tmp_path)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # cut short, as a kill leaves it
+    precious = path.with_name(path.name + ".unfinished")
+    precious.write_bytes(b"an earlier original")
+    capsys.readouterr()
+    _recover(path)
+    outcome = json.loads(capsys.readouterr().out)
+    assert precious.read_bytes() == b"an earlier original"
+    assert outcome["original_kept_as"].endswith(".unfinished.2") and "already existed" in outcome["note"]
+    assert Path(outcome["original_kept_as"]).stat().st_size == path.with_name(path.name + ".unfinished.2").stat().st_size
+    assert mcap_scan.scan(path).ok
+    with pytest.raises(ToolInputError, match="never overwrites"):
+        mcap_scan.recover(path.with_name(path.name + ".unfinished.2"), precious)

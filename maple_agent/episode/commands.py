@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -36,11 +37,9 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         if before.complete and not before.problems:
             outcome = {"recovered": False, "file": str(target), "detail": "the log is complete and whole; nothing to recover"}
         else:
-            staging = target.with_name(target.name + ".recovering")
-            result = mcap_scan.recover(target, staging)
-            backup = target.with_name(target.name + ".unfinished")
-            target.replace(backup)
-            staging.replace(target)
+            result = mcap_scan.recover(target, _free_name(target, ".recovering"))
+            backup = _keep_original(target)
+            Path(result.output).replace(target)
             outcome = {
                 "recovered": True,
                 "file": str(target),
@@ -49,6 +48,9 @@ def _cmd_audit(args: argparse.Namespace) -> int:
                 "channels": result.channels,
                 "lost": result.problems,
             }
+            usual = target.with_name(target.name + ".unfinished")
+            if backup != usual:
+                outcome["note"] = f"{usual.name} already existed and was left as it is; the original is kept as {backup.name}"
         print(json.dumps(outcome) if args.json else "\n".join(f"{k}: {v}" for k, v in outcome.items()))
         return 0
     if target.is_dir():
@@ -70,6 +72,26 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     failed = any(check["ok"] is False for check in report["checks"])
     failed = failed or report.get("replay", {}).get("match") is False
     return 1 if failed else 0
+
+
+def _free_name(target: Path, suffix: str) -> Path:
+    """``target`` + ``suffix``, or + ``suffix.2``, ``.3``… : the first name no file has."""
+    for number in range(1, 10_000):
+        candidate = target.with_name(target.name + suffix + ("" if number == 1 else f".{number}"))
+        if not (candidate.exists() or candidate.is_symlink()):
+            return candidate
+    raise ToolInputError(f"no free name for {target.name}{suffix} in {target.parent}", hint="Move the old copies away.")
+
+
+def _keep_original(target: Path) -> Path:
+    """Link the original log under a free ``.unfinished`` name (never over an existing file)."""
+    while True:
+        backup = _free_name(target, ".unfinished")
+        try:
+            os.link(target, backup)
+            return backup
+        except FileExistsError:  # taken meanwhile: try the next name
+            continue
 
 
 def add_audit_commands(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

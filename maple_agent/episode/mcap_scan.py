@@ -12,13 +12,21 @@ of the uncompressed bytes), and:
 * reads a truncated file up to the last whole record, salvaging the whole records of a
   truncated chunk; skips a damaged chunk (bad CRC, undecompressable) and resynchronises
   on the next valid chunk when a record's framing is broken;
+* reads a chunk by its own fields, as the official streaming reader does, so a chunk
+  whose outer length field alone is damaged is kept;
+* names channels and schemas from the data section's CRC-checked chunks; the summary's
+  copies only fill in what the data section lacks, and never when the summary fails its
+  CRC (one flipped bit there must not rename a channel);
 * refuses a file that is not MCAP with ``NotMcapError``;
-* ``recover(path, out)`` rewrites whatever was whole into a finished, indexed file.
+* ``recover(path, out)`` rewrites whatever was whole into a finished, indexed file, and
+  never over an existing one.
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import tempfile
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,7 +36,7 @@ from pathlib import Path
 import zstandard
 from mcap.writer import CompressionType, Writer
 
-from maple_agent.errors import MapleAgentError
+from maple_agent.errors import MapleAgentError, ToolInputError
 
 MAGIC = b"\x89MCAP0\r\n"
 OPCODES = {
@@ -230,9 +238,26 @@ class _Body:
         return bytes(self.take(self.end - self.pos))
 
 
+def _chunk_length(buf: memoryview, body: int, end: int) -> int | None:
+    """The body length a Chunk's own fields describe (times, sizes, CRC, compression,
+    records): how the official streaming reader reads it. None if it does not fit."""
+    fixed = 8 + 8 + 8 + 4
+    if body + fixed + 4 > end:
+        return None
+    compression = struct.unpack_from("<I", buf, body + fixed)[0]
+    records_at = body + fixed + 4 + compression
+    if records_at + 8 > end:
+        return None
+    length = fixed + 4 + compression + 8 + struct.unpack_from("<Q", buf, records_at)[0]
+    return length if body + length <= end else None
+
+
 def _records(buf: memoryview, start: int, end: int):
     """(offset, opcode, body_start, body_end) of the whole records in buf[start:end];
-    stops at the first record that does not fit and yields (offset, None, needed, 0)."""
+    stops at the first record that does not fit and yields (offset, None, needed, 0).
+
+    A Chunk whose length field disagrees with its own fields is read by its fields when
+    a record (or the end) follows them: a damaged length field alone loses nothing."""
     pos = start
     while pos < end:
         if pos + 9 > end:
@@ -240,6 +265,11 @@ def _records(buf: memoryview, start: int, end: int):
             return
         opcode = buf[pos]
         length = struct.unpack_from("<Q", buf, pos + 1)[0]
+        if opcode == 0x06:
+            own = _chunk_length(buf, pos + 9, end)
+            follows = own is not None and (pos + 9 + own == end or buf[pos + 9 + own] in OPCODES)
+            if own != length and follows:
+                length = own
         if pos + 9 + length > end:
             yield pos, None, 9 + length, opcode
             return
@@ -259,16 +289,33 @@ class _Scanner:
         self.chunk_offsets: list[int] = []
         self.summary_stats: dict | None = None
         self.summary_chunks: list[dict] = []
+        self.summary_schemas: dict[int, Schema] = {}  # fall-backs only: see _use_summary_names
+        self.summary_channels: dict[int, Channel] = {}
 
     # -- records ---------------------------------------------------------------------------
-    def _schema(self, body: _Body) -> None:
+    def _schema(self, body: _Body, into: dict[int, Schema] | None = None) -> None:
         schema = Schema(body.u16(), body.string(), body.string(), body.bytes32())
-        self.schemas.setdefault(schema.id, schema)
+        (self.schemas if into is None else into).setdefault(schema.id, schema)
 
-    def _channel(self, body: _Body) -> None:
+    def _channel(self, body: _Body, into: dict[int, Channel] | None = None) -> None:
         channel_id, schema_id = body.u16(), body.u16()
         channel = Channel(channel_id, schema_id, body.string(), body.string(), body.string_map())
-        self.channels.setdefault(channel.id, channel)
+        (self.channels if into is None else into).setdefault(channel.id, channel)
+
+    def _use_summary_names(self) -> None:
+        """The summary's schemas and channels, for ids the data section never defined, and
+        only from a summary that passes its CRC (or has none to check)."""
+        r = self.report
+        missing = [c for c in self.summary_channels if c not in self.channels] + [s for s in self.summary_schemas if s not in self.schemas]
+        if not missing:
+            return
+        if r.summary_crc == "mismatch":
+            r.problems.append(f"{len(missing)} channels or schemas are defined only in the damaged summary; their messages cannot be named")
+            return
+        for key, schema in self.summary_schemas.items():
+            self.schemas.setdefault(key, schema)
+        for key, channel in self.summary_channels.items():
+            self.channels.setdefault(key, channel)
 
     def _message(self, body: _Body, offset: int) -> Message:
         channel_id, sequence = body.u16(), body.u32()
@@ -369,11 +416,30 @@ class _Scanner:
             return
         r.salvaged_messages = self._chunk_records(records, offset, salvage=True)
 
-    def _resync(self, start: int) -> int | None:
-        """The offset of the next chunk at or after ``start`` whose CRC checks, if any."""
+    def _whole_chunk_at(self, pos: int) -> bool:
+        """Whether a chunk whose CRC checks starts at ``pos`` (read by its own fields)."""
         buf, end = self.buf, len(self.buf)
+        if pos + 9 > end or buf[pos] != 0x06:
+            return False
+        length = _chunk_length(buf, pos + 9, end)
+        if length is None or length < 40:
+            return False
+        try:
+            body = _Body(buf, pos + 9, pos + 9 + length)
+            body.u64(), body.u64()
+            size, crc = body.u64(), body.u32()
+            compression = body.string()
+            payload = bytes(body.take(body.u64()))
+            return compression in ("", "zstd", "lz4") and bool(crc) and zlib.crc32(self._decompress(compression, payload, size)) == crc
+        except Exception:  # noqa: BLE001 - a false candidate
+            return False
+
+    def _resync(self, start: int) -> int | None:
+        """The offset of the next chunk at or after ``start`` whose CRC checks, if any
+        (the summary's index is tried first, but trusted only where a chunk really is)."""
+        end = len(self.buf)
         for indexed in sorted(c["offset"] for c in self.summary_chunks):
-            if indexed >= start:
+            if indexed >= start and self._whole_chunk_at(indexed):
                 return indexed
         raw = self.buf.obj if isinstance(self.buf.obj, bytes) else bytes(self.buf)
         pos = start
@@ -382,19 +448,8 @@ class _Scanner:
             pos = raw.find(b"\x06", pos, limit)
             if pos < 0 or pos + 9 > end:
                 return None
-            length = struct.unpack_from("<Q", buf, pos + 1)[0]
-            if 40 <= length <= end - pos - 9:
-                try:
-                    body = _Body(buf, pos + 9, pos + 9 + length)
-                    body.u64(), body.u64()
-                    size, crc = body.u64(), body.u32()
-                    compression = body.string()
-                    payload = bytes(body.take(body.u64()))
-                    if body.pos == body.end and compression in ("", "zstd", "lz4") and crc:
-                        if zlib.crc32(self._decompress(compression, payload, size)) == crc:
-                            return pos
-                except Exception:  # noqa: BLE001 - a false candidate
-                    pass
+            if self._whole_chunk_at(pos):
+                return pos
             pos += 1
 
     # -- the file ------------------------------------------------------------------------------
@@ -448,9 +503,9 @@ class _Scanner:
                     body.u64(), body.u64()
                     self.summary_chunks.append({"offset": body.u64(), "length": body.u64()})
                 elif opcode == 0x03:
-                    self._schema(body)
+                    self._schema(body, into=self.summary_schemas)
                 elif opcode == 0x04:
-                    self._channel(body)
+                    self._channel(body, into=self.summary_channels)
             except _Truncated:
                 r.problems.append(f"a {OPCODES.get(opcode, opcode)} record in the summary is malformed")
 
@@ -489,6 +544,11 @@ class _Scanner:
                     elif opcode == 0x05:
                         self._accept(self._message(body, offset))
                     elif opcode == 0x06:
+                        declared = struct.unpack_from("<Q", buf, offset + 1)[0]
+                        if declared != end - start:
+                            r.problems.append(
+                                f"the chunk at byte {offset} has a damaged length field ({declared}; its contents are {end - start} bytes); read by its contents"
+                            )
                         self._chunk(body, offset)
                     elif opcode == 0x0F:
                         r.data_end = True
@@ -541,6 +601,7 @@ class _Scanner:
             )
         elif not r.footer:
             r.problems.append("the footer is missing or damaged: the summary cannot be trusted or found")
+        self._use_summary_names()
         self._compare_summary()
 
     def _compare_summary(self) -> None:
@@ -592,32 +653,51 @@ class RecoverReport:
 
 
 def recover(path: str | Path, out: str | Path) -> RecoverReport:
-    """``mcap recover``: rewrite every whole message of ``path`` into a finished, indexed ``out``."""
+    """``mcap recover``: rewrite every whole message of ``path`` into a finished, indexed
+    ``out``, which must not exist (it is written aside and linked into place, never over
+    a file that appeared meanwhile)."""
     contents = read(path)
     out = Path(out)
     if out.resolve() == Path(path).resolve():
-        raise MapleAgentError(f"recover writes a new file; {out} is the input", hint="Pass another output path.")
-    tmp = out.with_name(out.name + ".partial")
-    with open(tmp, "wb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
-        library = contents.report.library or "unknown writer"
-        writer.start(profile=contents.report.profile, library=f"{library}; recovered by maple-agent")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for message in contents.messages:
-            channel = contents.channels.get(message.channel_id)
-            if channel is None:
-                continue
-            if channel.id not in channel_ids:
-                schema = contents.schemas.get(channel.schema_id)
-                if schema is not None and schema.id not in schema_ids:
-                    schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                channel_ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), channel.metadata
-                )
-            writer.add_message(
-                channel_ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence
+        raise ToolInputError(f"recover writes a new file; {out} is the input", hint="Pass another output path.")
+    if out.exists() or out.is_symlink():
+        raise ToolInputError(f"{out} already exists; recover never overwrites a file", hint="Pass a path that does not exist yet.")
+    handle, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
+    tmp = Path(name)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            messages, channels = _rewrite(contents, stream)
+        os.link(tmp, out)  # fails, rather than overwrites, if ``out`` appeared meanwhile
+    except FileExistsError:
+        raise ToolInputError(f"{out} appeared while recovering; recover never overwrites a file", hint="Pass a path that does not exist yet.") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+    return RecoverReport(str(path), str(out), messages, channels, list(contents.report.problems))
+
+
+def _rewrite(contents: McapContents, stream) -> tuple[int, int]:
+    """Every message whose channel is known, with its schema and channel, as a finished MCAP;
+    returns (messages, channels) written."""
+    written = 0
+    writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
+    library = contents.report.library or "unknown writer"
+    writer.start(profile=contents.report.profile, library=f"{library}; recovered by maple-agent")
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    for message in contents.messages:
+        channel = contents.channels.get(message.channel_id)
+        if channel is None:
+            continue
+        if channel.id not in channel_ids:
+            schema = contents.schemas.get(channel.schema_id)
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            channel_ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), channel.metadata
             )
-        writer.finish()
-    tmp.replace(out)
-    return RecoverReport(str(path), str(out), len(contents.messages), len(channel_ids), list(contents.report.problems))
+        writer.add_message(
+            channel_ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence
+        )
+        written += 1
+    writer.finish()
+    return written, len(channel_ids)
