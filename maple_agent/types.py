@@ -68,7 +68,10 @@ class Pose:
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _finite("position", self.position, (3,)))
         quat = _finite("quaternion", self.quat, (4,))
-        norm = np.linalg.norm(quat)
+        with np.errstate(over="ignore"):
+            norm = np.linalg.norm(quat)
+        if not np.isfinite(norm):  # 1e200 squared overflows: dividing by inf would give a zero quaternion
+            raise ToolInputError(f"quaternion {quat.tolist()} is too large to normalise; give a unit quaternion (w, x, y, z)")
         if norm < 1e-6:
             raise ToolInputError("quaternion must not be zero")
         object.__setattr__(self, "quat", quat / norm)

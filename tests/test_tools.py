@@ -21,6 +21,8 @@ from hypothesis import strategies as st
 
 from maple_agent import cli
 from maple_agent.control.motions import Motions
+from maple_agent.episode.audit import read_episode
+from maple_agent.episode.recorder import EpisodeRecorder
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.registry import (
     REGISTRY,
@@ -178,19 +180,36 @@ JSON_VALUES = st.recursive(
 )
 
 
+# Hostile values, built once: each is past a bound of the registry (digits, depth, size, JSON types).
+DEEP = json.loads("[" * 900 + "]" * 900)
+LOOP: dict = {}
+LOOP["again"] = LOOP
+HOSTILE_VALUES = [10**4400, -(10**4500), DEEP, LOOP, "x" * 200_000, {"k" * 200_000: 1}, {1: 2}, b"\xff", {1, 2}, object(),
+                  list(range(20_000))]
+HOSTILE_TEXTS = ["[" * 100_000 + "]" * 100_000, '{"k": ' + "[" * 5000 + "]" * 5000 + "}", '{"height_m": 1' + "0" * 4400 + "}",
+                 '{"k": ' + "9" * 4500 + "}", '{"position": [1e400, 0, 0]}', "\ufeff{}", '{"query": "' + "q" * 200_000 + '"}']
+HOSTILE_RAW = [*HOSTILE_TEXTS, b"\xff\xfe{", "\ud800".encode("utf-8", "surrogatepass"), LOOP, DEEP, 10**4400, object()]
+HOSTILE_NAMES = [10**4400, None, ["lift"], "x" * 100_000, "teleport", "LIFT", "lift\x00", ""]
+# Handles issued before the fixture's world.reset(): stale in the scene the calls meet.
+STALE = {"obs": "obs-fuzz-1", "mask": "mask-fuzz-2", "grasp": "grasp-fuzz-3"}
+
+
 @st.composite
 def bad_calls(draw):
-    """(tool name, raw args): wrong types, missing/extra fields, huge numbers, NaN, unknown handles, non-objects."""
+    """(tool name, raw args): wrong types, missing/extra fields, huge numbers, NaN, unknown or stale handles,
+    non-objects, and hostile values past the registry's bounds (4400-digit ints, 900-deep lists, 200 kB strings)."""
+    if draw(st.integers(0, 19)) == 0:
+        return draw(st.sampled_from(HOSTILE_NAMES)), draw(st.sampled_from([{}, None, "{}"]))
     tool = draw(st.sampled_from(list(REGISTRY)))
     props = tool.input_schema["properties"]
     required = tool.input_schema.get("required", [])
     args = dict(draw(st.sampled_from(tool.examples)))
     numeric = [(name, path) for name, prop in props.items() for path in _numeric_paths(prop)]
     handles = [name for name, prop in props.items() if _handle_kind(prop)]
-    kinds = ["extra", "not_object"] + (["wrong_type"] if props else [])
+    kinds = ["extra", "not_object", "hostile_field", "hostile_raw"] + (["wrong_type"] if props else [])
     kinds += ["missing"] if required else []
     kinds += ["huge", "nan"] if numeric else []
-    kinds += ["unknown_handle"] * 2 if handles else []
+    kinds += ["unknown_handle", "stale_handle"] if handles else []
     mutation = draw(st.sampled_from(kinds))
     if mutation == "extra":
         args[draw(st.text(min_size=1, max_size=10).filter(lambda k: k not in props))] = draw(JSON_VALUES)
@@ -212,6 +231,14 @@ def bad_calls(draw):
         kind = _handle_kind(props[name])
         episode = draw(st.from_regex(r"\A[A-Za-z0-9_-]{1,12}\Z"))
         args[name] = f"{kind}-{episode}-{draw(st.integers(1, 10**6))}"
+    elif mutation == "stale_handle":
+        name = draw(st.sampled_from(handles))
+        args[name] = STALE[_handle_kind(props[name])]
+    elif mutation == "hostile_field":
+        args[draw(st.sampled_from(sorted(props) or ["extra"]))] = draw(st.sampled_from(HOSTILE_VALUES))
+        return tool.name, args  # most of these cannot even be printed, let alone sent as JSON
+    elif mutation == "hostile_raw":
+        return tool.name, draw(st.sampled_from(HOSTILE_RAW))
     elif mutation == "not_object":
         return tool.name, draw(st.lists(JSON_VALUES, max_size=3) | st.integers() | st.sampled_from(["[1, 2]", "null", "{oops", "3", '"text"']))
     if draw(st.booleans()):
@@ -219,12 +246,24 @@ def bad_calls(draw):
     return tool.name, args
 
 
-def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(world):
-    toolbox = Toolbox(world, log_dir=None, checkpoint="/nonexistent.pt", episode_id="fuzz")
-    q0, t0 = world.arm_q(), world.time
+FUZZ_CALLS = 10_000
+
+
+def test_ten_thousand_hostile_calls_are_typed_logged_and_move_nothing(world, tmp_path):
+    """Seeded adversarial calls across every tool, logged by the real recorder: no call raises, none
+    succeeds, every one has its call and result record in the MCAP log, and the robot never moves."""
+    world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(world, log_dir=None, recorder=EpisodeRecorder(tmp_path / "fuzz.mcap", {"episode_id": "fuzz"}),
+                      checkpoint="/nonexistent.pt", episode_id="fuzz")
+    observation_id = toolbox.observe(cameras=["overhead"]).observation_id
+    toolbox.add_mask(observation_id, np.ones(world.observe(("overhead",)).view("overhead").depth.shape))
+    toolbox.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), observation_id)
+    assert sorted(toolbox.store.handles()) == sorted(STALE.values())
+    world.reset(seed=10, split="seen", n_objects=4)  # every handle above is now of an earlier scene
+    q0, t0, first = world.arm_q(), world.time, toolbox.last_step + 1
     kinds: dict[str, int] = {}
 
-    @settings(max_examples=1000, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=FUZZ_CALLS, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
     @given(bad_calls())
     def check(call):
         name, args = call
@@ -232,14 +271,57 @@ def test_a_thousand_bad_calls_give_typed_errors_and_move_nothing(world):
         assert result["ok"] is False, (name, args, result)
         error = result["error"]
         assert set(error) == {"kind", "message", "hint"} and error["message"]
-        assert error["kind"] in ("invalid_input", "unknown_handle"), (name, args, error)
-        json.dumps(result, allow_nan=False)
+        assert error["kind"] in ("invalid_input", "unknown_handle", "unknown_tool"), (name, error)
+        assert len(json.dumps(result, allow_nan=False)) < 2000, "an error echoed its input"
         kinds[error["kind"]] = kinds.get(error["kind"], 0) + 1
 
     check()
-    assert sum(kinds.values()) >= 1000 and kinds.get("unknown_handle", 0) > 50
     assert world.time == t0 and np.array_equal(world.arm_q(), q0), "bad input moved the robot"
+    stale = toolbox.call("verify_grasp", {"grasp_id": STALE["grasp"]})["error"]
+    assert stale["kind"] == "unknown_handle" and "stale" in stale["message"]
     assert toolbox.call("observe", {"cameras": ["overhead"]})["ok"]  # and the world is still usable
+    toolbox.close()
+    steps = {s.step: s for s in read_episode(tmp_path / "fuzz.mcap").steps}
+    calls = range(first, toolbox.last_step + 1)
+    assert sum(kinds.values()) >= FUZZ_CALLS, kinds
+    assert kinds["unknown_handle"] > FUZZ_CALLS // 20 and kinds["unknown_tool"] >= len(HOSTILE_NAMES), kinds
+    assert [n for n in calls if n not in steps or steps[n].result is None] == [], "calls missing from the log"
+
+
+def test_the_reported_attacks_come_back_typed_with_their_call_records(world, tmp_path):
+    toolbox = Toolbox(world, log_dir=None, recorder=EpisodeRecorder(tmp_path / "a.mcap", {"episode_id": "attacks"}),
+                      checkpoint="/nonexistent.pt", episode_id="attacks")
+    attacks = [("lift", {"height_m": 10**4400}), ("lift", '{"height_m": 1' + "0" * 4400 + "}"),
+               ("detect_grasp", {"query": "the can", "k": 10**4500}), ("lift", "[" * 100_000 + "]" * 100_000),
+               ("observe", {"cameras": DEEP}), ("detect_grasp", {"query": "q" * 10_000_000})]
+    for name, args in attacks:
+        error = toolbox.call(name, args)["error"]
+        assert error["kind"] == "invalid_input" and len(error["message"]) < 700, (name, error)
+    toolbox.close()
+    steps = read_episode(tmp_path / "a.mcap").steps
+    assert [s.tool for s in steps] == [name for name, _ in attacks] and all(s.ok is False for s in steps)
+    assert all(len(json.dumps(s.args)) < 5000 for s in steps), "a 10 MB query went into the log whole"
+
+
+def test_handles_do_not_outlive_a_reset_of_the_world(world):
+    world.reset(seed=10, split="seen", n_objects=4)
+    toolbox = Toolbox(world, log_dir=None, episode_id="reset")
+    observation_id = toolbox.observe(cameras=["overhead"]).observation_id
+    grasp_id = toolbox.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), observation_id)
+    world.reset(seed=11, split="seen", n_objects=4)
+    t0 = world.time
+    for name, args in [("execute_grasp", {"grasp_id": grasp_id}), ("detect_grasp", {"query": "the can", "observation_id": observation_id})]:
+        error = toolbox.call(name, args)["error"]
+        assert error["kind"] == "unknown_handle" and "stale" in error["message"] and "observe again" in error["hint"]
+    assert world.time == t0, "a grasp of the previous scene moved the arm"
+    fresh = toolbox.observe(cameras=["overhead"]).observation_id
+    assert fresh != observation_id and toolbox.store.observation(fresh)
+
+
+def test_a_quaternion_too_large_to_normalise_is_refused():
+    with pytest.raises(ToolInputError, match="too large"):
+        Pose(np.zeros(3), np.array([1e200, 0.0, 0.0, 0.0]))
+    assert np.allclose(Pose(np.zeros(3), np.array([1e150, 0.0, 0.0, 0.0])).quat, [1, 0, 0, 0])
 
 
 def test_handles_are_checked_by_kind_and_episode(world):

@@ -41,6 +41,7 @@ if TYPE_CHECKING:
     from maple_agent.world.world import World
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+MAX_MESSAGE_CHARS = 600  # an error message or hint is cut here, so it never echoes a long input whole
 TOOL_NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 # Names a tool may not take: they are the Toolbox's own methods.
 RESERVED_NAMES = frozenset({"call", "tools", "close", "log", "skill", "available", "add_grasp", "add_mask", "history",
@@ -191,6 +192,10 @@ def _path(parts: Iterable[Any]) -> str:
     return text
 
 
+def _where(trail: tuple[Any, ...]) -> str:
+    return f"field {clip(_path(trail), 120)!r}: " if trail else ""
+
+
 def jsonschema_error(error: jsonschema.ValidationError) -> ToolInputError:
     where = _path(error.absolute_path)
     field = f"field {where!r}: " if where else ""
@@ -207,32 +212,96 @@ def pydantic_error(error: pydantic.ValidationError, what: str = "field") -> Tool
     return ToolInputError("; ".join(problems) + more)
 
 
+def clip(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how long it was: errors never echo a huge input."""
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
+
+
 def error_result(error: BaseException) -> dict:
     """The typed error result for anything a tool raised."""
     if isinstance(error, MapleAgentError):
-        return {"ok": False, "error": error.to_dict()}
+        found = error.to_dict()
+        return {"ok": False, "error": {**found, "message": clip(found["message"]), "hint": clip(found["hint"])}}
     return {
         "ok": False,
         "error": {
             "kind": "internal",
-            "message": f"{type(error).__name__}: {error}",
+            "message": clip(f"{type(error).__name__}: {error}"),
             "hint": "This is a bug in maple-agent, not in your call; please report it with the episode log.",
         },
     }
 
 
+# -- bounds on untrusted arguments ------------------------------------------------------------
+# A real call is well under a kilobyte and the deepest tool schema nests two levels; past these,
+# arguments are refused before anything (jsonschema, pydantic, the log) walks them recursively.
+MAX_ARGS_CHARS = 100_000
+MAX_ARGS_DEPTH = 16
+MAX_ARGS_NODES = 10_000
+MAX_INT_DIGITS = 100  # Python refuses to even print an int past 4300 digits
+_MAX_INT_BITS = 333  # 10**100 has 333 bits
+JSON_SCALARS = (str, int, float, bool, type(None))
+
+
+def _json_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ToolInputError(f"arguments hold an integer of {len(text.lstrip('-'))} digits; at most {MAX_INT_DIGITS} are accepted")
+    return int(text)
+
+
+def loads_bounded(text: str | bytes | bytearray) -> Any:
+    """``json.loads`` that refuses, as ``ToolInputError``, text too long, nested too deep or
+    holding an integer too long to convert (where ``json.loads`` raises RecursionError or ValueError)."""
+    if len(text) > MAX_ARGS_CHARS:
+        raise ToolInputError(f"arguments are {len(text)} characters of JSON; at most {MAX_ARGS_CHARS} are accepted")
+    try:
+        return json.loads(text, parse_int=_json_int)
+    except RecursionError:
+        raise ToolInputError(f"arguments nest deeper than {MAX_ARGS_DEPTH} levels") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ToolInputError(f"arguments are not valid JSON: {error}") from None
+
+
+def check_bounds(value: Any) -> None:
+    """Refuse a value too deep, too big or not made of JSON types, walking it without recursion."""
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(value, ())]
+    nodes = chars = 0
+    while stack:
+        node, trail = stack.pop()
+        if len(trail) > MAX_ARGS_DEPTH:
+            raise ToolInputError(f"{_where(trail)}arguments nest deeper than {MAX_ARGS_DEPTH} levels")
+        if isinstance(node, (dict, list, tuple)):
+            nodes += len(node)
+            if nodes > MAX_ARGS_NODES:
+                raise ToolInputError(f"arguments hold more than {MAX_ARGS_NODES} values")
+            if isinstance(node, dict):
+                bad_key = next((k for k in node if not isinstance(k, str)), None)
+                if bad_key is not None:
+                    raise ToolInputError(f"{_where(trail)}object keys must be strings, got {type(bad_key).__name__}")
+                chars += sum(map(len, node))
+                stack.extend((item, (*trail, key)) for key, item in node.items())
+            else:
+                stack.extend((item, (*trail, i)) for i, item in enumerate(node))
+        elif isinstance(node, str):
+            chars += len(node)
+        elif isinstance(node, int) and not isinstance(node, bool) and node.bit_length() > _MAX_INT_BITS:
+            raise ToolInputError(f"{_where(trail)}an integer of more than {MAX_INT_DIGITS} digits is not accepted")
+        elif not isinstance(node, JSON_SCALARS):
+            raise ToolInputError(f"{_where(trail)}a {type(node).__name__} is not a JSON value")
+        if chars > MAX_ARGS_CHARS:
+            raise ToolInputError(f"arguments hold more than {MAX_ARGS_CHARS} characters of text")
+
+
 def parse_raw_args(raw: Any) -> dict:
     """Arguments as a dict: ``None`` is ``{}``, a JSON string is parsed (twice when it was
-    encoded twice, as some LLMs send it), anything else must be an object."""
+    encoded twice, as some LLMs send it), anything else must be an object within the bounds."""
     if raw is None:
         return {}
     for _ in range(2):
         if not isinstance(raw, (str, bytes, bytearray)):
             break
-        try:
-            raw = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise ToolInputError(f"arguments are not valid JSON: {error}") from None
+        raw = loads_bounded(raw)
+    check_bounds(raw)
     if not isinstance(raw, dict):
         raise ToolInputError(f"arguments must be a JSON object, got {type(raw).__name__}")
     return raw
@@ -258,8 +327,8 @@ def decode_json_fields(args: dict, schema: dict) -> dict:
     for key, value in args.items():
         if isinstance(value, str) and key in properties and not _accepts_string(properties[key]):
             try:
-                decoded[key] = json.loads(value)
-            except json.JSONDecodeError:
+                decoded[key] = loads_bounded(value)
+            except ToolInputError:
                 pass
     return decoded
 
@@ -319,6 +388,7 @@ class Skill:
     def parse(self, raw: Any) -> ToolInput:
         """Raw arguments to the input model, or ``ToolInputError`` naming the offending field."""
         args = decode_json_fields(parse_raw_args(raw), self.input_schema)
+        check_bounds(args)  # a field decoded from JSON text is bounded like the rest
         error = jsonschema.exceptions.best_match(self.validator.iter_errors(args))
         if error is not None:
             raise jsonschema_error(error)
@@ -387,8 +457,10 @@ class Registry:
         return skill
 
     def get(self, name: str) -> Skill:
-        if not isinstance(name, str) or name not in self._skills:
-            raise UnknownTool(f"no tool named {name!r}; tools: {', '.join(self._skills)}")
+        if not isinstance(name, str):
+            raise UnknownTool(f"a tool name is a string, got {type(name).__name__}; tools: {', '.join(self._skills)}")
+        if name not in self._skills:
+            raise UnknownTool(f"no tool named {clip(repr(name), 80)}; tools: {', '.join(self._skills)}")
         return self._skills[name]
 
     def __contains__(self, name: object) -> bool:

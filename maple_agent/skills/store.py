@@ -5,8 +5,9 @@ Observations, masks and grasp candidates are kept per episode and named by handl
 returns handles, so an LLM never sees a megabyte of pixels, and every stored item can be
 logged once, when it is stored (listeners are told; the Toolbox feeds the recorder).
 
-A handle of another episode, of the wrong kind, or one that was never issued is a typed
-``HandleError`` (kind ``unknown_handle``), never a lookup that silently picks something.
+A handle of another episode, of the wrong kind, of a scene before the last ``world.reset()``,
+or one that was never issued is a typed ``HandleError`` (kind ``unknown_handle``), never a
+lookup that silently picks something.
 """
 
 from __future__ import annotations
@@ -70,9 +71,13 @@ class HeldState:
 
 
 class HandleStore:
-    """Everything big of one episode, by handle."""
+    """Everything big of one episode, by handle.
 
-    def __init__(self, episode_id: str) -> None:
+    ``scene`` names the world's current scene (``World.resets``): when it changes, every
+    handle issued before is stale, refused rather than applied to a scene it never saw.
+    """
+
+    def __init__(self, episode_id: str, scene: Callable[[], int] = lambda: 0) -> None:
         self.episode_id = safe_episode_id(episode_id)
         self._items: dict[str, Any] = {}
         self._counter = 0
@@ -80,6 +85,20 @@ class HandleStore:
         self.listeners: list[Callable[[str, str, Any], None]] = []  # (kind, handle, value)
         self.held: HeldState | None = None
         self.last_observation_id: str | None = None
+        self._scene = scene
+        self._scene_seen = scene()
+        self._first_of_scene = 1  # handles numbered below this belong to an earlier scene
+
+    def sync(self) -> None:
+        """Forget everything of an earlier scene once the world was reset (the hand is empty again)."""
+        current = self._scene()
+        if current != self._scene_seen:
+            self._scene_seen = current
+            self._first_of_scene = self._counter + 1
+            self._items.clear()
+            self._reserved.clear()
+            self.held = None
+            self.last_observation_id = None
 
     def __len__(self) -> int:
         return len(self._items)
@@ -91,6 +110,7 @@ class HandleStore:
         """A fresh handle to fill later (so items stored meanwhile can refer to it)."""
         if kind not in KINDS:
             raise ValueError(f"unknown handle kind {kind!r}")
+        self.sync()
         self._counter += 1
         handle = f"{kind}-{self.episode_id}-{self._counter}"
         self._reserved[handle] = kind
@@ -142,13 +162,19 @@ class HandleStore:
         match = HANDLE.match(handle)
         if not match:
             raise HandleError(f"{handle!r} is not a handle; handles look like '{kind}-{self.episode_id}-1'")
-        prefix, episode, _ = match.groups()
+        prefix, episode, number = match.groups()
         if prefix != kind:
             raise HandleError(f"{handle!r} is a {prefix} handle where a {kind} handle is needed")
         if episode != self.episode_id:
             raise HandleError(
                 f"{handle!r} belongs to episode {episode!r}, not to this episode {self.episode_id!r}",
                 hint="Handles do not survive their episode; observe again in this one.",
+            )
+        self.sync()
+        if handle not in self._items and int(number) < self._first_of_scene:
+            raise HandleError(
+                f"{handle!r} is stale: it belongs to a scene before the world was reset",
+                hint="Handles do not survive world.reset(); observe again in the new scene.",
             )
         if handle not in self._items:
             raise HandleError(f"{handle!r} was never issued in episode {self.episode_id!r}")

@@ -36,6 +36,8 @@ from maple_agent.skills.registry import (
     Registry,
     Skill,
     SkillContext,
+    check_bounds,
+    clip,
     error_result,
     parse_raw_args,
 )
@@ -49,6 +51,7 @@ log = logging.getLogger("maple_agent")
 log.addHandler(logging.NullHandler())  # a library logs; the application decides where to
 
 CHECKPOINT_ENV = "MAPLE_AGENT_CHECKPOINT"  # overrides the shipped checkpoint when no checkpoint= is given
+LOGGED_RAW_CHARS = 4096  # refused raw arguments are logged up to here: the record stays, a 10 MB attack does not
 UNKNOWN_TOOL_SCHEMA = {"type": "object", "description": "arguments of an unknown tool"}
 
 
@@ -118,11 +121,28 @@ def _jsonable(args: Any) -> Any:
 
 def _logged_args(args: Any) -> dict:
     """The call's arguments as the log keeps them: always an object (a JSON string parsed;
-    anything that is not an object under ``_raw``)."""
+    anything refused under ``_raw``, clipped when long or too deep to log, with why)."""
     try:
         return _jsonable(parse_raw_args(args))
-    except MapleAgentError:
-        return {"_raw": _jsonable(args.decode("utf-8", "replace") if isinstance(args, (bytes, bytearray)) else args)}
+    except MapleAgentError as error:
+        return {"_raw": _logged_raw(args), "_refused": clip(error.message)}
+
+
+def _logged_raw(args: Any) -> Any:
+    if isinstance(args, (bytes, bytearray)):
+        args = args.decode("utf-8", "replace")
+    if isinstance(args, str):
+        return clip(args, LOGGED_RAW_CHARS)
+    try:
+        check_bounds(args)
+    except ToolInputError:
+        return f"<{type(args).__name__} out of bounds>"
+    return _jsonable(args)
+
+
+def _logged_name(name: Any) -> str:
+    """The tool name as logged: a string, short, whatever the caller passed."""
+    return clip(name, 100) if isinstance(name, str) else f"<{type(name).__name__}>"
 
 
 class Toolbox:
@@ -166,7 +186,7 @@ class Toolbox:
         self.episode_id = safe_episode_id(episode_id) if episode_id is not None else new_episode_id()
         self.checkpoint_path = resolve_checkpoint(checkpoint)
         self.motions = motions or Motions(world)
-        self.store = HandleStore(self.episode_id)
+        self.store = HandleStore(self.episode_id, scene=lambda: world.resets)
         self.history: list[CallRecord] = []
         self._step = 0
         self._last_state_time = -np.inf
@@ -260,6 +280,7 @@ class Toolbox:
         """Run tool ``name`` with raw JSON ``args`` (a dict or a JSON string); always a result dict."""
         self._step += 1
         step = self._step
+        self.store.sync()  # a reset of the world since the last call retires every handle
         try:
             skill = self.registry.get(name)
             if self.allow is not None and name not in self.allow:
@@ -269,19 +290,19 @@ class Toolbox:
             result = error_result(error)
         input_schema = skill.input_schema if skill else UNKNOWN_TOOL_SCHEMA
         result_schema = skill.result_schema if skill else ERROR_RESULT_SCHEMA
-        logged_args = _logged_args(args)
-        self._record("tool_call", step, str(name), logged_args, attempt, parent, input_schema)
+        logged_args, logged_name = _logged_args(args), _logged_name(name)
+        self._record("tool_call", step, logged_name, logged_args, attempt, parent, input_schema)
         start = time.perf_counter()
         if skill is not None:
             result = skill.run(self.context, args)
         duration = time.perf_counter() - start
-        self._record("tool_result", step, str(name), result, duration, result_schema)
+        self._record("tool_result", step, logged_name, result, duration, result_schema)
         if self.recorder is not None and skill is not None and not skill.annotations.reads_only:
             self._robot_state()  # the state after every motion step, for replay
-        self.history.append(CallRecord(step, str(name), logged_args, attempt, parent, result, duration))
+        self.history.append(CallRecord(step, logged_name, logged_args, attempt, parent, result, duration))
         if not result["ok"]:
             error = result["error"]
-            self.log("warning", f"step {step} {name} failed: {error['kind']}: {error['message']}")
+            self.log("warning", f"step {step} {logged_name} failed: {error['kind']}: {error['message']}")
         return result
 
     @property

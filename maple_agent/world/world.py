@@ -112,6 +112,7 @@ class World:
         self.data: mujoco.MjData | None = None
         self._rig: CameraRig | None = None
         self._snapshot_index = None
+        self.resets = 0  # scenes built so far: whatever refers to an earlier one is stale
 
     # -- lifecycle ---------------------------------------------------------------------
     def reset(self, seed: int, split: str = "seen", n_objects: int = 1, scene: SceneSpec | None = None) -> SceneSpec:
@@ -119,6 +120,7 @@ class World:
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
             raise ToolInputError(f"seed must be an integer, got {seed!r}")
         self.scene = scene if scene is not None else sample_scene(int(seed), split, n_objects)
+        self.resets += 1
         self.model = build_scene_spec(self.robot, self.scene).compile()
         self.data = mujoco.MjData(self.model)
         self._index_model()
