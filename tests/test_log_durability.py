@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -219,3 +220,79 @@ def test_recover_never_overwrites_an_earlier_unfinished_copy(tmp_path, capsys):
     assert mcap_scan.scan(path).ok
     with pytest.raises(ToolInputError, match="never overwrites"):
         mcap_scan.recover(path.with_name(path.name + ".unfinished.2"), precious)
+
+
+# -- audit never tracebacks --------------------------------------------------------------------
+def _stepless_log(path: Path) -> Path:
+    """A valid MCAP from another writer: its /tool/call and /tool/result JSON lack ``step``."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        schema = writer.register_schema("loose", "jsonschema", b'{"type": "object"}')
+        for topic, body in (("/tool/call", {"tool": "observe", "args": {}}), ("/tool/result", {"tool": "observe", "ok": True})):
+            channel = writer.register_channel(topic, "json", schema)
+            writer.add_message(channel, log_time=1_700_000_000_000_000_000, data=json.dumps(body).encode(), publish_time=0)
+        writer.finish()
+    return path
+
+
+def test_a_log_whose_calls_lack_a_step_is_audited_with_a_warning(tmp_path, capsys):
+    from maple_agent.cli import main
+
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    stepless = _stepless_log(folder / "other-writer.mcap")
+    _finished_log(folder, "ours.mcap")
+    capsys.readouterr()
+    assert main(["audit", str(stepless), "--json"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert report["timeline"] == []
+    schema_check = next(c for c in report["checks"] if c["name"].startswith("messages validate"))
+    assert schema_check["ok"] is False and "/tool/call #0: it has no 'step'; left out" in schema_check["detail"]
+    assert main(["audit", str(stepless), "--export", str(tmp_path / "frames")]) == 1
+    assert "exported 0 frames" in capsys.readouterr().out
+    assert main(["audit", str(folder), "--json"]) == 0
+    rows = {row["file"]: row for row in json.loads(capsys.readouterr().out)}
+    assert set(rows) == {"other-writer.mcap", "ours.mcap"}
+    assert "no 'step'" in rows["other-writer.mcap"]["problem"] and rows["ours.mcap"]["success"] is True
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file"])
+def test_export_to_a_file_or_under_one_is_a_typed_error(tmp_path, capsys, where):
+    from maple_agent.cli import main
+
+    path = _finished_log(tmp_path)
+    taken = tmp_path / "taken.png"
+    taken.write_bytes(b"not a folder")
+    target = taken if where == "a file" else taken / "frames"
+    capsys.readouterr()
+    assert main(["audit", str(path), "--export", str(target)]) == 2
+    error = json.loads(capsys.readouterr().err)["error"]
+    assert error["kind"] == "export" and str(taken) in error["message"]
+    assert taken.read_bytes() == b"not a folder"
+
+
+def test_camera_names_cannot_point_exported_files_outside_the_folder(tmp_path, capsys):
+    sys.path.insert(0, str(TESTS))
+    from test_episode import synthetic_view
+
+    from maple_agent.cli import main
+    from maple_agent.episode.recorder import EpisodeRecorder
+    from maple_agent.types import Observation
+
+    path = tmp_path / "sly.mcap"
+    evil = "../../evil"
+    with EpisodeRecorder(path, {"episode_id": "sly"}) as recorder:
+        recorder.tool_call(0, "observe", {}, 1, None, {"type": "object"})
+        recorder.observation("obs-0", Observation(0.0, {evil: synthetic_view(evil), "overhead": synthetic_view("overhead")}, np.zeros(7), 0.08))
+        recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.0, {"type": "object"})
+    out = tmp_path / "deep" / "frames"
+    capsys.readouterr()
+    assert main(["audit", str(path), "--export", str(out), "--json"]) == 0
+    export = json.loads(capsys.readouterr().out)["export"]
+    on_disk = sorted(p.name for p in out.iterdir())
+    assert sorted([Path(f).name for f in export["frames"]] + ["contact-sheet.png"]) == on_disk and len(export["frames"]) == 2
+    assert all(Path(f).resolve().parent == out.resolve() for f in export["frames"])
+    assert [p.parent for p in tmp_path.glob("**/*evil*")] == [out]  # the only such file is inside the folder

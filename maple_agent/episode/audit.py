@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from functools import lru_cache
@@ -190,6 +191,7 @@ class Episode:
     contents: mcap_scan.McapContents
     orphan_results: list[int] = field(default_factory=list)
     duplicate_steps: list[int] = field(default_factory=list)
+    malformed: list[str] = field(default_factory=list)  # records left out, and why
     _raw: dict = field(default_factory=dict, repr=False)
 
     # -- identity and outcome ---------------------------------------------------------------
@@ -319,8 +321,13 @@ class Episode:
         found = self._raw.get((topic, sequence))
         if found is None:
             raise ToolInputError(f"the log has no {topic} message #{sequence}")
-        schema = self.contents.schemas[self.contents.channels[found.channel_id].schema_id]
-        return decode_protobuf(schema, found.data)
+        schema = self.contents.schemas.get(self.contents.channels[found.channel_id].schema_id)
+        if schema is None or schema.encoding != "protobuf":
+            raise ToolInputError(f"the log's {topic} has no protobuf schema to decode it with")
+        try:
+            return decode_protobuf(schema, found.data)
+        except Exception as error:  # noqa: BLE001 - protobuf's DecodeError and descriptor errors alike
+            raise ToolInputError(f"the log's {topic} message #{sequence} does not decode as {schema.name} ({type(error).__name__})") from None
 
     def observation_record(self, observation_id: str) -> ObservationRecord:
         for record in self.observations:
@@ -329,25 +336,26 @@ class Episode:
         raise ToolInputError(f"no observation {observation_id!r} in {self.path.name}; have {[o.observation_id for o in self.observations]}")
 
     def view(self, observation_id: str, camera: str = "overhead") -> CameraView:
+        """One camera of a logged observation; ``ToolInputError`` when the log cannot give it whole."""
         record = self.observation_record(observation_id)
         if camera not in record.cameras:
             raise ToolInputError(f"observation {observation_id!r} has no camera {camera!r}; have {list(record.cameras)}")
         image = self._message(f"/camera/{camera}/image", record.index)
         bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
-        depth = raw_image_array(self._message(f"/camera/{camera}/depth", record.index)).astype(np.float32)
+        if bgr is None:
+            raise ToolInputError(f"observation {observation_id!r} / {camera}: the logged image does not decode as {image.format or 'an image'}")
         try:
-            ids = raw_image_array(self._message(f"/camera/{camera}/instances", record.index)).astype(np.int32)
-        except ToolInputError:
-            ids = np.zeros(depth.shape, np.int32)
-        pose = record.poses[camera]
-        return CameraView(
-            name=camera,
-            rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-            depth=depth,
-            instance_ids=ids,
-            intrinsics=CameraIntrinsics(**{k: (int(v) if k in ("width", "height") else float(v)) for k, v in record.intrinsics[camera].items()}),
-            pose=Pose(np.asarray(pose["position"]), np.asarray(pose["quat_wxyz"])),
-        )
+            depth = raw_image_array(self._message(f"/camera/{camera}/depth", record.index)).astype(np.float32)
+            try:
+                ids = raw_image_array(self._message(f"/camera/{camera}/instances", record.index)).astype(np.int32)
+            except ToolInputError:
+                ids = np.zeros(depth.shape, np.int32)
+            pose = record.poses[camera]
+            intrinsics = CameraIntrinsics(**{k: (int(v) if k in ("width", "height") else float(v)) for k, v in record.intrinsics[camera].items()})
+            pose = Pose(np.asarray(pose["position"], float), np.asarray(pose["quat_wxyz"], float))
+        except (KeyError, TypeError, ValueError) as error:
+            raise ToolInputError(f"observation {observation_id!r} / {camera}: its depth, pose or intrinsics in the log are not usable ({error!r})") from None
+        return CameraView(name=camera, rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth=depth, instance_ids=ids, intrinsics=intrinsics, pose=pose)
 
     def observation(self, observation_id: str) -> Observation:
         record = self.observation_record(observation_id)
@@ -373,14 +381,87 @@ class Episode:
         return earlier[-1] if earlier else None
 
 
+class _Malformed(Exception):
+    """A JSON record that parses but lacks a field the reader needs (or has the wrong type)."""
+
+
+def _need(body: Any, key: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
+    """``body[key]`` if it is a ``kind`` (``default`` when absent, if given), else ``_Malformed``."""
+    if not isinstance(body, dict):
+        raise _Malformed(f"the record is a JSON {type(body).__name__}, not an object")
+    if key not in body:
+        if default is not ...:
+            return default
+        raise _Malformed(f"it has no {key!r}")
+    value = body[key]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        raise _Malformed(f"its {key!r} is {type(value).__name__}, not {' or '.join(k.__name__ for k in kinds)}")
+    return value
+
+
+_NUMBER = (int, float)
+_OPTIONAL_INT = (int, type(None))
+
+
+def _call(body: Any) -> dict:
+    return {
+        "step": _need(body, "step", int),
+        "tool": _need(body, "tool", str),
+        "attempt": _need(body, "attempt", int, 1),
+        "parent": _need(body, "parent", _OPTIONAL_INT, None),
+        "args": _need(body, "args", dict, {}),
+    }
+
+
+def _result(body: Any) -> dict:
+    return {
+        "step": _need(body, "step", int),
+        "ok": _need(body, "ok", bool),
+        "result": _need(body, "result", (dict, type(None)), None),
+        "error": _need(body, "error", (dict, type(None)), None),
+        "duration_s": _need(body, "duration_s", (*_NUMBER, type(None)), None),
+    }
+
+
+def _observation(body: Any, log_time: int) -> ObservationRecord:
+    cameras = tuple(_need(body, "cameras", list))
+    if not all(isinstance(c, str) for c in cameras):
+        raise _Malformed("its 'cameras' are not all strings")
+    return ObservationRecord(
+        _need(body, "observation_id", str), _need(body, "index", int), _need(body, "step", _OPTIONAL_INT, None),
+        float(_need(body, "time", _NUMBER)), cameras, _need(body, "poses", dict), _need(body, "intrinsics", dict),
+        tuple(float(v) for v in _need(body, "joint_positions", list)), float(_need(body, "jaw_width", _NUMBER)), log_time,
+    )
+
+
+def _perception(body: Any, log_time: int) -> PerceptionRecord:
+    return PerceptionRecord(
+        _need(body, "mask_id", str), _need(body, "index", int), _need(body, "camera", str), _need(body, "step", _OPTIONAL_INT, None),
+        _need(body, "observation_id", (str, type(None)), None), _need(body, "query", (str, type(None)), None),
+        _need(body, "has_quality", bool), _need(body, "grasps", (dict, list)), log_time,
+    )
+
+
+def _sim_state(body: Any, log_time: int) -> SimState:
+    data = base64.b64decode(_need(body, "data", str), validate=True)
+    state = np.frombuffer(data, dtype=np.dtype(_need(body, "dtype", str, "<f8"))).copy()
+    return SimState(float(_need(body, "sim_time", _NUMBER)), _need(body, "step", _OPTIONAL_INT, None), _need(body, "spec", str), state, log_time)
+
+
 def read_episode(path: str | Path) -> Episode:
-    """The episode in ``path`` as typed steps (as far as the file is whole; see ``.scan``)."""
+    """The episode in ``path`` as typed steps (as far as the file is whole; see ``.scan``).
+
+    A record that lacks a field it needs (another writer's log, a hand-made one) is left
+    out and named in ``malformed``, which the schema check reports: reading never fails
+    on what a valid MCAP file holds."""
     path = Path(path)
     contents = mcap_scan.read(path)
     meta: dict = {}
     calls: dict[int, tuple[dict, int]] = {}
     results: dict[int, tuple[dict, int]] = {}
     duplicates: list[int] = []
+    malformed: list[str] = []
     logs, observations, perceptions, states, joints = [], [], [], [], []
     schemas: dict[tuple[str, str], dict] = {}
     raw: dict = {}
@@ -393,37 +474,31 @@ def read_episode(path: str | Path) -> Episode:
         if channel.message_encoding == "json":
             try:
                 body = json.loads(message.data)
-            except ValueError:
+            except (ValueError, RecursionError):
                 continue  # reported by the schema check
-            if topic == "/episode/meta":
-                meta = body
-            elif topic == "/tool/schema":
-                schemas[(body["tool"], body["direction"])] = body["schema"]
-            elif topic == "/tool/call":
-                if body["step"] in calls:
-                    duplicates.append(body["step"])
-                calls[body["step"]] = (body, message.log_time)
-            elif topic == "/tool/result":
-                results[body["step"]] = (body, message.log_time)
-            elif topic == "/episode/observation":
-                observations.append(
-                    ObservationRecord(
-                        body["observation_id"], body["index"], body.get("step"), body["time"], tuple(body["cameras"]),
-                        body["poses"], body["intrinsics"], tuple(body["joint_positions"]), body["jaw_width"], message.log_time,
-                    )
-                )
-            elif topic == "/perception/grasps":
-                perceptions.append(
-                    PerceptionRecord(
-                        body["mask_id"], body["index"], body["camera"], body.get("step"), body.get("observation_id"),
-                        body.get("query"), body["has_quality"], body["grasps"], message.log_time,
-                    )
-                )
-            elif topic == "/sim/state":
-                state = np.frombuffer(base64.b64decode(body["data"]), dtype=body.get("dtype", "<f8")).copy()
-                states.append(SimState(body["sim_time"], body.get("step"), body["spec"], state, message.log_time))
-            elif topic == "/robot/joints":
-                joints.append({"log_time": message.log_time, **body})
+            try:
+                if topic == "/episode/meta":
+                    meta = body if isinstance(body, dict) else meta
+                elif topic == "/tool/schema":
+                    schemas[(_need(body, "tool", str), _need(body, "direction", str))] = _need(body, "schema", dict)
+                elif topic == "/tool/call":
+                    call = _call(body)
+                    if call["step"] in calls:
+                        duplicates.append(call["step"])
+                    calls[call["step"]] = (call, message.log_time)
+                elif topic == "/tool/result":
+                    result = _result(body)
+                    results[result["step"]] = (result, message.log_time)
+                elif topic == "/episode/observation":
+                    observations.append(_observation(body, message.log_time))
+                elif topic == "/perception/grasps":
+                    perceptions.append(_perception(body, message.log_time))
+                elif topic == "/sim/state":
+                    states.append(_sim_state(body, message.log_time))
+                elif topic == "/robot/joints" and isinstance(body, dict):
+                    joints.append({"log_time": message.log_time, **body})
+            except (_Malformed, ValueError, TypeError) as error:  # ValueError: bad base64 or dtype
+                malformed.append(f"{topic} #{message.sequence}: {error}; left out")
         elif topic == "/log":
             log_schema = log_schema or contents.schemas.get(channel.schema_id)
             if log_schema is not None:
@@ -466,6 +541,7 @@ def read_episode(path: str | Path) -> Episode:
         contents=contents,
         orphan_results=sorted(set(results) - set(calls)),
         duplicate_steps=duplicates,
+        malformed=malformed,
         _raw=raw,
     )
 
@@ -492,15 +568,20 @@ def _validation_failures(episode: Episode) -> tuple[int, list[str]]:
         if channel.message_encoding == "json":
             try:
                 body = json.loads(message.data)
-            except ValueError as error:
+            except (ValueError, RecursionError) as error:
                 failures.append(f"{channel.topic}: not JSON ({error})")
                 continue
             if schema is None or schema.encoding != "jsonschema":
                 failures.append(f"{channel.topic}: no JSON Schema registered")
                 continue
             if channel.id not in validators:
-                document = json.loads(schema.data)
-                validators[channel.id] = jsonschema.validators.validator_for(document)(document)
+                try:
+                    validators[channel.id] = _validator(json.loads(schema.data))
+                except (ValueError, TypeError, LookupError, RecursionError, jsonschema.exceptions.SchemaError) as bad:
+                    failures.append(f"{channel.topic}: its registered schema {schema.name!r} is not a usable JSON Schema ({type(bad).__name__})")
+                    validators[channel.id] = None  # said once for the channel
+            if validators[channel.id] is None:
+                continue
             error = jsonschema.exceptions.best_match(validators[channel.id].iter_errors(body))
             if error is not None:
                 failures.append(f"{channel.topic} #{message.sequence}: {error.message}")
@@ -524,13 +605,27 @@ def _validation_failures(episode: Episode) -> tuple[int, list[str]]:
             if payload is None or not schema:
                 continue
             checked += 1
-            if direction == "result" and "ok" in payload and "ok" not in schema.get("properties", {"ok": 1}):
+            properties = schema.get("properties") if isinstance(schema.get("properties"), dict) else {"ok": 1}
+            if direction == "result" and "ok" in payload and "ok" not in properties:
                 payload = {k: v for k, v in payload.items() if k != "ok"}
-            validator = jsonschema.validators.validator_for(schema)(schema)
-            error = jsonschema.exceptions.best_match(validator.iter_errors(payload))
+            try:
+                error = jsonschema.exceptions.best_match(_validator(schema).iter_errors(payload))
+            except (ValueError, TypeError, LookupError, RecursionError, jsonschema.exceptions.SchemaError) as bad:
+                failures.append(f"step {step.step} {step.tool}: its {direction} schema is not a usable JSON Schema ({type(bad).__name__})")
+                continue
             if error is not None:
                 failures.append(f"step {step.step} {step.tool} {direction}: {error.message}")
+    failures += episode.malformed
     return checked, failures
+
+
+def _validator(schema: Any):
+    """A validator of ``schema``, checked first (``SchemaError`` for one that is not a schema)."""
+    import jsonschema
+
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
 
 
 def _monotonic_failures(episode: Episode) -> list[str]:
@@ -629,7 +724,7 @@ def folder_table(folder: str | Path) -> list[dict]:
                 "success": episode.success,
                 "attempts": episode.attempts,
                 "duration_s": round(episode.duration_s, 3),
-                "problem": None if episode.scan.ok else "; ".join(episode.scan.problems)[:200],
+                "problem": "; ".join([*episode.scan.problems, *episode.malformed])[:200] or None,
             }
         )
     rows.sort(key=lambda row: row["started_at"] or "", reverse=True)
@@ -755,36 +850,71 @@ def _caption(image: np.ndarray, text: str) -> np.ndarray:
     return np.vstack([band, image])
 
 
+class ExportError(MapleAgentError):
+    """Frames could not be written where ``--export`` points."""
+
+    kind = "export"
+    default_hint = "Pass a folder (new or existing) on a writable disk with space; not a file, nor a path under one."
+
+
+def _file_stem(text: str) -> str:
+    """A name from the log (a camera's) made safe as part of a file name: no separators, no dots."""
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", text)[:40] or "_"
+
+
+def _export_folder(out_dir: str | Path) -> Path:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"--export {out}: that is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (NotADirectoryError, FileExistsError) as error:
+        raise ExportError(f"--export {out}: part of that path is a file, not a folder ({error.filename})") from None
+    except OSError as error:
+        raise ExportError(f"--export {out}: cannot make the folder: {error.strerror}") from None
+    return out.resolve()
+
+
 def export_frames(episode: Episode, out_dir: str | Path, columns: int = 4, thumb_width: int = 320) -> dict:
     """PNG frames (every camera of every observation; every mask with its grasps drawn on
-    the RGB it was predicted from) and a contact sheet of them all, in log order."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    the RGB it was predicted from) and a contact sheet of them all, in log order.
+
+    File names come from the log only through ``_file_stem``, so every file lands in
+    ``out_dir``; ``frames`` lists what was really written, ``skipped`` what the log could
+    not give (a frame that is not in it), each with why."""
+    out = _export_folder(out_dir)
     steps = {s.step: s for s in episode.steps}
     frames: list[tuple[int, str, np.ndarray]] = []
+    skipped: list[str] = []
     for record in episode.observations:
         for camera in record.cameras:
-            view = episode.view(record.observation_id, camera)
+            try:
+                view = episode.view(record.observation_id, camera)
+            except MapleAgentError as error:
+                skipped.append(f"{record.observation_id} / {camera}: {error.message}")
+                continue
             tool = steps[record.step].tool if record.step in steps else "?"
             image = _caption(cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR), f"step {record.step} {tool}: {record.observation_id} / {camera}")
-            frames.append((record.log_time, f"obs{record.index:02d}-{camera}", image))
+            frames.append((record.log_time, f"obs{record.index:02d}-{_file_stem(camera)}", image))
     for perception in episode.perceptions:
         record = episode.observation_of(perception)
         if record is None:
+            skipped.append(f"{perception.mask_id}: no observation of it in the log")
             continue
-        view = episode.view(record.observation_id, perception.camera)
+        try:
+            view = episode.view(record.observation_id, perception.camera)
+            mask = episode.mask(perception)
+        except MapleAgentError as error:
+            skipped.append(f"{perception.mask_id}: {error.message}")
+            continue
         ranked = grasps_2d(perception.grasps)
-        image = draw_perception(view.rgb, episode.mask(perception), ranked)
+        image = draw_perception(view.rgb, mask, ranked)
         tool = steps[perception.step].tool if perception.step in steps else "?"
         query = f" '{perception.query}'" if perception.query else ""
         image = _caption(image, f"step {perception.step} {tool}:{query} {perception.mask_id}, {len(ranked)} grasps")
-        frames.append((perception.log_time, f"mask{perception.index:02d}-{perception.camera}", image))
+        frames.append((perception.log_time, f"mask{perception.index:02d}-{_file_stem(perception.camera)}", image))
     frames.sort(key=lambda item: item[0])
-    written = []
-    for number, (_, stem, image) in enumerate(frames):
-        path = out / f"frame-{number:03d}-{stem}.png"
-        cv2.imwrite(str(path), image)
-        written.append(path)
+    written = [_write_png(out / f"frame-{number:03d}-{stem}.png", image) for number, (_, stem, image) in enumerate(frames)]
     sheet_path = None
     if frames:
         thumbs = []
@@ -798,9 +928,15 @@ def export_frames(episode: Episode, out_dir: str | Path, columns: int = 4, thumb
             row += [np.zeros((height, thumb_width, 3), np.uint8)] * (columns - len(row))
             rows.append(np.hstack(row))
         sheet = _caption(np.vstack(rows), f"{episode.episode_id}: {episode.task or ''}  success={episode.success}")
-        sheet_path = out / "contact-sheet.png"
-        cv2.imwrite(str(sheet_path), sheet)
-    return {"frames": [str(p) for p in written], "contact_sheet": str(sheet_path) if sheet_path else None}
+        sheet_path = _write_png(out / "contact-sheet.png", sheet)
+    return {"frames": [str(p) for p in written], "contact_sheet": str(sheet_path) if sheet_path else None, "skipped": skipped}
+
+
+def _write_png(path: Path, image: np.ndarray) -> Path:
+    """Write ``image``; ``ExportError`` if it did not reach the disk (OpenCV only returns False)."""
+    if not cv2.imwrite(str(path), image) or not path.is_file():
+        raise ExportError(f"could not write {path}")
+    return path
 
 
 # -- replay ----------------------------------------------------------------------------------

@@ -68,7 +68,11 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     else:
         print(audit.format_report(report))
         if "export" in report:
-            print(f"\nexported {len(report['export']['frames'])} frames and {report['export']['contact_sheet']}")
+            export = report["export"]
+            sheet = f" and the contact sheet {export['contact_sheet']}" if export["contact_sheet"] else ""
+            print(f"\nexported {len(export['frames'])} frames to {args.export}{sheet}")
+            for reason in export["skipped"]:
+                print(f"  warning: not exported: {reason}")
     failed = any(check["ok"] is False for check in report["checks"])
     failed = failed or report.get("replay", {}).get("match") is False
     return 1 if failed else 0
