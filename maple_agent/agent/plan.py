@@ -19,8 +19,11 @@ that is one reference takes the referred value with its type; references inside 
 string are interpolated; ``$${`` writes a literal ``${``). ``vars`` are the plan's own
 values (``${vars.query}``), overridable from the command line.
 
-Plans are data: YAML is read with ``safe_load``, references are paths (names, fields,
-integer indices), never expressions; nothing is evaluated or executed.
+Plans are data: YAML is read safely, references are paths (names, fields,
+integer indices), never expressions; nothing is evaluated or executed. A plan is also
+bounded (bytes, nesting, aliases, values once aliases are expanded, a key given twice,
+and the most tool calls its loops and retries can make), so a hostile file is refused
+with a ``PlanError`` before a world is built, never a hang or a traceback.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import copy
 import math
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -36,20 +40,27 @@ import pydantic
 import yaml
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 
-from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError
-from maple_agent.skills.registry import JSON_SCHEMA_DIALECT, REGISTRY, Registry
+from maple_agent.errors import MapleAgentError, PlanError, PlanReferenceError, ToolInputError
+from maple_agent.skills.registry import JSON_SCHEMA_DIALECT, REGISTRY, Bounds, Registry, clip
 
 NAME_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]{0,63}$"
 RESERVED_NAMES = frozenset({"vars", "loop"})
 REFERENCE = re.compile(r"(?<!\$)\$\{([^{}]*)\}")
-PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\.[A-Za-z_][A-Za-z0-9_]*|\[-?[0-9]+\])*)$")
-PART = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(-?[0-9]+)\]")
+PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\.[A-Za-z_][A-Za-z0-9_]*|\[-?[0-9]{1,9}\])*)$")
+PART = re.compile(r"\.([A-Za-z_][A-Za-z0-9_]*)|\[(-?[0-9]{1,9})\]")
 RUNGS = ("next_grasp", "reobserve", "ensemble")
 # Failures worth another attempt: the world or the grasp was the problem, not the call.
 DEFAULT_RETRY_ON = ("grasp_failed", "collision", "timeout", "unreachable", "outside_workspace", "no_grasp", "not_found")
 # Failures another tool may get past at the same step: the detection found nothing usable.
 DEFAULT_FALLBACK_ON = ("no_grasp", "not_found")
 STEP_KINDS = ("tool", "do", "repeat", "for_each", "stop_if")
+
+# Bounds of a plan, checked before any model or world is built: a plan is a page of steps, not a program.
+MAX_PLAN_BYTES = 256 * 1024
+MAX_YAML_ALIASES = 100
+PLAN_BOUNDS = Bounds(depth=64, nodes=100_000, chars=1_000_000)  # after aliases are expanded
+MAX_PLAN_CALLS = 2000  # tool calls a plan may make at most: steps × loop iterations × retry attempts
+MAX_LOOP_ITEMS = 100  # items of a for_each (as many as repeat's most); one over a reference is counted so
 
 Name = Annotated[str, Field(pattern=NAME_PATTERN, description="a name for later references")]
 ErrorKind = Annotated[str, Field(pattern=r"^[a-z][a-z_]{0,40}$")]
@@ -140,7 +151,7 @@ class RepeatStep(_Closed):
 
 
 class ForEachStep(_Closed):
-    for_each: list[Any] | str = Field(description="a list, or a reference to one")
+    for_each: list[Any] | str = Field(description=f"a list of at most {MAX_LOOP_ITEMS} items, or a reference to one")
     steps: list[Step] = Field(min_length=1)
     stop_on: list[ErrorKind] = Field(default_factory=list, description="error kinds that end the loop cleanly")
     note: str | None = None
@@ -213,6 +224,80 @@ def _loc(parts) -> str:
     return text
 
 
+def read_yaml(data: bytes | str, origin: str = "plan") -> Any:
+    """A YAML document read within the plan's bounds; anything past them is a ``PlanError``.
+
+    The text is scanned as events first (PyYAML's parser keeps no recursion, its composer
+    does), so size, depth, aliases and repeated keys are refused before a node is built.
+    """
+    if len(data) > MAX_PLAN_BYTES:
+        raise PlanError(f"{origin} is {len(data)} bytes; a plan may have at most {MAX_PLAN_BYTES}")
+    text = _decode(data, origin) if isinstance(data, bytes) else data
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    try:
+        _scan(yaml.parse(text, Loader=loader), origin)
+        document = yaml.load(text, Loader=loader)
+    except yaml.YAMLError as error:
+        raise PlanError(f"{origin} is not valid YAML: {clip(str(error))}") from None
+    except ValueError as error:  # an integer past Python's 4300 digits, in a spot the scan did not judge
+        raise PlanError(f"{origin}: {clip(str(error))}") from None
+    bounded(document, origin)
+    return document
+
+
+def _decode(data: bytes, origin: str) -> str:
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")) or (len(data) > 1 and b"\x00" in data[:2]):
+        raise PlanError(f"{origin} is UTF-16 (or UTF-32) text", hint="Save the plan file as UTF-8 and run it again.")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise PlanError(f"{origin} is not UTF-8: byte {data[error.start]:#04x} at offset {error.start}",
+                        hint="Save the plan file as UTF-8 and run it again.") from None
+
+
+@dataclass
+class _OpenMapping:
+    keys: set[str] = field(default_factory=set)
+    expects_key: bool = True
+
+
+def _scan(events: Any, origin: str) -> None:
+    """Refuse deep nesting, many aliases, a key given twice in one mapping and over-long integers."""
+    open_nodes: list[_OpenMapping | None] = []  # one per open collection; None for a list
+    aliases = 0
+    for event in events:
+        line = f"{origin}, line {event.start_mark.line + 1}" if event.start_mark else origin
+        if isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise PlanError(f"{line}: more than {MAX_YAML_ALIASES} YAML aliases (*name)", hint="Write the values out.")
+        if isinstance(event, yaml.ScalarEvent) and not event.style and len(event.value) > 100 and event.value.lstrip("+-").isdigit():
+            raise PlanError(f"{line}: a number of {len(event.value)} digits; no field of a plan takes more than 10")
+        mapping = open_nodes[-1] if open_nodes else None
+        if mapping is not None and isinstance(event, (yaml.ScalarEvent, yaml.AliasEvent, yaml.CollectionStartEvent)):
+            if mapping.expects_key and isinstance(event, yaml.ScalarEvent):
+                if event.value in mapping.keys:
+                    raise PlanError(f"{line}: the key {clip(event.value, 40)!r} is given twice in one mapping",
+                                    hint="A step takes one tool (or do, repeat, for_each, stop_if); split it into two steps.")
+                mapping.keys.add(event.value)
+            mapping.expects_key = not mapping.expects_key
+        if isinstance(event, yaml.CollectionStartEvent):
+            open_nodes.append(_OpenMapping() if isinstance(event, yaml.MappingStartEvent) else None)
+            if len(open_nodes) > PLAN_BOUNDS.depth:
+                raise PlanError(f"{line}: nested deeper than {PLAN_BOUNDS.depth} levels")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            open_nodes.pop()
+
+
+def bounded(document: Any, origin: str = "plan") -> Any:
+    """``document`` if it is within ``PLAN_BOUNDS`` (aliases counted as copies), else a ``PlanError``."""
+    try:
+        PLAN_BOUNDS.check(document, "the plan's values")
+    except ToolInputError as error:
+        raise PlanError(f"{origin}: {error.message}") from None
+    return document
+
+
 def load_plan(source: str | Path | dict | Plan) -> Plan:
     """A plan from a YAML/JSON file, a dict, or a Plan; a malformed one is a ``PlanError``."""
     if isinstance(source, Plan):
@@ -223,17 +308,18 @@ def load_plan(source: str | Path | dict | Plan) -> Plan:
         if not path.is_file():
             raise PlanError(f"no plan file at {path}", hint="give the path of a .yaml plan, e.g. plans/pick_and_lift.yaml")
         origin = str(path)
-        try:
-            source = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except yaml.YAMLError as error:
-            raise PlanError(f"{origin} is not valid YAML: {error}") from None
+        if path.stat().st_size > MAX_PLAN_BYTES:
+            raise PlanError(f"{origin} is {path.stat().st_size} bytes; a plan may have at most {MAX_PLAN_BYTES}")
+        source = read_yaml(path.read_bytes(), origin)
+    else:
+        bounded(source, origin)  # a dict from Python or JSON: the same bounds as a file
     if not isinstance(source, dict):
         raise PlanError(f"{origin}: a plan must be a mapping with name and steps, got {type(source).__name__}")
     try:
         return Plan.model_validate(source)
     except pydantic.ValidationError as error:
         problems = [f"{_loc(e['loc']) or 'plan'}: {e['msg']}" for e in error.errors()[:5]]
-        raise PlanError(f"{origin}: " + "; ".join(problems)) from None
+        raise PlanError(clip(f"{origin}: " + "; ".join(problems), 2000)) from None
 
 
 def with_vars(plan: Plan, overrides: dict[str, Any] | None) -> Plan:
@@ -243,6 +329,7 @@ def with_vars(plan: Plan, overrides: dict[str, Any] | None) -> Plan:
     unknown = sorted(set(overrides) - set(plan.vars))
     if unknown:
         raise PlanError(f"plan {plan.name!r} has no var {', '.join(unknown)}; it has {', '.join(plan.vars) or 'none'}")
+    bounded({**plan.vars, **overrides}, "vars")
     return plan.model_copy(update={"vars": {**plan.vars, **overrides}})
 
 
@@ -257,7 +344,8 @@ def parse_path(text: str) -> tuple[str, list[str | int]]:
     match = PATH.match(text.strip())
     if not match:
         raise PlanReferenceError(
-            f"${{{text}}} is not a reference; write ${{name.field[0].sub}} (names, fields and integer indices only)"
+            f"${{{clip(text, 80)}}} is not a reference; write ${{name.field[0].sub}} "
+            "(names, fields and integer indices of at most 9 digits only)"
         )
     parts: list[str | int] = [g1 if g1 else int(g2) for g1, g2 in PART.findall(match.group(2))]
     return match.group(1), parts
@@ -418,6 +506,9 @@ class _Checker:
             if isinstance(step, ForEachStep):
                 if isinstance(step.for_each, str) and not REFERENCE.fullmatch(step.for_each):
                     self.problems.append(f"{where}.for_each: give a list or one reference to a list, got {step.for_each!r}")
+                items = resolve_vars(step.for_each, self.plan.vars)
+                if isinstance(items, list) and len(items) > MAX_LOOP_ITEMS:
+                    self.problems.append(f"{where}.for_each: {len(items)} items; a loop runs at most {MAX_LOOP_ITEMS}")
                 self.refs(f"{where}.for_each", step.for_each, loops)
             self.steps(step.steps, f"{where}.steps", loops + 1)
         elif isinstance(step, StopIfStep):
@@ -467,11 +558,42 @@ def check_plan(plan: Plan, registry: Registry = REGISTRY, given: set[str] | froz
     """
     checker = _Checker(plan, registry, set(given))
     checker.steps(plan.steps, "steps", 0)
+    calls = most_calls(plan.steps, plan.vars)
+    if calls > MAX_PLAN_CALLS:
+        checker.problems.insert(0, f"it may make up to {calls} tool calls (steps × loop iterations × retry attempts); "
+                                f"at most {MAX_PLAN_CALLS} are allowed")
     if checker.problems:
         count = len(checker.problems)
         shown = "; ".join(checker.problems[:8]) + (f"; and {count - 8} more" if count > 8 else "")
         raise PlanError(f"plan {plan.name!r} refused before anything moved ({count} problem{'s' * (count > 1)}): {shown}")
     return plan
+
+
+def loop_items(step: ForEachStep, plan_vars: dict[str, Any]) -> int:
+    """How many times a for_each may run: its list's length, or the most a referred list may have."""
+    items = resolve_vars(step.for_each, plan_vars)
+    return len(items) if isinstance(items, list) else MAX_LOOP_ITEMS
+
+
+def most_calls(steps: list, plan_vars: dict[str, Any]) -> int:
+    """The most tool calls ``steps`` can make: every loop run to its end, every retry used (recoveries included)."""
+    total = 0
+    for step in steps:
+        if isinstance(step, ToolStep):
+            inner = 1 + len(step.fallback)
+        elif isinstance(step, DoStep):
+            inner = most_calls(step.do, plan_vars)
+        elif isinstance(step, RepeatStep):
+            inner = step.repeat * most_calls(step.steps, plan_vars)
+        elif isinstance(step, ForEachStep):
+            inner = loop_items(step, plan_vars) * most_calls(step.steps, plan_vars)
+        else:
+            inner = 0
+        retry = getattr(step, "retry", None)
+        if retry is not None:  # each further attempt recovers and may observe and detect again first
+            inner = retry.max_attempts * inner + (retry.max_attempts - 1) * (len(retry.recover) + 2)
+        total += inner
+    return total
 
 
 def validate_plan_document(document: Any) -> None:

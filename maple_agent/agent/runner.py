@@ -26,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from maple_agent.agent.plan import (
+    MAX_LOOP_ITEMS,
     RESERVED_NAMES,
     DoStep,
     ForEachStep,
@@ -361,6 +362,9 @@ class Runner:
                 raise _StepFailed(
                     PlanReferenceError(f"{where}.for_each: {step.for_each!r} is a {type(items).__name__}, not a list").to_dict(), None, "for_each"
                 )
+            if len(items) > MAX_LOOP_ITEMS:  # check_plan counted a referred list as at most this long
+                raise _StepFailed(PlanReferenceError(f"{where}.for_each: {step.for_each!r} has {len(items)} items; "
+                                                     f"a loop runs at most {MAX_LOOP_ITEMS}").to_dict(), None, "for_each")
         outer = self.scope.get("loop")
         try:
             for index, item in enumerate(items):

@@ -192,8 +192,8 @@ def _path(parts: Iterable[Any]) -> str:
     return text
 
 
-def _where(trail: tuple[Any, ...]) -> str:
-    return f"field {clip(_path(trail), 120)!r}: " if trail else ""
+def _at(trail: tuple[Any, ...]) -> str:
+    return f" (at {clip(_path(trail), 120)!r})" if trail else ""
 
 
 def jsonschema_error(error: jsonschema.ValidationError) -> ToolInputError:
@@ -232,64 +232,72 @@ def error_result(error: BaseException) -> dict:
     }
 
 
-# -- bounds on untrusted arguments ------------------------------------------------------------
-# A real call is well under a kilobyte and the deepest tool schema nests two levels; past these,
-# arguments are refused before anything (jsonschema, pydantic, the log) walks them recursively.
-MAX_ARGS_CHARS = 100_000
-MAX_ARGS_DEPTH = 16
-MAX_ARGS_NODES = 10_000
-MAX_INT_DIGITS = 100  # Python refuses to even print an int past 4300 digits
-_MAX_INT_BITS = 333  # 10**100 has 333 bits
+# -- bounds on untrusted values --------------------------------------------------------------
+MAX_INT_DIGITS = 100  # Python refuses to even print an int past 4300 digits; no field needs more than 20
 JSON_SCALARS = (str, int, float, bool, type(None))
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """How big an untrusted JSON-like value may be: past these it is refused (``ToolInputError``)
+    before anything that recurses (jsonschema, pydantic, ``repr``, the log) walks it."""
+
+    depth: int
+    nodes: int  # values counted as if every shared reference (a YAML alias) were a copy
+    chars: int  # text in strings and keys, all together
+
+    def check(self, value: Any, what: str = "arguments") -> None:
+        """Refuse ``value`` when it is too deep, too big or not made of JSON types; no recursion."""
+        stack: list[tuple[Any, tuple[Any, ...]]] = [(value, ())]
+        nodes = chars = 0
+        while stack:
+            node, trail = stack.pop()
+            if len(trail) > self.depth:
+                raise ToolInputError(f"{what} nest deeper than {self.depth} levels{_at(trail)}")
+            if isinstance(node, (dict, list, tuple)):
+                nodes += len(node)
+                if nodes > self.nodes:
+                    raise ToolInputError(f"{what} hold more than {self.nodes} values (an alias counts once per use)")
+                if isinstance(node, dict):
+                    bad_key = next((k for k in node if not isinstance(k, str)), None)
+                    if bad_key is not None:
+                        raise ToolInputError(f"{what} hold a {type(bad_key).__name__} key{_at(trail)}; keys must be strings")
+                    chars += sum(map(len, node))
+                    stack.extend((item, (*trail, key)) for key, item in node.items())
+                else:
+                    stack.extend((item, (*trail, i)) for i, item in enumerate(node))
+            elif isinstance(node, str):
+                chars += len(node)
+            elif isinstance(node, int) and not isinstance(node, bool) and node.bit_length() > MAX_INT_DIGITS * 3.33:
+                raise ToolInputError(f"{what} hold an integer of more than {MAX_INT_DIGITS} digits{_at(trail)}")
+            elif not isinstance(node, JSON_SCALARS):
+                raise ToolInputError(f"{what} hold a {type(node).__name__}{_at(trail)}, which is not a JSON value")
+            if chars > self.chars:
+                raise ToolInputError(f"{what} hold more than {self.chars} characters of text")
+
+
+# A real call is well under a kilobyte and the deepest tool schema nests two levels.
+ARGUMENT_BOUNDS = Bounds(depth=16, nodes=10_000, chars=100_000)
+
+
 def _json_int(text: str) -> int:
-    if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        raise ToolInputError(f"arguments hold an integer of {len(text.lstrip('-'))} digits; at most {MAX_INT_DIGITS} are accepted")
+    digits = len(text.lstrip("-"))
+    if digits > MAX_INT_DIGITS:
+        raise ToolInputError(f"arguments hold an integer of {digits} digits; at most {MAX_INT_DIGITS} are accepted")
     return int(text)
 
 
 def loads_bounded(text: str | bytes | bytearray) -> Any:
     """``json.loads`` that refuses, as ``ToolInputError``, text too long, nested too deep or
     holding an integer too long to convert (where ``json.loads`` raises RecursionError or ValueError)."""
-    if len(text) > MAX_ARGS_CHARS:
-        raise ToolInputError(f"arguments are {len(text)} characters of JSON; at most {MAX_ARGS_CHARS} are accepted")
+    if len(text) > ARGUMENT_BOUNDS.chars:
+        raise ToolInputError(f"arguments are {len(text)} characters of JSON; at most {ARGUMENT_BOUNDS.chars} are accepted")
     try:
         return json.loads(text, parse_int=_json_int)
     except RecursionError:
-        raise ToolInputError(f"arguments nest deeper than {MAX_ARGS_DEPTH} levels") from None
+        raise ToolInputError(f"arguments nest deeper than {ARGUMENT_BOUNDS.depth} levels") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ToolInputError(f"arguments are not valid JSON: {error}") from None
-
-
-def check_bounds(value: Any) -> None:
-    """Refuse a value too deep, too big or not made of JSON types, walking it without recursion."""
-    stack: list[tuple[Any, tuple[Any, ...]]] = [(value, ())]
-    nodes = chars = 0
-    while stack:
-        node, trail = stack.pop()
-        if len(trail) > MAX_ARGS_DEPTH:
-            raise ToolInputError(f"{_where(trail)}arguments nest deeper than {MAX_ARGS_DEPTH} levels")
-        if isinstance(node, (dict, list, tuple)):
-            nodes += len(node)
-            if nodes > MAX_ARGS_NODES:
-                raise ToolInputError(f"arguments hold more than {MAX_ARGS_NODES} values")
-            if isinstance(node, dict):
-                bad_key = next((k for k in node if not isinstance(k, str)), None)
-                if bad_key is not None:
-                    raise ToolInputError(f"{_where(trail)}object keys must be strings, got {type(bad_key).__name__}")
-                chars += sum(map(len, node))
-                stack.extend((item, (*trail, key)) for key, item in node.items())
-            else:
-                stack.extend((item, (*trail, i)) for i, item in enumerate(node))
-        elif isinstance(node, str):
-            chars += len(node)
-        elif isinstance(node, int) and not isinstance(node, bool) and node.bit_length() > _MAX_INT_BITS:
-            raise ToolInputError(f"{_where(trail)}an integer of more than {MAX_INT_DIGITS} digits is not accepted")
-        elif not isinstance(node, JSON_SCALARS):
-            raise ToolInputError(f"{_where(trail)}a {type(node).__name__} is not a JSON value")
-        if chars > MAX_ARGS_CHARS:
-            raise ToolInputError(f"arguments hold more than {MAX_ARGS_CHARS} characters of text")
 
 
 def parse_raw_args(raw: Any) -> dict:
@@ -301,7 +309,7 @@ def parse_raw_args(raw: Any) -> dict:
         if not isinstance(raw, (str, bytes, bytearray)):
             break
         raw = loads_bounded(raw)
-    check_bounds(raw)
+    ARGUMENT_BOUNDS.check(raw)
     if not isinstance(raw, dict):
         raise ToolInputError(f"arguments must be a JSON object, got {type(raw).__name__}")
     return raw
@@ -388,7 +396,7 @@ class Skill:
     def parse(self, raw: Any) -> ToolInput:
         """Raw arguments to the input model, or ``ToolInputError`` naming the offending field."""
         args = decode_json_fields(parse_raw_args(raw), self.input_schema)
-        check_bounds(args)  # a field decoded from JSON text is bounded like the rest
+        ARGUMENT_BOUNDS.check(args)  # a field decoded from JSON text is bounded like the rest
         error = jsonschema.exceptions.best_match(self.validator.iter_errors(args))
         if error is not None:
             raise jsonschema_error(error)

@@ -31,12 +31,12 @@ import maple_agent.skills.perception  # noqa: F401  (registers the perception to
 from maple_agent.control.motions import Motions
 from maple_agent.errors import MapleAgentError, NotAllowed, ToolInputError
 from maple_agent.skills.registry import (
+    ARGUMENT_BOUNDS,
     ERROR_RESULT_SCHEMA,
     REGISTRY,
     Registry,
     Skill,
     SkillContext,
-    check_bounds,
     clip,
     error_result,
     parse_raw_args,
@@ -134,7 +134,7 @@ def _logged_raw(args: Any) -> Any:
     if isinstance(args, str):
         return clip(args, LOGGED_RAW_CHARS)
     try:
-        check_bounds(args)
+        ARGUMENT_BOUNDS.check(args)
     except ToolInputError:
         return f"<{type(args).__name__} out of bounds>"
     return _jsonable(args)
