@@ -296,3 +296,86 @@ def test_camera_names_cannot_point_exported_files_outside_the_folder(tmp_path, c
     assert sorted([Path(f).name for f in export["frames"]] + ["contact-sheet.png"]) == on_disk and len(export["frames"]) == 2
     assert all(Path(f).resolve().parent == out.resolve() for f in export["frames"])
     assert [p.parent for p in tmp_path.glob("**/*evil*")] == [out]  # the only such file is inside the folder
+
+
+# -- the toolbox's log: sources, failures, the first observation's state -------------------------
+def test_log_lines_name_their_real_source_and_a_failed_step_is_logged_once(world, tmp_path):
+    from maple_agent.skills.toolbox import Toolbox
+
+    world.reset(seed=3, n_objects=3)
+    with Toolbox(world, log_dir=tmp_path, episode_id="sources") as toolbox:
+        toolbox.call("observe", {})
+        failed = toolbox.call("lift", {"height_m": "high"})
+        line = sys._getframe().f_lineno + 1
+        toolbox.log("info", "a line from the test")
+    assert not failed["ok"]
+    logs = read_episode(tmp_path / "sources.mcap").logs
+    assert not [entry for entry in logs if entry.file == "writer_process.py"]
+    ours = next(entry for entry in logs if entry.message == "a line from the test")
+    assert (ours.file, ours.line) == ("test_log_durability.py", line)
+    failures = [entry for entry in logs if "lift failed" in entry.message]
+    assert len(failures) == 1 and failures[0].file == "toolbox.py" and failures[0].line > 0 and failures[0].level == "warning"
+
+
+def test_replay_restores_the_state_of_every_observation_and_says_so(world, tmp_path):
+    from maple_agent.episode.audit import replay
+    from maple_agent.episode.recorder import EpisodeRecorder
+    from maple_agent.skills.toolbox import Toolbox
+
+    world.reset(seed=5, n_objects=3)
+    with Toolbox(world, log_dir=tmp_path, episode_id="seen") as toolbox:
+        toolbox.call("observe", {"cameras": ["overhead"]})
+        toolbox.call("move_home", {})
+        toolbox.call("observe", {"cameras": ["overhead"]})
+        meta = toolbox.meta()
+    episode = read_episode(tmp_path / "seen.mcap")
+    first = episode.observations[0]
+    assert any(s.log_time < first.log_time and s.sim_time == first.time for s in episode.sim_states)
+    report = replay(episode, render=True)
+    assert report["states_restored"] == report["states_needed"] == 2 and not report["unrestored"]
+    assert report["match"] is True and any("restored 2 of 2" in note for note in report["notes"])
+
+    # Without a state logged with it, replay says it could not restore it, and no MATCH.
+    world.reset(seed=5, n_objects=3)
+    with EpisodeRecorder(tmp_path / "stateless.mcap", {**meta, "episode_id": "stateless"}) as recorder:
+        recorder.tool_call(0, "observe", {}, 1, None, {"type": "object"})
+        recorder.observation("obs-0", world.observe(("overhead",)))
+        recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.0, {"type": "object"})
+    report = replay(read_episode(tmp_path / "stateless.mcap"), render=True)
+    assert report["states_restored"] == 0 and report["unrestored"] == ["obs-0"] and report["match"] is not True
+    assert any("could not restore" in note for note in report["notes"])
+
+
+# -- the user is told: `maple-agent run` when its writer dies --------------------------------------
+def _children(pid: int) -> list[int]:
+    return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+
+
+def test_a_dead_writer_makes_run_exit_non_zero_and_say_how_many_steps_are_logged(tmp_path, checkpoint_path):
+    from maple_agent.episode.log_status import LOG_FAILED_EXIT, logged_steps
+
+    repo = TESTS.parent
+    command = [sys.executable, "-m", "maple_agent.cli", "run", str(repo / "plans/pick_and_lift.yaml"), "--seed", "4", "--json",
+               "--log-dir", str(tmp_path), "--checkpoint", str(checkpoint_path), "--var", "query=I need the carton."]
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=repo,
+                           env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    deadline = time.monotonic() + 300
+    killed = None
+    while killed is None and run.poll() is None and time.monotonic() < deadline:
+        logs = list(tmp_path.glob("*.mcap"))
+        if logs and logged_steps(logs[0]) >= 1:
+            (writer,) = [c for c in _children(run.pid) if "writer_process" in Path(f"/proc/{c}/cmdline").read_text()]
+            os.kill(writer, signal.SIGKILL)
+            killed = logs[0]
+        time.sleep(0.02)
+    out, err = run.communicate(timeout=300)
+    assert killed is not None, f"the writer was not killed in time: {err[-2000:]}"
+    summary = json.loads(out)
+    status = summary["logging"]
+    assert status["ok"] is False and "writer process" in status["error"]
+    assert status["steps"] == len(summary["steps"]) > status["steps_logged"] >= 1  # the episode ran on
+    assert status["steps_logged"] == logged_steps(killed) and status["path"] == str(killed)
+    expected = {"success": LOG_FAILED_EXIT, "failed": 1, "refused": 3}[summary["outcome"]]
+    assert run.returncode == expected != 0
+    _recover(killed)
+    assert len([s for s in read_episode(killed).steps if s.finished]) == status["steps_logged"]

@@ -3,7 +3,8 @@
 Exit codes as ``run``: 0 success (the instruction's goal verified: held and matching for a
 pick, let go where asked for a place), 1 failed (typed error or unverified goal in the
 summary), 2 the instruction could not be read (or a plan was malformed) before anything
-moved, 3 refused (nothing matches the query; a gate did not allow it).
+moved, 3 refused (nothing matches the query; a gate did not allow it), 4 success but the
+episode log failed (``logging`` in the JSON says how many steps it holds).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 
 import yaml
 
+from maple_agent.episode.log_status import exit_code
 from maple_agent.errors import PlannerError
 from maple_agent.skills.commands import EXIT_CODES, add_episode_options, allowlist, format_summary, run_and_report
 from maple_agent.world.scene import SPLITS
@@ -58,8 +60,9 @@ def _run_llm(args: argparse.Namespace) -> int:
                 checks = goal_checks(r for r in toolbox.history if r.step > first)
                 outcome, verified, reason = judge(data["error"], checks, require_goal=args.command == "pick")
                 toolbox.log("info" if outcome == "success" else "error", f"llm planner: {outcome}: {reason}")
+            status = toolbox.log_status()  # after close: a log that failed at its very end counts too
             data.update(success=outcome == "success", outcome=outcome, goal_verified=verified, reason=reason,
-                        goal_checks=[c.model_dump(mode="json") for c in checks])
+                        goal_checks=[c.model_dump(mode="json") for c in checks], logging=status.to_dict() if status else None)
             if args.dry_run:
                 data["dry_run"] = {"moved": moved_objects(world, target)}
         finally:
@@ -73,7 +76,7 @@ def _run_llm(args: argparse.Namespace) -> int:
         print(format_summary({**data, "plan": f"llm {config.provider}:{config.model}", "seed": args.seed or 0,
                               "attempts": data["tool_calls"], "retries": []}))
         print(f"model: {data['final_text']}")
-    return EXIT_CODES[data["outcome"]]
+    return exit_code(EXIT_CODES[data["outcome"]], status)
 
 
 def cmd_serve_mcp(args: argparse.Namespace) -> int:

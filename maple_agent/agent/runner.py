@@ -134,6 +134,8 @@ class RunSummary(BaseModel):
     log_path: str | None
     saved: dict[str, Any] = Field(description="results saved by save_as, as they ended up")
     dry_run: dict | None = Field(default=None, description="for a dry run (in a copy of the world): the objects it moved")
+    logging: dict | None = Field(default=None, description="whether the episode log holds every step: ok, steps, steps_logged, "
+                                 "error, path (null: no log). The episode runs on when its log fails; see Toolbox._record")
 
     def to_dict(self) -> dict:
         return self.model_dump(mode="json")
@@ -544,11 +546,13 @@ def run_plan(
             summary = Runner(toolbox).run(plan)
             if dry_run:
                 summary.dry_run = {"moved": moved_objects(world, target)}
-            return summary
         finally:
             toolbox.close()
             if dry_run:
                 target.close()
+        status = toolbox.log_status()  # after close: a log that failed at its very end counts too
+        summary.logging = status.to_dict() if status is not None else None
+        return summary
     finally:
         if own_world:
             world.close()

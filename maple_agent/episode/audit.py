@@ -954,8 +954,10 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
     """Rebuild the scene from the logged seed and scene spec, restore the logged sim states
     and re-render each observation, and re-run perception on the logged frames.
 
-    ``match`` is True when every comparison that could run matched, False when one did
-    not, None when nothing could be compared. ``notes`` says what was compared and how.
+    ``match`` is True when every comparison that could run matched and every observation's
+    own state was restored, False when one did not match, None when nothing could be
+    compared or some observation's state could not be restored (``states_restored`` of
+    ``states_needed``; ``unrestored`` names them). ``notes`` says what was compared and how.
     """
 
     from maple_agent.world.scene import SceneSpec
@@ -963,13 +965,15 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
 
     notes: list[str] = []
     verdicts: list[bool] = []
-    report: dict = {"states": [], "perception": [], "notes": notes}
+    unrestored: list[str] = []
+    report: dict = {"states": [], "perception": [], "notes": notes, "states_needed": len(episode.observations), "states_restored": 0, "unrestored": unrestored}
     meta = episode.meta
     scene_dict = meta.get("scene") or meta.get("scene_spec")
     seed = meta.get("seed")
     world = None
     if scene_dict is None or seed is None:
         notes.append("the log has no seed or scene spec: the scene cannot be rebuilt")
+        unrestored.extend(o.observation_id for o in episode.observations)
     else:
         size = (320, 240)
         if episode.observations:
@@ -999,6 +1003,8 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
                     world.restore_state(state.state)
                     if abs(state.sim_time - record.time) > 1e-9:
                         entry["note"] = f"nearest logged state is at sim time {state.sim_time:.3f} s, the observation at {record.time:.3f} s"
+                    else:
+                        report["states_restored"] += 1
                     if render:
                         rendered = world.observe(tuple(record.cameras))
                         for camera in record.cameras:
@@ -1013,17 +1019,22 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
                             if "note" not in entry:
                                 same = min(entry[camera]["rgb_pixels_same"], entry[camera]["depth_pixels_same"])
                                 verdicts.append(same >= PIXELS_SAME)
+                if "note" in entry:
+                    unrestored.append(record.observation_id)
                 report["states"].append(entry)
             if render and report["states"]:
-                same = [min(v["rgb_pixels_same"], v["depth_pixels_same"]) for e in report["states"] for v in e.values() if isinstance(v, dict)]
+                same = [min(v["rgb_pixels_same"], v["depth_pixels_same"]) for e in report["states"] if "note" not in e for v in e.values() if isinstance(v, dict)]
                 if same:
                     notes.append(
-                        f"restored {len(report['states'])} logged states and re-rendered: at worst {min(same) * 100:.3f} % of pixels "
-                        f"within {RGB_TOLERANCE} RGB levels and {DEPTH_TOLERANCE_M * 1000:.0f} mm (a frame shows the kinematics "
-                        "of the start of MuJoCo's last step, a restored state its end: moving edges may shift a pixel)"
+                        f"restored {report['states_restored']} of {len(episode.observations)} observations' logged states and re-rendered: at worst "
+                        f"{min(same) * 100:.3f} % of pixels within {RGB_TOLERANCE} RGB levels and {DEPTH_TOLERANCE_M * 1000:.0f} mm (a frame shows "
+                        "the kinematics of the start of MuJoCo's last step, a restored state its end: moving edges may shift a pixel)"
                     )
         finally:
             world.close()
+    if unrestored:
+        notes.append(f"could not restore the state {len(unrestored)} of {len(episode.observations)} observations were taken in "
+                     f"({', '.join(unrestored[:10])}): replay cannot show what perception saw there")
     # Perception on the logged frames.
     path = Path(checkpoint) if checkpoint else installed_checkpoint()
     if path is None or not path.is_file():
@@ -1078,5 +1089,8 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
             if not e["match"]:
                 moved = f", top grasp moved {e['top_grasp_shift_px']} px / {e['top_grasp_turn_rad']} rad" if "top_grasp_shift_px" in e else ""
                 notes.append(f"  {e['mask_id']} (step {e['step']}, '{e['query']}'): mask IoU {e['mask_iou']}{moved}")
-    report["match"] = None if not verdicts else all(verdicts)
+    if not verdicts or (all(verdicts) and unrestored):
+        report["match"] = None  # nothing compared, or not all of it: never a MATCH
+    else:
+        report["match"] = all(verdicts)
     return report

@@ -74,7 +74,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
             for reason in export["skipped"]:
                 print(f"  warning: not exported: {reason}")
     failed = any(check["ok"] is False for check in report["checks"])
-    failed = failed or report.get("replay", {}).get("match") is False
+    failed = failed or ("replay" in report and report["replay"]["match"] is not True)  # incomplete is no pass either
     return 1 if failed else 0
 
 
@@ -104,7 +104,8 @@ def add_audit_commands(subparsers: argparse._SubParsersAction) -> argparse.Argum
         "audit",
         help="read an episode log back: timeline, summary, checks; a folder gives a table of its episodes",
         description="Audit an episode log (MCAP): a timeline of its steps, a summary, integrity and schema checks. "
-        "Given a folder, a table of its episodes, newest first. Exit status 1 when a check fails.",
+        "Given a folder, a table of its episodes, newest first. Exit status 1 when a check fails "
+        "(or a --replay does not match in full).",
     )
     parser.add_argument("log", metavar="LOG|DIR", help="an episode log (.mcap) or a folder of them (e.g. logs/)")
     parser.add_argument("--json", action="store_true", help="print the same as one JSON document")

@@ -157,10 +157,22 @@ def safe_episode_id(text: str) -> str:
     return candidate
 
 
-def caller_source(depth: int = 2) -> tuple[str, int]:
-    """(file, line) of the code that called the function that calls this: a log line's
-    source, taken where it is logged (a writer process would only see its own)."""
-    frame = sys._getframe(depth)
+_LOG_PLUMBING: set = set()  # code objects that only pass log lines on
+
+
+def log_plumbing(function):
+    """Mark ``function`` as passing log lines on (``Toolbox.log``): a line's source is the
+    code that called it, as ``logging`` skips its own frames."""
+    _LOG_PLUMBING.add(function.__code__)
+    return function
+
+
+def caller_source() -> tuple[str, int]:
+    """(file, line) of the code that logged: the caller of the function that calls this,
+    past any ``log_plumbing``. Taken in the caller's process (a writer sees only its own)."""
+    frame = sys._getframe(2)
+    while frame.f_code in _LOG_PLUMBING and frame.f_back is not None:
+        frame = frame.f_back
     return frame.f_code.co_filename, frame.f_lineno
 
 
@@ -572,8 +584,6 @@ class EpisodeRecorder:
             self._tool_schema(now, name, "result", schema)
             body = {"step": int(step), "tool": name, "ok": ok, "result": result, "error": error, "duration_s": float(duration_s)}
             self._emit("/tool/result", now, to_json(body), int(step))
-            if not ok and error is not None:
-                self._log(now, "warning", f"step {step}: {name} failed: {error.get('kind')}: {error.get('message')}")
             self._drain(block=True)
             self._writer.flush()
 
@@ -703,7 +713,7 @@ class EpisodeRecorder:
         return f'{{"sim_time":{sim_time!r},"step":{number},"joints":{{{",".join(parts)}}}}}'.encode()
 
     def log(self, level: str, message: str, source: tuple[str, int] | None = None) -> None:
-        """A ``/log`` line; ``source`` (file, line) defaults to the caller's."""
+        """A ``/log`` line; ``source`` (file, line), given by a ``ProcessRecorder``, defaults to the caller's."""
         if level not in LOG_LEVELS:
             raise ToolInputError(f"log level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
         source = source or caller_source()

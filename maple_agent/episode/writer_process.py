@@ -225,11 +225,11 @@ class ProcessRecorder:
             raise ToolInputError("a frame must be a Pose or (position[3], quat_wxyz[4])")
         self._queue("robot_state", (float(sim_time), tuple(joints), tuple(frames), packed.tobytes()))
 
-    def log(self, level: str, message: str, source: tuple[str, int] | None = None) -> None:
-        """A ``/log`` line; ``source`` (file, line) defaults to the caller's, never the writer's."""
+    def log(self, level: str, message: str) -> None:
+        """A ``/log`` line whose source is the caller's file and line, never the writer's."""
         if level not in LOG_LEVELS:
             raise ToolInputError(f"log level must be one of {sorted(LOG_LEVELS)}, got {level!r}")
-        self._queue("log", (level, str(message), source or caller_source()))
+        self._queue("log", (level, str(message), caller_source()))
 
     def close(self) -> None:
         """Send what is queued and wait until the writer has finished the log; idempotent."""

@@ -4,7 +4,8 @@
 Exit codes: 0 success (a plan: it ran through and its goal was verified), 1 failed (the
 tool's typed error, or the plan's failure or unverified goal, is in the output), 2 a usage
 or plan error raised before anything ran (the CLI's handler), 3 refused (perception found
-nothing the query names, or a gate did not allow it).
+nothing the query names, or a gate did not allow it), 4 the episode succeeded but its log
+failed (``logging.ok`` is false in the JSON: how many steps it holds, and why).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import yaml
 
+from maple_agent.episode.log_status import LogStatus, exit_code
 from maple_agent.errors import ToolInputError
 
 PLANS_DIR = Path(__file__).resolve().parents[2] / "plans"
@@ -96,7 +98,11 @@ def run_and_report(plan, args: argparse.Namespace) -> int:
         print(json.dumps(data))
     else:
         print(format_summary(data))
-    return EXIT_CODES[summary.outcome]
+    return exit_code(EXIT_CODES[summary.outcome], _log_status(data))
+
+
+def _log_status(data: dict) -> LogStatus | None:
+    return LogStatus(**data["logging"]) if data.get("logging") else None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -105,9 +111,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def format_summary(data: dict) -> str:
     outcome = data.get("outcome") or ("success" if data["success"] else "failed")
+    status = _log_status(data)
+    failed_log = status is not None and not status.ok
     lines = [
         f"plan {data['plan']}  episode {data['episode_id']}  seed {data['seed']}",
-        f"{WORDS[outcome]}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
+        f"{WORDS[outcome]}{' (LOG FAILED)' if failed_log else ''}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
         + (f"  log {data['log_path']}" if data["log_path"] else ""),
         f"{'step':>4}  {'tool':<15} {'try':>3} {'parent':>6}  {'ok':<3} {'s':>6}  error",
     ]
@@ -128,6 +136,8 @@ def format_summary(data: dict) -> str:
         moved = data["dry_run"]["moved"]
         lines.append("dry run in a copy of the world; the world itself did not move. It would move: "
                      + ("; ".join(f"{m['object']} {m['from']} -> {m['to']}" for m in moved) or "nothing"))
+    if failed_log:
+        lines.append(status.describe())
     return "\n".join(lines)
 
 

@@ -41,7 +41,8 @@ from maple_agent.skills.registry import (
     error_result,
     parse_raw_args,
 )
-from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, episode_path, new_episode_id, package_versions, safe_episode_id
+from maple_agent.episode.log_status import LogStatus, log_status
+from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, episode_path, log_plumbing, new_episode_id, package_versions, safe_episode_id
 from maple_agent.episode.writer_process import ProcessRecorder
 from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
 from maple_agent.types import Grasp6D
@@ -190,7 +191,7 @@ class Toolbox:
         self.history: list[CallRecord] = []
         self._step = 0
         self._last_state_time = -np.inf
-        self._recorder_failed = False
+        self.recorder_error: str | None = None  # the first failure of the episode log, if any
         self.log_path: Path | None = None
         self.recorder = recorder if recorder is not None else self._make_recorder(log_dir, plan)
         self.context = SkillContext(world, self.motions, self.store, self._load_detector, self.log, _detector=detector,
@@ -221,19 +222,30 @@ class Toolbox:
         self.log_path = episode_path(folder, self.episode_id)
         return ProcessRecorder(self.log_path, self.meta(plan))
 
+    @log_plumbing
     def _record(self, method: str, *args: Any) -> None:
-        """Call a recorder hook; a failing recorder is reported once and never stops the robot."""
+        """Call a recorder hook; a failing recorder is reported once and never stops the robot.
+
+        The episode runs on when its log fails: stopping would leave the arm mid-motion,
+        perhaps holding an object, and would not bring the log back. The failure is kept in
+        ``recorder_error`` and ``log_status()`` so the caller can tell its user."""
         if self.recorder is None:
             return
         try:
             getattr(self.recorder, method)(*args)
         except Exception as error:  # the log must not take the robot down with it
-            if not self._recorder_failed:
-                self._recorder_failed = True
+            if self.recorder_error is None:
+                self.recorder_error = f"{method}: {type(error).__name__}: {error}"
                 warnings.warn(f"episode recorder failed in {method}: {type(error).__name__}: {error}", RuntimeWarning, stacklevel=3)
+
+    def log_status(self) -> LogStatus | None:
+        """Whether the episode log holds every step so far (None: no log); after ``close``, final."""
+        path = self.log_path or getattr(self.recorder, "path", None)
+        return log_status(path, self._step, self.recorder_error) if path is not None or self.recorder_error else None
 
     def _on_store(self, kind: str, handle: str, value: Any) -> None:
         if kind == "obs":
+            self._robot_state()  # the exact state of what the cameras saw, logged before it, for replay
             self._record("observation", handle, value)
         elif kind == "mask":
             self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps)
@@ -248,8 +260,10 @@ class Toolbox:
             self._last_state_time = world.time
             self._robot_state()
 
+    @log_plumbing
     def log(self, level: str, message: str) -> None:
-        """A line in the episode log (and Python's logging): ``info``, ``warning`` or ``error``."""
+        """A line in the episode log (and Python's logging): ``info``, ``warning`` or ``error``;
+        the log names the caller's file and line as its source."""
         if level not in ("info", "warning", "error"):
             raise ValueError(f"log level must be info, warning or error, got {level!r}")
         log.log({"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}[level], "[%s] %s", self.episode_id, message)
@@ -296,13 +310,15 @@ class Toolbox:
         if skill is not None:
             result = skill.run(self.context, args)
         duration = time.perf_counter() - start
-        self._record("tool_result", step, logged_name, result, duration, result_schema)
+        # The state after a motion and the failure's line go before the result, so they are
+        # in the step's flush: once the result is logged, the whole step is.
         if self.recorder is not None and skill is not None and not skill.annotations.reads_only:
             self._robot_state()  # the state after every motion step, for replay
-        self.history.append(CallRecord(step, logged_name, logged_args, attempt, parent, result, duration))
         if not result["ok"]:
             error = result["error"]
             self.log("warning", f"step {step} {logged_name} failed: {error['kind']}: {error['message']}")
+        self._record("tool_result", step, logged_name, result, duration, result_schema)
+        self.history.append(CallRecord(step, logged_name, logged_args, attempt, parent, result, duration))
         return result
 
     @property
