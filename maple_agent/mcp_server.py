@@ -1,8 +1,9 @@
 """The Toolbox as an MCP server over stdio (``maple-agent serve-mcp``, extra ``[mcp]``).
 
 Any agent that speaks MCP gets the same tools as the Python API and the planners: the
-registry's input schemas, the result envelope as the output schema (results come as
-structured content, and as JSON text for clients that read only text), and the
+registry's input schemas, the result envelope as the output schema (its output or its
+typed error, so a strict client that checks every result against it accepts both;
+results come as structured content, and as JSON text for clients that read only text), and the
 annotations as MCP hints (reads only → readOnlyHint; moves the robot or changes the
 world → destructiveHint). Every call passes ``Toolbox.call``, so it is validated, gated
 by the allowlist and the workspace, and logged to the episode's MCAP file.
@@ -49,7 +50,9 @@ def mcp_tool(skill: Skill):
     import mcp_types as types
 
     notes = skill.annotations
-    output = {"$schema": JSON_SCHEMA_DIALECT, "type": "object", **skill.result_schema["anyOf"][0]}
+    # The whole envelope, the typed error included: strict clients (the TypeScript SDK) check
+    # every structuredContent against it, error results too, and refuse a result it does not admit.
+    output = {"$schema": JSON_SCHEMA_DIALECT, "type": "object", "anyOf": skill.result_schema["anyOf"]}
     return types.Tool(
         name=skill.name,
         description=skill.description,

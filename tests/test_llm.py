@@ -5,6 +5,8 @@ one a call to a tool not on the allowlist — which the model reads back and cor
 from __future__ import annotations
 
 import json
+import socket
+import time
 
 import pytest
 
@@ -113,3 +115,58 @@ def test_cli_do_with_the_llm_planner(tmp_path, capsys, monkeypatch):
     data = json.loads(capsys.readouterr().out)
     assert code == 0 and data["success"] and data["tool_calls"] == 3
     assert list(tmp_path.glob("*.mcap")) and data["log_path"].startswith(str(tmp_path))
+
+
+def _closed_port_url() -> str:
+    with socket.socket() as sock:  # a port nothing listens on once this socket is closed
+        sock.bind(("127.0.0.1", 0))
+        return f"http://127.0.0.1:{sock.getsockname()[1]}/v1"
+
+
+def test_a_slow_model_times_out_with_the_limit_and_a_remedy(world):
+    def slow(body):
+        time.sleep(1.5)
+        return "too late"
+
+    with ScriptedLLM([slow]) as server:
+        env = {"MAPLE_LLM_MODEL": "scripted-1", "MAPLE_LLM_BASE_URL": server.url + "/v1", "MAPLE_LLM_TIMEOUT": "0.3"}
+        config = LLMConfig.from_env(env)
+        summary = LLMPlanner(config).run(Toolbox(world, recorder=FakeRecorder()), "anything")
+    assert config.timeout_s == 0.3 and summary.error["kind"] == "planner"
+    assert "0.3 s" in summary.error["message"] and server.url in summary.error["message"]
+    assert "MAPLE_LLM_TIMEOUT" in summary.error["hint"] and "--llm-timeout" in summary.error["hint"]
+    with pytest.raises(PlannerError, match="not a number"):
+        LLMConfig.from_env({**env, "MAPLE_LLM_TIMEOUT": "soon"})
+    with pytest.raises(PlannerError, match="positive"):
+        LLMConfig.from_env(env, timeout_s=0)
+
+
+def test_a_refused_connection_names_the_url_before_any_scene(world, capsys):
+    url = _closed_port_url()
+    config = LLMConfig.from_env({"MAPLE_LLM_MODEL": "m", "MAPLE_LLM_BASE_URL": url})
+    with pytest.raises(PlannerError) as refused:
+        config.probe()
+    assert url in refused.value.message and "MAPLE_LLM_BASE_URL" in refused.value.hint
+    summary = LLMPlanner(config).run(Toolbox(world, recorder=FakeRecorder()), "anything")
+    assert url in summary.error["message"] and "MAPLE_LLM_BASE_URL" in summary.error["hint"]
+    began = time.perf_counter()
+    code = cli.main(["do", "look", "--planner", "llm", "--model", "m", "--base-url", url, "--log-dir", "none"])
+    printed = capsys.readouterr().err
+    assert code == 2 and url in printed and "MAPLE_LLM_BASE_URL" in printed
+    assert time.perf_counter() - began < 3, "the scene was built before the endpoint was tried"
+
+
+def test_the_human_summary_keeps_the_planner_hint(tmp_path, capsys, monkeypatch):
+    with ScriptedLLM([]) as server:  # every request answered with HTTP 500, after the endpoint was reached
+        monkeypatch.setenv("MAPLE_LLM_BASE_URL", server.url + "/v1")
+        monkeypatch.setenv("MAPLE_LLM_MODEL", "scripted-1")
+        code = cli.main(["do", "look", "--planner", "llm", "--objects", "1", "--log-dir", str(tmp_path)])
+    printed = capsys.readouterr().out
+    assert code == 1 and "hint: Check MAPLE_LLM_BASE_URL" in printed, printed
+
+
+def test_anthropic_with_the_readme_base_url_asks_v1_messages_once(world):
+    with ScriptedLLM([lambda body: "done"]) as server:
+        env = {"MAPLE_LLM_PROVIDER": "anthropic", "MAPLE_LLM_MODEL": "scripted-1", "MAPLE_LLM_BASE_URL": server.url + "/v1/"}
+        summary = LLMPlanner(LLMConfig.from_env(env)).run(Toolbox(world, recorder=FakeRecorder()), "nothing to do")
+    assert summary.success and server.paths == ["/v1/messages"]

@@ -4,17 +4,23 @@ during a motion, a cancelled motion, and every call on the episode log."""
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import anyio
+import pytest
 from mcp import ClientSession, StdioServerParameters
 from mcp.client.stdio import stdio_client
 
 from maple_agent.episode.audit import read_episode
 
 REPO = Path(__file__).resolve().parents[1]
+STRICT_CLIENT = REPO / "tests" / "strict_mcp"  # the official TypeScript SDK: `npm ci --prefix tests/strict_mcp`
 
 
 def _server(log_dir: Path, *extra: str) -> StdioServerParameters:
@@ -57,7 +63,9 @@ def test_mcp_lists_and_calls_the_tools_over_stdio(tmp_path):
     assert tools["observe"].annotations.read_only_hint is True and tools["observe"].annotations.destructive_hint is False
     assert tools["lift"].annotations.read_only_hint is False and tools["lift"].annotations.destructive_hint is True
     assert tools["lift"].input_schema["properties"]["height_m"]["maximum"] == 0.4
-    assert tools["observe"].output_schema["type"] == "object" and "observation_id" in tools["observe"].output_schema["properties"]
+    ok, failed = tools["observe"].output_schema["anyOf"]  # the envelope: the output, or the typed error
+    assert tools["observe"].output_schema["type"] == "object" and "observation_id" in ok["properties"]
+    assert failed["properties"]["error"]["required"] == ["kind", "message", "hint"]
 
     observed = seen["observe"]
     assert not observed.is_error and observed.structured_content["observation_id"].startswith("obs-")
@@ -85,3 +93,41 @@ def test_mcp_serves_only_the_allowed_tools(tmp_path):
     names, refused = anyio.run(session)
     assert "observe" in names and "move_home" not in names and "lift" not in names
     assert refused.is_error and refused.structured_content["error"]["kind"] == "not_allowed"
+
+
+def _server_command(log_dir: Path) -> list[str]:
+    return [sys.executable, "-m", "maple_agent.cli", "serve-mcp", "--objects", "1", "--log-dir", str(log_dir)]
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed: the strict TypeScript client cannot run")
+@pytest.mark.skipif(not (STRICT_CLIENT / "node_modules" / "@modelcontextprotocol" / "sdk").is_dir(),
+                    reason="the TypeScript MCP SDK is not installed: run `npm ci --prefix tests/strict_mcp`")
+def test_a_strict_typescript_client_sees_every_typed_error(tmp_path):
+    """The official TypeScript SDK checks every structuredContent against the declared outputSchema,
+    error results too; it must get the typed error (kind and hint), not -32602."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    done = subprocess.run(["node", str(STRICT_CLIENT / "client.mjs"), *_server_command(tmp_path)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    results = {r["name"]: r for r in json.loads(done.stdout.strip().splitlines()[-1])["results"]}
+    assert all("thrown" not in r for r in results.values()), results
+    assert not results["observe"]["isError"] and results["observe"]["structured"]["observation_id"].startswith("obs-")
+    for name, kind in [("lift", "invalid_input"), ("execute_grasp", "unknown_handle"), ("teleport", "unknown_tool")]:
+        error = results[name]["structured"]["error"]
+        assert results[name]["isError"] and error["kind"] == kind and error["hint"], (name, error)
+        assert json.loads(results[name]["text"])["error"]["kind"] == kind
+
+
+def test_serve_mcp_exits_promptly_when_stdin_closes(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    server = subprocess.Popen(_server_command(tmp_path), cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    hello = {"jsonrpc": "2.0", "id": 1, "method": "initialize",
+             "params": {"protocolVersion": "2025-06-18", "capabilities": {}, "clientInfo": {"name": "t", "version": "1"}}}
+    server.stdin.write((json.dumps(hello) + "\n").encode())
+    server.stdin.flush()
+    assert b'"id":1' in server.stdout.readline()  # serving: the scene is built and the log open
+    closed = time.perf_counter()
+    server.stdin.close()
+    assert server.wait(timeout=30) == 0
+    assert time.perf_counter() - closed < 1.0, "serve-mcp kept the client waiting after stdin closed"
+    assert list(tmp_path.glob("*.mcap")), "the episode log was not written"

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
+from typing import NoReturn
 
 import yaml
 
@@ -47,7 +50,9 @@ def _run_llm(args: argparse.Namespace) -> int:
     from maple_agent.skills.toolbox import Toolbox
     from maple_agent.world.world import World
 
-    config = LLMConfig.from_env(provider=args.provider, model=args.model, base_url=args.base_url, max_steps=args.max_steps)
+    config = LLMConfig.from_env(provider=args.provider, model=args.model, base_url=args.base_url, max_steps=args.max_steps,
+                                timeout_s=args.llm_timeout)
+    config.probe()  # a wrong URL fails now, not after the scene is built
     instruction = args.instruction if args.command == "do" else f"Pick up and lift this, then verify the hold: {args.instruction}"
     world = World(getattr(args, "robot", None))
     try:
@@ -79,7 +84,7 @@ def _run_llm(args: argparse.Namespace) -> int:
     return exit_code(EXIT_CODES[data["outcome"]], status)
 
 
-def cmd_serve_mcp(args: argparse.Namespace) -> int:
+def cmd_serve_mcp(args: argparse.Namespace) -> NoReturn:
     """``serve-mcp``: one seeded scene, its Toolbox served over stdio until the client leaves."""
     from maple_agent.mcp_server import McpToolbox
     from maple_agent.skills.toolbox import Toolbox
@@ -92,7 +97,12 @@ def cmd_serve_mcp(args: argparse.Namespace) -> int:
             McpToolbox(toolbox, realtime_factor=args.realtime_factor).serve_stdio()
     finally:
         world.close()
-    return 0
+    # The client waits for this process to end once it closes stdin (and kills it after a grace).
+    # The log is closed and the world too; the interpreter's teardown (torch's alone takes about a
+    # second) would only keep it waiting, so end here.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def add_planner_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -113,6 +123,8 @@ def add_planner_commands(subparsers: argparse._SubParsersAction) -> None:
         command.add_argument("--model", help="LLM model (default $MAPLE_LLM_MODEL)")
         command.add_argument("--base-url", help="LLM server (default $MAPLE_LLM_BASE_URL or the provider's)")
         command.add_argument("--max-steps", type=int, default=None, help="the LLM's tool-call budget (default 20)")
+        command.add_argument("--llm-timeout", type=float, default=None, metavar="S",
+                             help="seconds one LLM request may take (default $MAPLE_LLM_TIMEOUT or 120)")
         command.set_defaults(func=cmd_plan)
 
     serve = subparsers.add_parser("serve-mcp", help="serve the tools over MCP (stdio) on one seeded scene")

@@ -8,6 +8,7 @@ and Anthropic's messages API. Configured from the environment (``LLMConfig.from_
     MAPLE_LLM_MODEL      the model name, e.g. qwen2.5:7b-instruct, claude-sonnet-4-5
     MAPLE_LLM_BASE_URL   e.g. http://localhost:11434/v1 (Ollama); default: the provider's
     MAPLE_LLM_API_KEY    else OPENAI_API_KEY / ANTHROPIC_API_KEY; not needed for local servers
+    MAPLE_LLM_TIMEOUT    seconds one request may take (default 120; a local model loading may need more)
 
 Every tool call passes ``Toolbox.call`` (validated, gated by the allowlist, logged), and
 its result — the output, or the typed error with its hint — goes back to the model as
@@ -18,8 +19,11 @@ the model reads and corrects, not a crash. A step budget bounds the tool calls.
 from __future__ import annotations
 
 import json
+import math
 import os
+import socket
 import time
+import urllib.parse
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -32,6 +36,11 @@ from maple_agent.skills.toolbox import Toolbox, anthropic_tools, openai_tools
 
 Provider = Literal["openai", "anthropic"]
 DEFAULT_MAX_STEPS = 20
+DEFAULT_TIMEOUT_S = 120.0
+TIMEOUT_ENV = "MAPLE_LLM_TIMEOUT"
+# Where each client goes without a base URL; the Anthropic client adds /v1/messages itself.
+DEFAULT_ENDPOINTS = {"openai": "https://api.openai.com/v1", "anthropic": "https://api.anthropic.com"}
+PROXY_ENV = ("HTTPS_PROXY", "https_proxy", "HTTP_PROXY", "http_proxy", "ALL_PROXY", "all_proxy")
 
 SYSTEM_PROMPT = """\
 You control a simulated Franka Panda arm over a tabletop through tools. Images, masks and
@@ -58,7 +67,26 @@ class LLMConfig:
     max_steps: int = DEFAULT_MAX_STEPS
     max_tokens: int = 1024
     temperature: float = 0.0  # chat completions only (the messages API of anthropic 2.x takes none)
-    timeout_s: float = 120.0
+    timeout_s: float = DEFAULT_TIMEOUT_S
+
+    @property
+    def endpoint(self) -> str:
+        """The base URL the client is given. For Anthropic without a trailing ``/v1``: its client
+        appends ``/v1/messages``, and the README's ``…/v1`` would otherwise ask ``/v1/v1/messages``."""
+        url = (self.base_url or DEFAULT_ENDPOINTS[self.provider]).rstrip("/")
+        return url.removesuffix("/v1") if self.provider == "anthropic" else url
+
+    def probe(self) -> None:
+        """Open (and close) a connection to the endpoint: a wrong URL fails here in a moment,
+        before a scene is built. Skipped behind a proxy, where only the client knows the way."""
+        if any(os.environ.get(name) for name in PROXY_ENV):
+            return
+        url = urllib.parse.urlsplit(self.endpoint)
+        try:
+            port = url.port or (443 if url.scheme == "https" else 80)
+            socket.create_connection((url.hostname or "", port), timeout=min(self.timeout_s, 10.0)).close()
+        except (OSError, ValueError) as error:
+            raise unreachable(self, error) from None
 
     @classmethod
     def from_env(cls, environ: dict[str, str] | None = None, **overrides: Any) -> LLMConfig:
@@ -74,6 +102,7 @@ class LLMConfig:
             model=given.pop("model", env.get("MAPLE_LLM_MODEL", "")),
             base_url=given.pop("base_url", env.get("MAPLE_LLM_BASE_URL")),
             api_key=given.pop("api_key", env.get("MAPLE_LLM_API_KEY") or env.get(fallback_key)),
+            timeout_s=given.pop("timeout_s", _seconds(env.get(TIMEOUT_ENV))),
             **given,
         )
         if not config.model:
@@ -82,7 +111,33 @@ class LLMConfig:
             raise PlannerError(f"no API key for {provider}", hint=f"set MAPLE_LLM_API_KEY or {fallback_key}, or MAPLE_LLM_BASE_URL for a local server")
         if config.max_steps < 1:
             raise PlannerError(f"max_steps must be at least 1, got {config.max_steps}")
+        if not (isinstance(config.timeout_s, (int, float)) and math.isfinite(config.timeout_s) and config.timeout_s > 0):
+            raise PlannerError(f"the LLM timeout must be a positive number of seconds, got {config.timeout_s!r}",
+                               hint=f"set {TIMEOUT_ENV} or --llm-timeout to e.g. 300")
         return config
+
+
+def _seconds(text: str | None) -> float:
+    if text is None or not text.strip():
+        return DEFAULT_TIMEOUT_S
+    try:
+        return float(text)
+    except ValueError:
+        raise PlannerError(f"{TIMEOUT_ENV}={text!r} is not a number of seconds", hint=f"e.g. {TIMEOUT_ENV}=300") from None
+
+
+def unreachable(config: LLMConfig, error: BaseException) -> PlannerError:
+    """The typed error for a request that got no answer: where it went, and what to do."""
+    if "Timeout" in type(error).__name__ or isinstance(error, TimeoutError):
+        return PlannerError(
+            f"the model at {config.endpoint} did not answer within {config.timeout_s:g} s",
+            hint=f"A slow or still-loading model needs longer: set {TIMEOUT_ENV}=600 or pass --llm-timeout 600.",
+        )
+    return PlannerError(
+        f"could not connect to the model at {config.endpoint}: {type(error).__name__}: {error}",
+        hint="Check that the server runs and that MAPLE_LLM_BASE_URL (or --base-url) points at it, "
+             "e.g. http://localhost:11434/v1 for Ollama.",
+    )
 
 
 @dataclass(frozen=True)
@@ -113,8 +168,9 @@ class OpenAIChat:
     def __init__(self, config: LLMConfig, skills: list[Skill], instruction: str) -> None:
         openai = _client_import("openai")
         self.config = config
-        self.client = openai.OpenAI(base_url=config.base_url, api_key=config.api_key or "not-needed",
+        self.client = openai.OpenAI(base_url=config.endpoint, api_key=config.api_key or "not-needed",
                                     max_retries=0, timeout=config.timeout_s)
+        self.connection_errors = (openai.APIConnectionError,)  # its timeout error is one of them
         self.tools = openai_tools(skills)
         self.messages: list[dict] = [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": instruction}]
 
@@ -145,8 +201,9 @@ class AnthropicChat:
     def __init__(self, config: LLMConfig, skills: list[Skill], instruction: str) -> None:
         anthropic = _client_import("anthropic")
         self.config = config
-        self.client = anthropic.Anthropic(base_url=config.base_url, api_key=config.api_key or "not-needed",
+        self.client = anthropic.Anthropic(base_url=config.endpoint, api_key=config.api_key or "not-needed",
                                           max_retries=0, timeout=config.timeout_s)
+        self.connection_errors = (anthropic.APIConnectionError,)  # its timeout error is one of them
         self.tools = anthropic_tools(skills)
         self.messages: list[dict] = [{"role": "user", "content": instruction}]
 
@@ -218,8 +275,11 @@ class LLMPlanner:
             except MapleAgentError as failure:
                 error = failure.to_dict()
                 break
+            except chat.connection_errors as failure:  # no answer: refused, unresolvable, or too slow
+                error = unreachable(config, failure).to_dict()
+                break
             except Exception as failure:  # the client's HTTP and protocol errors
-                error = PlannerError(f"the model could not be asked: {type(failure).__name__}: {failure}").to_dict()
+                error = PlannerError(f"the model at {config.endpoint} could not be asked: {type(failure).__name__}: {failure}").to_dict()
                 break
             text = reply.text
             if not reply.calls:
