@@ -125,7 +125,7 @@ def test_every_returned_step_survives_a_kill(tmp_path, target):
         episode = read_episode(path)
         finished = {s.step for s in episode.steps if s.finished and s.ok}
         missing = sorted(set(returned) - finished)
-        assert not missing, f"seed {seed}, {target} {sig.name}: steps {missing} returned but are not in the log"
+        assert not missing, f"seed {seed}, {target} {sig.name}: steps {missing} returned but are not in the log {sorted(finished)}; {episode.scan.problems}"
         assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in returned}
         with open(path, "rb") as stream:  # the official reader agrees
             tool_results = [json.loads(m.data)["step"] for _, c, m in make_reader(stream).iter_messages(topics=["/tool/result"])]
