@@ -9,14 +9,14 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.training.evaluate import evaluate_shards
 
-# On this fixed set (96 samples, seed 7) the shipped model (stage 12) measures Top-1 0.844 /
-# mask IoU 0.875 on test-seen, and 0.354 / 0.584 on val-unseen (held-out types a unit test may
-# read; 96 samples move by ±4 points). The floors sit a little below, so the test catches a
-# broken checkpoint, loader or pipeline, not noise. Held-out types' nouns are words the
-# network never learnt: ensembling, not the network, is meant to carry those.
-TOP1_FLOOR = {"test-seen": 0.70, "val-unseen": 0.28}
-MASK_IOU_FLOOR = {"test-seen": 0.80, "val-unseen": 0.50}
-ENSEMBLE_TOP1_FLOOR = 0.72  # val-unseen with the shipped ensembling: measured 0.844
+# On this fixed set (96 samples, seed 7, said in the training phrasing) the shipped model (the
+# MiniLM stage) measures Top-1 0.688 / mask IoU 0.641 on test-seen, and 0.375 / 0.454 on
+# val-unseen (held-out types a unit test may read; 96 samples move by ±4 points). The floors sit
+# a little below, so the test catches a broken checkpoint, loader or pipeline, not noise. The
+# network never saw the held-out types: ensembling, not the network, is meant to carry those.
+TOP1_FLOOR = {"test-seen": 0.58, "val-unseen": 0.28}
+MASK_IOU_FLOOR = {"test-seen": 0.55, "val-unseen": 0.36}
+ENSEMBLE_TOP1_FLOOR = 0.72  # val-unseen with the shipped ensembling: measured 0.833
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +66,8 @@ def test_the_latency_bench_times_two_pipelines_and_the_two_layouts_rank_the_same
     assert "channels-last" in (tmp_path / "latency.md").read_text()
     ensembling = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="ensembling")
     assert set(ensembling["pipelines"]) == {"ensembling", "without geometric types"} and ensembling["baseline"] == "without geometric types"
+    text = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="text")
+    assert set(text["pipelines"]) == {"warm query", "cold query"} and text["same_top_grasp"] == "2/2"  # reading afresh changes nothing
     with pytest.raises(ToolInputError, match="at least 1"):
         latency.run(frames=0, out_dir=None)
     with pytest.raises(ToolInputError, match="unknown comparison"):
