@@ -50,6 +50,7 @@ for step in range(400):
         print("lost", step, flush=True)
         continue
     print("returned", step, flush=True)
+time.sleep(600)  # never end on its own: on a slow machine all 400 steps may return before the kill
 """
 
 

@@ -288,7 +288,7 @@ def test_lifting_a_rectangle_on_the_bare_table_fails_clearly(world):
 
 def test_a_shipped_cards_figures_are_remeasured_with_this_code_and_keep_its_record(tmp_path):
     from maple_agent.perception.maplegrasp.checkpoint import shipped_checkpoint
-    from maple_agent.training.train import remeasure
+    from maple_agent.training.train import CARD_SPLITS, remeasure
 
     shipped = shipped_checkpoint("standard-l1")
     target = tmp_path / "model.pt"
@@ -299,7 +299,7 @@ def test_a_shipped_cards_figures_are_remeasured_with_this_code_and_keep_its_reco
     before = json.loads(target.with_suffix(".json").read_text())
     remeasure(target, eval_n=4)
     after = json.loads(target.with_suffix(".json").read_text())
-    assert [(f["split"], f["n"], f["variant"]) for f in after["figures"]] == [("test-seen", 4, "standard-l1"), ("test-unseen", 4, "standard-l1")]
+    assert [(f["split"], f["n"], f["variant"]) for f in after["figures"]] == [(split, 4, "standard-l1") for split in CARD_SPLITS]
     assert after["meta"] == before["meta"] and after["last_losses"] == before["last_losses"] is not None
     card = target.with_suffix(".md").read_text()
     assert "| test-seen | standard-l1 | 4 |" in card and json.dumps(before["last_losses"]) in card

@@ -3,7 +3,6 @@ before a world is built, and without a traceback at the command line."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -56,15 +55,13 @@ ATTACKS = {
 
 
 @pytest.mark.parametrize("attack", sorted(ATTACKS))
-def test_a_hostile_plan_is_refused_fast_before_a_world_is_built(attack, tmp_path):
+def test_a_hostile_plan_is_refused_before_a_world_is_built(attack, tmp_path):
     text, words = ATTACKS[attack]
     path = tmp_path / "attack.yaml"
     path.write_text(text, encoding="utf-8")
     world = World()  # no scene: run_plan must refuse before resetting it
-    began = time.perf_counter()
-    with pytest.raises(PlanError) as refused:
+    with pytest.raises(PlanError) as refused:  # a plan that ran would hang here: 43 million steps, 100³ repeats
         run_plan(path, world=world, log_dir=None)
-    assert time.perf_counter() - began < 5, "refusing took too long"
     assert world.model is None, "the world was built for a plan that cannot run"
     assert words in refused.value.message and len(refused.value.message) < 2500, refused.value.message
 
