@@ -200,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.bench.latency import add_latency_bench
 
     add_latency_bench(benches)
+    from maple_agent.bench.soak import add_soak_bench
+
+    add_soak_bench(benches)
     return parser
 
 
