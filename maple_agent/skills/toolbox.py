@@ -13,14 +13,18 @@ lines). No skill has to remember to log.
 
 from __future__ import annotations
 
+import ctypes
 import inspect
 import json
 import logging
 import os
+import sys
 import time
 import warnings
-from collections.abc import Iterable
+import weakref
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +56,8 @@ log = logging.getLogger("maple_agent")
 log.addHandler(logging.NullHandler())  # a library logs; the application decides where to
 
 CHECKPOINT_ENV = "MAPLE_AGENT_CHECKPOINT"  # overrides the shipped checkpoint when no checkpoint= is given
+# glibc's malloc_trim (None elsewhere): see Toolbox.close
+_MALLOC_TRIM = getattr(ctypes.CDLL(None), "malloc_trim", None) if sys.platform == "linux" else None
 LOGGED_RAW_CHARS = 4096  # refused raw arguments are logged up to here: the record stays, a 10 MB attack does not
 UNKNOWN_TOOL_SCHEMA = {"type": "object", "description": "arguments of an unknown tool"}
 
@@ -141,6 +147,27 @@ def _logged_raw(args: Any) -> Any:
     return _jsonable(args)
 
 
+def _weakly(method: Callable[..., None]) -> Callable[..., None]:
+    """``method`` of a Toolbox as a callback that does not keep the Toolbox alive (a no-op once it is gone)."""
+    ref = weakref.WeakMethod(method)
+
+    @log_plumbing  # a log line's source is the skill that logged, not this hop
+    def call(*args: Any) -> None:
+        bound = ref()
+        if bound is not None:
+            bound(*args)
+
+    return call
+
+
+def _load_detector(checkpoint_path: Path, log_line: Callable[[str, str], None]):
+    from maple_agent.perception.detector import MapleDetector
+
+    detector = MapleDetector(checkpoint_path)
+    log_line("info", f"loaded MapleGrasp from {checkpoint_path} (sha256 {detector.sha256[:12]})")
+    return detector
+
+
 def _logged_name(name: Any) -> str:
     """The tool name as logged: a string, short, whatever the caller passed."""
     return clip(name, 100) if isinstance(name, str) else f"<{type(name).__name__}>"
@@ -194,12 +221,17 @@ class Toolbox:
         self.recorder_error: str | None = None  # the first failure of the episode log, if any
         self.log_path: Path | None = None
         self.recorder = recorder if recorder is not None else self._make_recorder(log_dir, plan)
-        self.context = SkillContext(world, self.motions, self.store, self._load_detector, self.log, _detector=detector,
-                                    mask_source=mask_source)
+        # The context, store and motions call back into the Toolbox weakly: strong callbacks
+        # made a cycle that only a full GC collection frees, rare in a long-lived process,
+        # which then carried every finished episode's views, masks and IK (bench soak: RSS
+        # +15 to +30 % over 60 episodes, +27 % over 200); now a dropped Toolbox goes at once.
+        log_line = _weakly(self.log)
+        self.context = SkillContext(world, self.motions, self.store, partial(_load_detector, self.checkpoint_path, log_line),
+                                    log_line, _detector=detector, mask_source=mask_source)
         self._warn_unswept()
-        self.store.listeners.append(self._on_store)
+        self.store.listeners.append(_weakly(self._on_store))
         self._previous_tick = self.motions.on_tick
-        self.motions.on_tick = self._on_tick
+        self.motions.on_tick = _weakly(self._on_tick)
 
     # -- recorder ----------------------------------------------------------------------------
     def meta(self, plan: dict | None = None) -> dict:
@@ -274,13 +306,6 @@ class Toolbox:
     def detector(self):
         """The MapleGrasp detector (loaded now if no tool needed it yet)."""
         return self.context.detector
-
-    def _load_detector(self):
-        from maple_agent.perception.detector import MapleDetector
-
-        detector = MapleDetector(self.checkpoint_path)
-        self.log("info", f"loaded MapleGrasp from {self.checkpoint_path} (sha256 {detector.sha256[:12]})")
-        return detector
 
     def _warn_unswept(self) -> None:
         """τ belongs to the checkpoint it was swept for; say so when they differ."""
@@ -364,6 +389,13 @@ class Toolbox:
         if self.recorder is not None:
             self._record("close")
             self.recorder = None
+        if _MALLOC_TRIM is not None:
+            # An episode's big passing buffers (activations, images, pickled steps) land in
+            # glibc's heap once its mmap threshold has risen, and their pages stay resident
+            # when freed, more of them episode after episode (bench soak, 200 episodes: +3.1 %
+            # without this, +1.8 % with, ~35 MiB lower). It takes ~1 ms; the next episode's
+            # extra page faults cost no CPU we could measure.
+            _MALLOC_TRIM(0)
 
     def __enter__(self) -> Toolbox:
         return self

@@ -1,0 +1,33 @@
+"""Episodes in one process: the soak benchmark's figures and files, and a finished Toolbox let go."""
+
+import gc
+import json
+import weakref
+
+from maple_agent.bench import soak
+from maple_agent.skills.toolbox import Toolbox
+
+
+def test_a_short_soak_reports_its_figures_writes_its_files_and_holds_its_descriptors(tmp_path):
+    figures = soak.run(episodes=4, out_dir=tmp_path, progress=False)
+    assert figures["benchmark"] == "soak" and figures["episodes"] == 4 and figures["baseline_episode"] == 2
+    assert figures["rss_mib_end"] > 0 and figures["rss_mib_baseline"] > 0 and isinstance(figures["rss_growth_pct"], float)
+    written = json.loads((tmp_path / "soak.json").read_text())
+    assert written["figures"] == figures and [s["episode"] for s in written["samples"]] == [1, 2, 3, 4]
+    assert {s["fds"] for s in written["samples"]} == {figures["fds_first"]} == {figures["fds_last"]}  # no descriptor kept per episode
+    assert "fds first → last" in (tmp_path / "soak.md").read_text() and (tmp_path / "soak.png").is_file()
+
+
+def test_a_closed_toolbox_and_its_episode_data_go_without_the_cyclic_collector(world, tmp_path):
+    world.reset(seed=3, n_objects=3)
+    toolbox = Toolbox(world, log_dir=tmp_path)
+    toolbox.call("observe", {})
+    toolbox.log("info", "callbacks still reach a live toolbox")
+    toolbox.close()
+    gone = [weakref.ref(o) for o in (toolbox, toolbox.store, toolbox.context, toolbox.motions)]
+    gc.disable()  # reference counting alone: a long-lived process may not run a full collection for many episodes
+    try:
+        del toolbox
+        assert [ref() for ref in gone] == [None] * len(gone)
+    finally:
+        gc.enable()
