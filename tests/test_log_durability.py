@@ -32,7 +32,8 @@ from maple_agent.errors import ToolInputError
 TESTS = Path(__file__).resolve().parent
 
 CALLER = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGHUP, signal.SIG_DFL)  # a caller under nohup would ignore the group's hang-up
 import numpy as np
 sys.path.insert(0, {tests!r})
 from test_episode import synthetic_observation
