@@ -9,13 +9,11 @@ description from being unique.
 
 Band rule (``Description.band``): every attribute counts one: the head (a category
 noun such as "can", or a generic "object"), colour, size, shape, and an absolute
-relation (leftmost, rightmost, nearest, furthest). ``band = min(count, 4)``, except that
+relation (leftmost, nearest, tallest, largest, …). ``band = min(count, 4)``, except that
 a relation to other objects (left of X, right of X, behind X, in front of X, next to X,
 between X and Y) always makes it L4, because grounding it needs a second object found
 first; the anchors' own words are not counted. So L1 is a bare noun ("the can"), L2 one
 modifier ("the red can", "the cylindrical object"), L3 two ("the leftmost red can").
-Superlatives are also said of height (tallest, shortest) and bulk, the box volume
-(largest, smallest); each counts one, as leftmost does.
 
 Novel objects (``world.novel``) have no category noun and no shape word: they are said with
 a generic head and colour, size, position and relations ("the large red object left of the

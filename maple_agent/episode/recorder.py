@@ -1,69 +1,28 @@
 """The episode recorder: every call, result, image, mask, grasp and joint state of one
-episode into one MCAP file that Foxglove opens as is.
+episode into one MCAP file that Foxglove opens as is (figures: ``maple-agent bench logging``).
 
-Why it looks the way it does (figures measured on this project's 2-core machine; rerun
-them with ``maple-agent bench logging``):
+* Images are protobuf through foxglove-sdk (far cheaper to encode than JSON + base64, and
+  what Rerun converts); the agent's own data stays JSON with ``$ref``-free JSON Schemas.
+* RGB is PNG level 1 without a row filter: lossless, since replay re-runs perception on the
+  logged pixels, and the cheapest lossless encoding of flat-shaded renders.
+* Depth is raw ``32FC1`` left to the chunk's zstd: bit-exact metres, and a table plane compresses well.
+* Off the control loop: the Toolbox runs this in a writer process (``writer_process``). Here,
+  PNG encoding runs on two background threads (``cv2.imencode`` releases the GIL); robot states
+  are batched and serialised before the next other message; more than 4 observations in
+  flight block (backpressure), and the file stays in log-time order.
+* The full sim state goes to ``/sim/state`` at each step's first robot state, every
+  ``sim_state_period`` of sim time and before any other message, so every step's end and
+  every observation has its exact state.
+* Durable per step: ``tool_result`` returns only once ``mcap.Writer.flush()`` has written its
+  chunk, so a killed process loses at most the step in flight; ``audit --recover`` indexes
+  such a file.
 
-* **Images are protobuf, through foxglove-sdk.** Encoding a ``foxglove.CompressedImage``
-  takes ~2-5 µs as protobuf against ~70-220 µs as JSON + base64, a 320x240 32FC1 depth
-  ``RawImage`` 0.02 ms against 1 ms (640x480: 0.2 ms against 8.7 ms), and the payload is
-  a third smaller before zstd. Rerun also converts Foxglove schemas from MCAP only when
-  they are protobuf. The agent's own data (calls, results, grasps, joints) stays JSON
-  with ``$ref``-free JSON Schemas, which Foxglove shows field by field.
-* **RGB is PNG, level 1, no row filter.** Replay re-runs perception on the logged
-  pixels, so they must be lossless (JPEG-90 is 0.15 ms but changes what the network
-  sees). On rendered 320x240 tabletop frames: PNG-1 with no filter 0.7-1.2 ms / 16-18 KB,
-  PNG-1 with OpenCV's adaptive filters 1.8-2.8 ms / 21-22 KB, PNG-6 4.4-5.6 ms / 13 KB,
-  OpenCV's lossless WebP 41-52 ms / 7 KB (640x480: PNG-1 6.3 ms, PNG-6 14 ms, WebP
-  113 ms). Flat-shaded renders need no PNG filter, and zstd cannot shrink a PNG further.
-  (The issue's "PNG-6 75 ms, WebP 11 ms" did not hold for these frames.)
-* **Depth is raw float32 (``32FC1``) and left to the chunk's zstd**: an overhead
-  camera sees the table as one plane, and zstd turns 307 KB of depth into ~7-10 KB in
-  0.1 ms, exactly (metres, bit for bit, for replay).
-* **Off the control loop.** The Toolbox runs this recorder in a writer process of its
-  own (``writer_process.ProcessRecorder``), so all of what follows happens there and the
-  control loop only pickles. Run in the caller's process, as here, PNG encoding runs on
-  two background threads from the moment an observation arrives (``cv2.imencode``
-  releases the GIL). Everything else is serialised on the caller's thread, because
-  Python-level work on another thread only competes for the GIL: robot states are
-  copied into a list (~3 µs a call, 10 calls per sim second) and serialised in one warm batch before the next other message, at the
-  latest at the step's result. Messages that arrive while an observation is still being
-  encoded queue behind it, so the file stays in log-time order; more than 4 observations
-  in flight block (backpressure).
-* **The full sim state** goes to ``/sim/state`` at the first robot state of each step,
-  every ``sim_state_period`` (0.25 s) of sim time, and, for the latest robot state,
-  before any other message: so every step's end and every observation has its exact
-  state, at less than half the bytes and CPU of logging all 10 per sim second.
-* **Durable per step.** ``mcap.Writer.flush()`` (read in mcap 1.6's source) finishes the chunk in
-  progress, writes it and its message indexes and flushes the stream; chunks are sized
-  (8 MiB) so that in practice each step is one chunk closed by ``tool_result``, which
-  returns only once its step is in the file (in the OS's hands: a SIGKILL loses nothing
-  already written; a power cut may, no fsync). A killed process loses at most the step
-  in flight; ``maple-agent audit --recover`` turns such a file into an indexed one.
-
-Channels (DESIGN.md's table, plus what replay and audit need):
-
-====================================  ====================================================
-``/episode/meta``                     json: seed, scene spec, plan, checkpoint, versions
-``/tool/schema``                      json: each tool's ``$ref``-free input/output schema
-``/tool/call``, ``/tool/result``      json: step, tool, attempt, parent, args / result,
-                                      error, duration
-``/episode/observation``              json: observation id, step, sim time, cameras,
-                                      camera poses and intrinsics, joints (links the
-                                      camera messages through their MCAP sequence number)
-``/camera/<name>/image``              foxglove.CompressedImage (png)
-``/camera/<name>/depth``              foxglove.RawImage (32FC1, metres)
-``/camera/<name>/instances``          foxglove.RawImage (mono8 instance ids; 16UC1 past 255)
-``/camera/<name>/calibration``        foxglove.CameraCalibration
-``/perception/mask``                  foxglove.RawImage (mono8, probability x 255)
-``/perception/quality``               foxglove.RawImage (32FC1)
-``/perception/grasps``                json: mask id, camera, step, observation, query,
-                                      ranked grasps as given
-``/tf``                               foxglove.FrameTransforms (world -> frames, cameras)
-``/robot/joints``                     json: sim time, joint positions
-``/sim/state``                        json: the full ``mj_getState`` vector (base64 f8)
-``/log``                              foxglove.Log
-====================================  ====================================================
+Channels: ``/episode/meta``, ``/tool/schema``, ``/tool/call``, ``/tool/result``,
+``/episode/observation``, ``/perception/grasps``, ``/robot/joints``, ``/sim/state`` (json);
+``/camera/<name>/image`` (CompressedImage png), ``…/depth`` (RawImage 32FC1),
+``…/instances`` (RawImage mono8/16UC1), ``…/calibration`` (CameraCalibration),
+``/perception/mask`` (mono8), ``/perception/quality`` (32FC1), ``/tf`` (FrameTransforms),
+``/log`` (foxglove.Log).
 """
 
 from __future__ import annotations

@@ -1,14 +1,10 @@
 """Episode logs written by a process of their own: the control loop only hands them over.
 
-Why (figures from ``maple-agent bench logging``, which runs both writers in one run): in
-the caller's process the recorder's own work (JSON and protobuf encoding, chunking,
-zstd, CRCs, waiting for a step's PNGs) cost ~4.4 % of an episode's wall time on the
-control loop's thread and ~6.9 % in all. A thread cannot take it over, because Python on
-another thread competes for the GIL (measured: 0.24 s of background Python slowed four
-episodes from 2.39 to 3.16 s). So a ``ProcessRecorder`` pickles each call's arguments
-(which also copies them, so the caller may reuse its arrays) and, at each tool result,
-writes the step down a pipe to one long-lived writer process that runs an
-``EpisodeRecorder`` per log: one log format, two places to write it.
+Why: in the caller's process the recorder's encoding, chunking and compression cost the
+control loop's thread several per cent of an episode (``maple-agent bench logging``), and a
+thread cannot take it over, since Python on another thread competes for the GIL. So a
+``ProcessRecorder`` pickles each call's arguments (a copy: the caller may reuse its arrays)
+down a pipe to one long-lived writer process that runs an ``EpisodeRecorder`` per log.
 
 Durability: ``tool_result`` returns only once the writer says the step is in the file
 (``mcap.Writer.flush``: in the OS's hands), so a kill of the caller, of its process group
@@ -16,9 +12,7 @@ or of the writer loses no step whose call returned. The writer runs in a session
 own, so a terminal hang-up, ``timeout``, Ctrl-C or a service stop that signals the
 caller's group leaves it running: it reads the pipe to its end, writes it all, adds a
 ``/log`` error line and leaves the log unfinished (no footer) for ``maple-agent audit
---recover``, as a killed in-process recorder does. The wait costs the caller the
-writer's last flush of each step (the PNGs were encoded while the step ran). A writer
-that fails (a full disk) or dies says so, and the caller raises ``RecorderError`` at that
+--recover``, as a killed in-process recorder does. A writer that fails (a full disk) or dies says so, and the caller raises ``RecorderError`` at that
 step's result or at ``close``; a writer that died is restarted for the next log.
 
 It is started as ``python -P -c`` with this package's own folder first on its path, so

@@ -11,8 +11,7 @@ Both share Menagerie's names (``joint1..7``, ``finger_joint1/2``, ``link0..7``, 
 ``left_finger``/``right_finger``, ``actuator1..7``). ``RobotModel.load_spec`` normalises
 either file to one contract, so the world and the controllers never branch on the source:
 
-* a ``tcp`` site on ``hand``, 0.1034 m along the hand's z (between the fingertip pads),
-  z = approach direction, y = closing axis, x = y cross z;
+* a ``tcp`` site on ``hand``, 0.1034 m along its z (between the pads; z approach, y closing);
 * a ``wrist`` camera on ``hand`` looking along the hand's +z;
 * pad geoms ``left_pad``/``right_pad`` (Menagerie's are unnamed: we name the largest
   collision box of each finger);
@@ -21,10 +20,8 @@ either file to one contract, so the world and the controllers never branch on th
 * every robot body has gravcomp=1, so position servos hold poses without gravity sag;
 * no keyframes (a robot keyframe breaks ``MjSpec.attach`` once the scene has more dofs).
 
-Contact detection: Menagerie fingers have several collision geoms each (a mesh and five pad
-boxes), so "finger touches object" should be decided by body (``finger_bodies``), which is
-right for both sources; ``pad_geoms`` is the narrower "touches with the pad" test.
-
+Contact: Menagerie fingers have several collision geoms, so "finger touches object" is decided
+by body (``finger_bodies``); ``pad_geoms`` is the narrower "touches with the pad" test.
 All names are the robot's own; after ``MjSpec.attach(..., prefix=p)`` prepend ``p``.
 """
 
