@@ -39,7 +39,7 @@ from maple_agent.language.phrasing import TRAIN, say
 from maple_agent.perception.grasp_maps import TWO_ANGLES, rects_to_maps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import VARIANTS, MapleGrasp, ModelConfig, normalise_input
-from maple_agent.perception.maplegrasp.text import TEXT_ENCODERS, PretrainedReader, Tokenizer, reader, words
+from maple_agent.perception.maplegrasp.text import TEXT_ENCODERS, PretrainedReader, Tokenizer, reader
 from maple_agent.world.scene import TYPES
 
 
@@ -223,12 +223,8 @@ def warm_start(model: MapleGrasp, warm: MapleGrasp) -> list[str]:
 
 def _token_words(text: str, spans: list[tuple[int, int] | None]) -> list[int]:
     """For each encoder token, the index of the word-branch word it lies in (-1: none)."""
-    starts = [m.span() for m in re.finditer(r"[a-z]+", text.lower())][: len(words(text))]
-    index = []
-    for span in spans:
-        inside = [i for i, (a, b) in enumerate(starts) if span is not None and a <= span[0] < b]
-        index.append(inside[0] if inside else -1)
-    return index
+    word_spans = [m.span() for m in re.finditer(r"[a-z]+", text.lower())]  # text.words' reading, with places
+    return [next((i for i, (a, b) in enumerate(word_spans) if span is not None and a <= span[0] < b), -1) for span in spans]
 
 
 def distill_text(model: MapleGrasp, teacher: MapleGrasp, teacher_reader: Tokenizer, texts: list[str], config: TrainConfig,
