@@ -138,7 +138,7 @@ def test_loops_end_at_stop_if_at_a_stop_on_error_or_after_their_items(world):
     summary = Runner(toolbox).run(plan)
     assert summary.success, summary.error
     assert [s.tool for s in summary.steps] == ["observe", "observe", "verify_grasp", "observe", "observe"]
-    assert summary.saved["look"]["observation_id"] == "obs-loops-2"
+    assert summary.saved["look"]["observation_id"] == f"obs-loops-{toolbox.store.token}-2"
     logs = toolbox.recorder.logs("info")
     assert any("stop_if holds" in m for m in logs) and any("loop ends after 0 iterations" in m for m in logs)
     assert any("loop ran all 2 iterations" in m for m in logs)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import jsonschema
@@ -21,7 +22,7 @@ from hypothesis import strategies as st
 
 from maple_agent import cli
 from maple_agent.control.motions import Motions
-from maple_agent.episode.audit import read_episode
+from maple_agent.episode.reader import read_episode
 from maple_agent.episode.recorder import EpisodeRecorder
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.skills.registry import (
@@ -32,6 +33,7 @@ from maple_agent.skills.registry import (
     contains_ref,
     skill,
 )
+from maple_agent.skills.store import HANDLE_PATTERNS, HandleStore
 from maple_agent.skills.toolbox import (
     Toolbox,
     ToolError,
@@ -191,7 +193,7 @@ HOSTILE_TEXTS = ["[" * 100_000 + "]" * 100_000, '{"k": ' + "[" * 5000 + "]" * 50
 HOSTILE_RAW = [*HOSTILE_TEXTS, b"\xff\xfe{", "\ud800".encode("utf-8", "surrogatepass"), LOOP, DEEP, 10**4400, object()]
 HOSTILE_NAMES = [10**4400, None, ["lift"], "x" * 100_000, "teleport", "LIFT", "lift\x00", ""]
 # Handles issued before the fixture's world.reset(): stale in the scene the calls meet.
-STALE = {"obs": "obs-fuzz-1", "mask": "mask-fuzz-2", "grasp": "grasp-fuzz-3"}
+STALE: dict[str, str] = {}  # kind -> a handle of the fuzz's first scene (filled once it is issued)
 
 
 @st.composite
@@ -258,7 +260,8 @@ def test_ten_thousand_hostile_calls_are_typed_logged_and_move_nothing(world, tmp
     observation_id = toolbox.observe(cameras=["overhead"]).observation_id
     toolbox.add_mask(observation_id, np.ones(world.observe(("overhead",)).view("overhead").depth.shape))
     toolbox.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), observation_id)
-    assert sorted(toolbox.store.handles()) == sorted(STALE.values())
+    STALE.update({kind: handle for kind in ("obs", "mask", "grasp") for handle in toolbox.store.handles(kind)})
+    assert len(STALE) == 3 and len(toolbox.store) == 3
     world.reset(seed=10, split="seen", n_objects=4)  # every handle above is now of an earlier scene
     q0, t0, first = world.arm_q(), world.time, toolbox.last_step + 1
     kinds: dict[str, int] = {}
@@ -324,23 +327,44 @@ def test_a_quaternion_too_large_to_normalise_is_refused():
     assert np.allclose(Pose(np.zeros(3), np.array([1e150, 0.0, 0.0, 0.0])).quat, [1, 0, 0, 0])
 
 
+def test_two_toolboxes_of_one_episode_id_never_share_a_handle(world):
+    """Two servers (or a restart) given one episode id: each handle names its own toolbox, and one
+    toolbox's handle is a typed error in the other, never the other's observation."""
+    first, second = (Toolbox(world, log_dir=None, episode_id="same") for _ in range(2))
+    issued = {box: [box.observe(cameras=["overhead"]).observation_id for _ in range(2)] for box in (first, second)}
+    issued[first].append(first.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), issued[first][0]))
+    issued[second].append(second.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), issued[second][0]))
+    assert not set(issued[first]) & set(issued[second])
+    for box, other in [(first, second), (second, first)]:
+        for handle in issued[box]:
+            assert re.fullmatch(HANDLE_PATTERNS[handle.split("-", 1)[0]], handle)  # the format the schemas promise
+        error = other.call("verify_grasp", {"grasp_id": issued[box][2]})["error"]
+        assert error["kind"] == "unknown_handle" and "another toolbox" in error["message"] and "observe again" in error["hint"]
+        error = other.call("detect_grasp", {"query": "the can", "observation_id": issued[box][0]})["error"]
+        assert error["kind"] == "unknown_handle"
+    assert len({HandleStore("same").token for _ in range(5000)}) == 5000  # never reused in a process
+    long_id = Toolbox(world, log_dir=None, episode_id="e" * 64).observe(cameras=["overhead"]).observation_id
+    assert re.fullmatch(HANDLE_PATTERNS["obs"], long_id)
+
+
 def test_handles_are_checked_by_kind_and_episode(world):
     toolbox = Toolbox(world, log_dir=None, episode_id="handles")
     observed = toolbox.call("observe", '{"cameras": ["overhead"]}')
-    assert observed["ok"] and observed["observation_id"] == "obs-handles-1"
+    obs = observed["observation_id"]
+    assert observed["ok"] and re.fullmatch(r"obs-handles-[0-9a-f]{6}-1", obs)
     other = Toolbox(world, log_dir=None, episode_id="other")
-    foreign = other.call("verify_grasp", {"grasp_id": "grasp-handles-1"})["error"]
-    assert foreign["kind"] == "unknown_handle" and "episode" in foreign["message"]
-    lift = {"observation_id": "obs-handles-1", "u": 10, "v": 10, "theta_deg": 0, "width_px": 10}
-    never = toolbox.call("grasp_6dof", {**lift, "mask_id": "mask-handles-7"})["error"]
+    foreign = other.call("verify_grasp", {"grasp_id": obs.replace("obs-", "grasp-")})["error"]
+    assert foreign["kind"] == "unknown_handle" and "another episode" in foreign["message"]
+    lift = {"observation_id": obs, "u": 10, "v": 10, "theta_deg": 0, "width_px": 10}
+    never = toolbox.call("grasp_6dof", {**lift, "mask_id": obs.replace("obs-", "mask-")[:-1] + "7"})["error"]
     assert never["kind"] == "unknown_handle" and "never issued" in never["message"]
-    wrong_kind = toolbox.call("grasp_6dof", {**lift, "mask_id": "obs-handles-1"})["error"]
+    wrong_kind = toolbox.call("grasp_6dof", {**lift, "mask_id": obs})["error"]
     assert wrong_kind["kind"] == "invalid_input" and "mask_id" in wrong_kind["message"]  # the schema's pattern
     with pytest.raises(MapleAgentError, match="obs handle where a mask handle"):
-        toolbox.store.mask("obs-handles-1")  # and the store, for Python callers
+        toolbox.store.mask(obs)  # and the store, for Python callers
     assert toolbox.call("place", {"position": [0.4, 0.1, 0.0]})["error"]["kind"] == "invalid_state"
     assert toolbox.call("place", {"position": [0.4, 0.1, 0.0], "on_query": "the box"})["error"]["kind"] == "invalid_input"
-    assert toolbox.call("execute_grasp", {"grasp_id": "grasp-handles-99"})["error"]["kind"] == "unknown_handle"
+    assert toolbox.call("execute_grasp", {"grasp_id": obs.replace("obs-", "grasp-")[:-1] + "99"})["error"]["kind"] == "unknown_handle"
     with pytest.raises(ToolError) as raised:
         toolbox.lift(height_m=3.0)
     assert raised.value.kind == "invalid_input" and "height_m" in raised.value.message

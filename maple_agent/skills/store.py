@@ -1,11 +1,13 @@
 """The episode's handle store: big data stays here, small strings travel.
 
 Observations, masks and grasp candidates are kept per episode and named by handles
-``obs-<episode>-<n>``, ``mask-<episode>-<n>``, ``grasp-<episode>-<n>``. A tool takes and
-returns handles, so an LLM never sees a megabyte of pixels, and every stored item can be
-logged once, when it is stored (listeners are told; the Toolbox feeds the recorder).
+``obs-<episode>-<token>-<n>`` (also ``mask-…``, ``grasp-…``). A tool takes and returns
+handles, so an LLM never sees a megabyte of pixels, and every stored item can be logged
+once, when it is stored (listeners are told; the Toolbox feeds the recorder). The token
+is the store's own (random, never reused in a process): two stores given one episode id
+(two servers, a restart) never issue the same handle for different observations.
 
-A handle of another episode, of the wrong kind, of a scene before the last ``world.reset()``,
+A handle of another store, of the wrong kind, of a scene before the last ``world.reset()``,
 or one that was never issued is a typed ``HandleError`` (kind ``unknown_handle``), never a
 lookup that silently picks something.
 """
@@ -13,6 +15,8 @@ lookup that silently picks something.
 from __future__ import annotations
 
 import re
+import secrets
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -28,6 +32,19 @@ KINDS = ("obs", "mask", "grasp")
 HANDLE = re.compile(r"^(obs|mask|grasp)-([A-Za-z0-9_-]{1,64})-([0-9]{1,9})$")
 # JSON Schema patterns of the three handle kinds (what the tools' schemas say).
 HANDLE_PATTERNS = {kind: rf"^{kind}-[A-Za-z0-9_-]{{1,64}}-[0-9]{{1,9}}$" for kind in KINDS}
+TOKEN_CHARS = 6  # hex digits of a store's token; the middle ``<episode>-<token>`` stays within the 64 above
+_tokens_issued: set[str] = set()  # every token of this process: a store never takes one already taken
+_tokens_lock = threading.Lock()
+
+
+def new_store_token() -> str:
+    """A token no other store of this process has (random, so other processes' rarely collide)."""
+    with _tokens_lock:
+        while True:
+            token = secrets.token_hex(TOKEN_CHARS // 2)
+            if token not in _tokens_issued:
+                _tokens_issued.add(token)
+                return token
 
 
 @dataclass(frozen=True)
@@ -79,6 +96,10 @@ class HandleStore:
 
     def __init__(self, episode_id: str, scene: Callable[[], int] = lambda: 0) -> None:
         self.episode_id = safe_episode_id(episode_id)
+        self.token = new_store_token()
+        # A long episode id is cut so that the handle still matches HANDLE_PATTERNS.
+        self._named = self.episode_id[:64 - TOKEN_CHARS - 1]
+        self._middle = f"{self._named}-{self.token}"
         self._items: dict[str, Any] = {}
         self._counter = 0
         self._reserved: dict[str, str] = {}
@@ -112,7 +133,7 @@ class HandleStore:
             raise ValueError(f"unknown handle kind {kind!r}")
         self.sync()
         self._counter += 1
-        handle = f"{kind}-{self.episode_id}-{self._counter}"
+        handle = f"{kind}-{self._middle}-{self._counter}"
         self._reserved[handle] = kind
         return handle
 
@@ -161,14 +182,18 @@ class HandleStore:
             raise HandleError(f"a {kind} handle must be a string, got {type(handle).__name__}")
         match = HANDLE.match(handle)
         if not match:
-            raise HandleError(f"{handle!r} is not a handle; handles look like '{kind}-{self.episode_id}-1'")
-        prefix, episode, number = match.groups()
+            raise HandleError(f"{handle!r} is not a handle; handles look like '{kind}-{self._middle}-1'")
+        prefix, middle, number = match.groups()
         if prefix != kind:
             raise HandleError(f"{handle!r} is a {prefix} handle where a {kind} handle is needed")
-        if episode != self.episode_id:
+        if middle != self._middle:
+            ours = middle == self.episode_id or re.fullmatch(rf"{re.escape(self._named)}-[0-9a-f]{{{TOKEN_CHARS}}}", middle)
             raise HandleError(
-                f"{handle!r} belongs to episode {episode!r}, not to this episode {self.episode_id!r}",
-                hint="Handles do not survive their episode; observe again in this one.",
+                f"{handle!r} was not issued here: "
+                + (f"another toolbox (or an earlier run) of episode {self.episode_id!r} issued it" if ours else
+                   f"it belongs to another episode, not to this episode {self.episode_id!r}")
+                + f"; this toolbox's handles look like '{kind}-{self._middle}-1'",
+                hint="Handles do not survive their toolbox; observe again in this one.",
             )
         self.sync()
         if handle not in self._items and int(number) < self._first_of_scene:
