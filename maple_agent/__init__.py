@@ -20,7 +20,7 @@ _PUBLIC = {
     "World": "maple_agent.world.world",
     "Toolbox": "maple_agent.skills.toolbox",
     "run_plan": "maple_agent.agent.runner",
-    "read_episode": "maple_agent.episode.audit",
+    "read_episode": "maple_agent.episode.reader",
 }
 __all__ = list(_PUBLIC)
 

@@ -20,15 +20,12 @@ import numpy as np
 import pytest
 
 from maple_agent.episode import mcap_scan
-from maple_agent.episode.audit import (
-    decode_protobuf,
-    export_frames,
-    grasps_2d,
-    read_episode,
-    replay,
-    run_checks,
-)
+from maple_agent.episode.checks import run_checks
 from maple_agent.episode.commands import add_audit_commands
+from maple_agent.episode.export import export_frames
+from maple_agent.episode.logged import grasps_2d
+from maple_agent.episode.protobuf import decode_protobuf
+from maple_agent.episode.reader import read_episode
 from maple_agent.episode.recorder import (
     EpisodeRecorder,
     RecorderError,
@@ -37,6 +34,7 @@ from maple_agent.episode.recorder import (
     new_episode_id,
     safe_episode_id,
 )
+from maple_agent.episode.replay import replay
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess, open_recorder
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import CameraIntrinsics, CameraView, Observation, Pose

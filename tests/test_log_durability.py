@@ -24,8 +24,8 @@ import pytest
 from mcap.reader import make_reader
 
 from maple_agent.episode import mcap_scan
-from maple_agent.episode.audit import read_episode
 from maple_agent.episode.commands import add_audit_commands
+from maple_agent.episode.reader import read_episode
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess
 from maple_agent.errors import ToolInputError
 
@@ -320,8 +320,8 @@ def test_log_lines_name_their_real_source_and_a_failed_step_is_logged_once(world
 
 
 def test_replay_restores_the_state_of_every_observation_and_says_so(world, tmp_path):
-    from maple_agent.episode.audit import replay
     from maple_agent.episode.recorder import EpisodeRecorder
+    from maple_agent.episode.replay import replay
     from maple_agent.skills.toolbox import Toolbox
 
     world.reset(seed=5, n_objects=3)

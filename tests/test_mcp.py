@@ -17,7 +17,7 @@ import pytest
 from mcp import ClientSession, StdioServerParameters
 from mcp.client.stdio import stdio_client
 
-from maple_agent.episode.audit import read_episode
+from maple_agent.episode.reader import read_episode
 
 REPO = Path(__file__).resolve().parents[1]
 STRICT_CLIENT = REPO / "tests" / "strict_mcp"  # the official TypeScript SDK: `npm ci --prefix tests/strict_mcp`

@@ -25,7 +25,11 @@ from maple_agent.errors import MapleAgentError, ToolInputError
 
 # -- audit ----------------------------------------------------------------------------------
 def _cmd_audit(args: argparse.Namespace) -> int:
-    from maple_agent.episode import audit, mcap_scan
+    from maple_agent.episode import mcap_scan
+    from maple_agent.episode.export import export_frames
+    from maple_agent.episode.reader import read_episode
+    from maple_agent.episode.replay import replay
+    from maple_agent.episode.report import audit_report, folder_table, format_folder, format_report
 
     target = Path(args.log)
     if not target.exists():
@@ -54,19 +58,19 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         print(json.dumps(outcome) if args.json else "\n".join(f"{k}: {v}" for k, v in outcome.items()))
         return 0
     if target.is_dir():
-        rows = audit.folder_table(target)
-        print(json.dumps(rows) if args.json else audit.format_folder(rows))
+        rows = folder_table(target)
+        print(json.dumps(rows) if args.json else format_folder(rows))
         return 0
-    episode = audit.read_episode(target)
-    report = audit.audit_report(episode, checkpoint=args.checkpoint)
+    episode = read_episode(target)
+    report = audit_report(episode, checkpoint=args.checkpoint)
     if args.export:
-        report["export"] = audit.export_frames(episode, args.export)
+        report["export"] = export_frames(episode, args.export)
     if args.replay:
-        report["replay"] = audit.replay(episode, checkpoint=args.checkpoint)
+        report["replay"] = replay(episode, checkpoint=args.checkpoint)
     if args.json:
         print(json.dumps(report, default=str))
     else:
-        print(audit.format_report(report))
+        print(format_report(report))
         if "export" in report:
             export = report["export"]
             sheet = f" and the contact sheet {export['contact_sheet']}" if export["contact_sheet"] else ""
@@ -377,7 +381,7 @@ def run_logging_bench(
 
     from maple_agent.control.motions import Motions
     from maple_agent.episode import mcap_scan
-    from maple_agent.episode.audit import read_episode
+    from maple_agent.episode.reader import read_episode
     from maple_agent.episode.recorder import EpisodeRecorder, new_episode_id, package_versions
     from maple_agent.episode.writer_process import open_recorder
     from maple_agent.world.world import World
@@ -387,7 +391,7 @@ def run_logging_bench(
     versions = package_versions()
     detector, perception = None, "oracle (ground-truth mask and grasps)"
     if not oracle_perception:
-        from maple_agent.episode.audit import installed_checkpoint
+        from maple_agent.episode.checks import installed_checkpoint
 
         path = Path(checkpoint) if checkpoint else installed_checkpoint()
         if path is not None and path.is_file():

@@ -27,8 +27,8 @@ Channels: ``/episode/meta``, ``/tool/schema``, ``/tool/call``, ``/tool/result``,
 
 from __future__ import annotations
 
-import base64
 import atexit
+import base64
 import dataclasses
 import json
 import math
