@@ -15,6 +15,7 @@ from maple_agent.errors import PlanError
 from maple_agent.world.world import World
 
 MOTION = "  - tool: move_home\n"
+PLANS = Path(__file__).resolve().parents[1] / "plans"
 
 
 def _nested_do(depth: int) -> str:
@@ -99,3 +100,39 @@ def test_a_for_each_over_a_var_is_bounded_by_the_var_it_gets(tmp_path):
 def test_shipped_plans_stay_well_inside_the_bounds():
     for path in sorted(Path(__file__).resolve().parents[1].glob("plans/*.yaml")):
         check_plan(load_plan(path))
+
+
+def _flow_laughs() -> str:
+    """Billion laughs on one line, as a --var value: nine levels of nine aliases."""
+    levels = [f"&l{n} [" + ", ".join([f"*l{n - 1}" if n else "lol"] * 9) + "]" for n in range(9)]
+    return "[" + ", ".join(levels) + "]"
+
+
+VAR_ATTACKS = {
+    "billion laughs": (_flow_laughs(), "more than"),
+    "200 aliases": ("[&a x, " + ", ".join(["*a"] * 200) + "]", "aliases"),
+    "recursive alias": ("&a [*a]", ""),
+    "70 deep": ("[" * 70 + "]" * 70, "deeper than"),
+    "100,000 deep": ("[" * 100_000 + "]" * 100_000, "deeper than"),
+    "5000-digit number": ("9" * 5000, "digits"),
+    "5000 digits with underscores": ("1_" + "0" * 5000, "digits"),
+    "5000 hex digits": ("0x" + "f" * 5000, "digits"),
+}
+
+
+@pytest.mark.parametrize("attack", sorted(VAR_ATTACKS))
+def test_a_hostile_var_is_a_usage_error_before_anything_runs(attack, capsys):
+    value, words = VAR_ATTACKS[attack]
+    with pytest.raises(SystemExit) as refused:
+        cli.main(["run", str(PLANS / "pick_and_lift.yaml"), "--var", f"query={value}"])
+    err = capsys.readouterr().err
+    assert refused.value.code == 2 and "--var: the value of query" in err and words in err and "Traceback" not in err
+    assert len(err) < 1000, "the error echoed the value"
+
+
+def test_ordinary_vars_are_still_read_as_yaml_or_kept_as_text():
+    from maple_agent.skills.commands import _var
+
+    assert _var("h=0.3") == ("h", 0.3) and _var("p=[0.4, 0.2, 0]") == ("p", [0.4, 0.2, 0])
+    assert _var("query=the red can") == ("query", "the red can") and _var("q=[oops") == ("q", "[oops")
+    assert _var("n=" + "9" * 50) == ("n", int("9" * 50))  # long, but a number the bounds admit

@@ -230,6 +230,24 @@ def read_yaml(data: bytes | str, origin: str = "plan") -> Any:
     The text is scanned as events first (PyYAML's parser keeps no recursion, its composer
     does), so size, depth, aliases and repeated keys are refused before a node is built.
     """
+    try:
+        return _load_bounded(data, origin)
+    except yaml.YAMLError as error:
+        raise PlanError(f"{origin} is not valid YAML: {clip(str(error))}") from None
+
+
+def read_var(text: str, origin: str = "--var") -> Any:
+    """A plan var given on the command line, read as YAML within the plan's bounds; text that is
+    not YAML stays text (``[oops``), anything past the bounds is a ``PlanError``."""
+    try:
+        return _load_bounded(text, origin)
+    except yaml.YAMLError as error:
+        if "nesting depth" in str(getattr(error, "problem", "")):  # libyaml's own limit, met before the scan's
+            raise PlanError(f"{origin}: nested deeper than {PLAN_BOUNDS.depth} levels") from None
+        return text
+
+
+def _load_bounded(data: bytes | str, origin: str) -> Any:
     if len(data) > MAX_PLAN_BYTES:
         raise PlanError(f"{origin} is {len(data)} bytes; a plan may have at most {MAX_PLAN_BYTES}")
     text = _decode(data, origin) if isinstance(data, bytes) else data
@@ -237,8 +255,6 @@ def read_yaml(data: bytes | str, origin: str = "plan") -> Any:
     try:
         _scan(yaml.parse(text, Loader=loader), origin)
         document = yaml.load(text, Loader=loader)
-    except yaml.YAMLError as error:
-        raise PlanError(f"{origin} is not valid YAML: {clip(str(error))}") from None
     except ValueError as error:  # an integer past Python's 4300 digits, in a spot the scan did not judge
         raise PlanError(f"{origin}: {clip(str(error))}") from None
     bounded(document, origin)

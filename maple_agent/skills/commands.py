@@ -14,8 +14,6 @@ import argparse
 import json
 from pathlib import Path
 
-import yaml
-
 from maple_agent.episode.log_status import LogStatus, exit_code
 from maple_agent.errors import ToolInputError
 
@@ -26,14 +24,20 @@ WORDS = {"success": "SUCCESS", "failed": "FAILED", "refused": "REFUSED"}
 
 
 def _var(text: str) -> tuple[str, object]:
-    """``NAME=VALUE`` with VALUE read as a YAML scalar or list (``0.3``, ``[0.4, 0.2, 0]``, ``the red can``)."""
+    """``NAME=VALUE`` with VALUE read as a YAML scalar or list (``0.3``, ``[0.4, 0.2, 0]``, ``the red can``),
+    within the plan files' bounds: an alias bomb, deep nesting or a huge number is a usage error."""
+    from maple_agent.agent.plan import read_var
+    from maple_agent.errors import PlanError
+    from maple_agent.skills.registry import clip
+
     name, sep, value = text.partition("=")
     if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {clip(text, 80)!r}")
+    name = name.strip()
     try:
-        return name.strip(), yaml.safe_load(value)
-    except yaml.YAMLError:
-        return name.strip(), value
+        return name, read_var(value, f"the value of {clip(name, 40)}")
+    except PlanError as error:
+        raise argparse.ArgumentTypeError(error.message) from None
 
 
 def _robot(args: argparse.Namespace) -> str | None:
