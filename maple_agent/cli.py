@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     from maple_agent.data.refgrasp_sim import add_data_commands
 
     add_data_commands(commands)
-    from maple_agent.episode.commands import add_audit_commands, add_logging_bench
+    from maple_agent.episode.commands import add_audit_commands
 
     add_audit_commands(commands)
     from maple_agent.agent.commands import add_planner_commands
@@ -191,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
     grasp.set_defaults(func=_cmd_bench_grasp_exec)
     from maple_agent.bench.episodes import add_episode_bench
+    from maple_agent.bench.logging import add_logging_bench
 
     add_episode_bench(benches)
     add_logging_bench(benches)

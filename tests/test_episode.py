@@ -441,7 +441,7 @@ def test_audit_cli_on_a_folder_and_a_file(tmp_path, capsys):
 # -- a real episode in the simulator, audited and replayed --------------------------------------------
 def test_a_simulated_pick_is_logged_whole(world, tmp_path, checkpoint_path):
     from maple_agent.control.motions import Motions
-    from maple_agent.episode.commands import simulate_episode
+    from maple_agent.bench.logging import simulate_episode
     from maple_agent.perception.detector import MapleDetector
 
     path = tmp_path / "pick.mcap"  # written by the writer process, as the Toolbox writes
@@ -538,7 +538,7 @@ def test_a_dead_writer_process_is_an_error_and_the_next_log_gets_a_new_one(tmp_p
 
 
 def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp_path):
-    from maple_agent.episode.commands import run_logging_bench
+    from maple_agent.bench.logging import run_logging_bench
 
     figures = run_logging_bench(episodes=1, repeats=2, oracle_perception=True, out_dir=tmp_path / "out", work_dir=tmp_path / "logs")
     assert figures["overhead_pairs"] == 2
