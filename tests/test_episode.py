@@ -26,14 +26,9 @@ from maple_agent.episode.export import export_frames
 from maple_agent.episode.logged import grasps_2d
 from maple_agent.episode.protobuf import decode_protobuf
 from maple_agent.episode.reader import read_episode
-from maple_agent.episode.recorder import (
-    EpisodeRecorder,
-    RecorderError,
-    episode_path,
-    inline_refs,
-    new_episode_id,
-    safe_episode_id,
-)
+from maple_agent.episode.encoding import inline_refs
+from maple_agent.episode.feeding import episode_path, new_episode_id, safe_episode_id
+from maple_agent.episode.recorder import EpisodeRecorder, RecorderError
 from maple_agent.episode.replay import replay
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess, open_recorder
 from maple_agent.errors import MapleAgentError, ToolInputError

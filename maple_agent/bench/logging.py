@@ -22,8 +22,9 @@ import numpy as np
 
 from maple_agent.bench.logging_report import best_seconds, encoding_figures, write_report
 from maple_agent.episode import mcap_scan
+from maple_agent.episode.feeding import ROBOT_STATE_PERIOD, new_episode_id, package_versions
 from maple_agent.episode.reader import read_episode
-from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, EpisodeRecorder, RecorderError, new_episode_id, package_versions
+from maple_agent.episode.recorder import EpisodeRecorder, RecorderError
 from maple_agent.episode.writer_process import open_recorder
 from maple_agent.types import Grasp2D
 

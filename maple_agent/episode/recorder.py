@@ -22,7 +22,7 @@ Channels: ``/episode/meta``, ``/tool/schema``, ``/tool/call``, ``/tool/result``,
 ``/camera/<name>/image`` (CompressedImage png), ``…/depth`` (RawImage 32FC1),
 ``…/instances`` (RawImage mono8/16UC1), ``…/calibration`` (CameraCalibration),
 ``/perception/mask`` (mono8), ``/perception/quality`` (32FC1), ``/tf`` (FrameTransforms),
-``/log`` (foxglove.Log).
+``/log`` (foxglove.Log); their schemas are in ``channels``.
 """
 
 from __future__ import annotations
@@ -33,9 +33,6 @@ import dataclasses
 import json
 import math
 import os
-import re
-import secrets
-import sys
 import threading
 import time
 import warnings
@@ -45,12 +42,14 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from maple_agent.episode.channels import FOXGLOVE_TYPES, JSON_SCHEMAS
+from maple_agent.episode.encoding import fox_stamp, inline_refs, mask_to_mono8, pose_values, raw_image, to_json, transform, transform_values, view_dict
+from maple_agent.episode.feeding import caller_source, claim_log_file
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import Observation, Pose
 
@@ -70,17 +69,11 @@ MAX_PENDING_OBSERVATIONS = 4
 ROBOT_BATCH = 256  # robot states serialised in one go at the latest
 FRAME_TOLERANCE = 1e-5  # m and quaternion units: a frame that moved less is not sent again on /tf
 SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
-# s of sim time between joint states and /tf during a motion: 10 Hz shows every motion
-# (the slowest lasts ~1 s) at half the recorder's cost of 20 Hz, the largest part of it
-# (`maple-agent bench logging --state-period 0.05` measures the other).
-ROBOT_STATE_PERIOD = 0.1
-DEFAULT_LOG_DIR = Path("logs")
 SIM_STATE_SPEC = "mjSTATE_INTEGRATION"
 PERCEPTION_TOOLS = ("observe", "segment_target", "detect_grasp", "grasp_6dof", "ensemble_masks", "zero_shot_grasp")
 MOTION_TOOLS = ("execute_grasp", "lift", "place", "move_home", "open_gripper", "verify_grasp")
 QUERY_KEYS = ("query", "expression", "text", "target", "instruction", "description")
 LOG_LEVELS = {"debug": fox.LogLevel.Debug, "info": fox.LogLevel.Info, "warning": fox.LogLevel.Warning, "error": fox.LogLevel.Error}
-_EPISODE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")  # also the middle of handles: obs-<id>-3
 
 
 class RecorderError(MapleAgentError):
@@ -88,375 +81,6 @@ class RecorderError(MapleAgentError):
 
     kind = "recorder"
     default_hint = "Check that the log folder is writable and has space; the episode itself is unaffected."
-
-
-# -- episode ids -------------------------------------------------------------------------
-def new_episode_id() -> str:
-    """A sortable, collision-free id: UTC time to the second plus 6 random hex digits."""
-    return datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(3)
-
-
-def safe_episode_id(text: str) -> str:
-    """``text`` if it is a plain file-name-safe id, else ``ToolInputError``.
-
-    Letters, digits, ``_`` and ``-`` only, starting with a letter or digit, at most 64
-    characters: no separators, no dots, no absolute paths, no NUL, so
-    ``log_dir / f"{id}.mcap"`` can never leave the log folder. A trailing ``.mcap`` is
-    dropped.
-    """
-    if not isinstance(text, str):
-        raise ToolInputError(f"episode id must be a string, got {type(text).__name__}")
-    candidate = text[:-5] if text.endswith(".mcap") else text
-    if not _EPISODE_ID.match(candidate):
-        raise ToolInputError(
-            f"episode id {text!r} is not allowed: use 1-64 letters, digits, '_' or '-', "
-            "starting with a letter or digit",
-            hint="Pass a plain name such as 'pick-red-can-01', or leave it out for a generated one.",
-        )
-    return candidate
-
-
-_LOG_PLUMBING: set = set()  # code objects that only pass log lines on
-
-
-def log_plumbing(function):
-    """Mark ``function`` as passing log lines on (``Toolbox.log``): a line's source is the
-    code that called it, as ``logging`` skips its own frames."""
-    _LOG_PLUMBING.add(function.__code__)
-    return function
-
-
-def caller_source() -> tuple[str, int]:
-    """(file, line) of the code that logged: the caller of the function that calls this,
-    past any ``log_plumbing``. Taken in the caller's process (a writer sees only its own)."""
-    frame = sys._getframe(2)
-    while frame.f_code in _LOG_PLUMBING and frame.f_back is not None:
-        frame = frame.f_back
-    return frame.f_code.co_filename, frame.f_lineno
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages an episode depends on (for ``/episode/meta``)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    names = ("maple-agent", "mujoco", "mink", "torch", "numpy", "pydantic", "jsonschema", "opencv-python-headless", "mcap", "foxglove-sdk")
-    out = {}
-    for name in names:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def episode_path(log_dir: str | Path, episode_id: str) -> Path:
-    """Where ``episode_id``'s log goes inside ``log_dir`` (checked to stay inside it)."""
-    folder = Path(log_dir).resolve()
-    path = (folder / f"{safe_episode_id(episode_id)}.mcap").resolve()
-    if path.parent != folder:  # belt and braces: the id check already rules this out
-        raise ToolInputError(f"episode id {episode_id!r} would leave the log folder {folder}")
-    return path
-
-
-# -- JSON ------------------------------------------------------------------------------
-def claim_log_file(path: Path):
-    """Create ``path`` for writing, never over another episode's log."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        return open(path, "xb")
-    except FileExistsError:
-        raise ToolInputError(f"an episode log already exists at {path}", hint="Use a new episode id.") from None
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, Pose):
-        return {"position": value.position.tolist(), "quat_wxyz": value.quat.tolist()}
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return dataclasses.asdict(value)
-    if isinstance(value, (set, frozenset, tuple)):
-        return list(value)
-    if hasattr(value, "model_dump"):  # a pydantic model
-        return value.model_dump(mode="json")
-    return repr(value)  # never let an odd value in a result crash the episode; the log shows what it was
-
-
-def _finite(value: Any) -> Any:
-    """Non-finite floats as strings ("NaN", "Infinity"): JSON has no NaN."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
-def to_json(value: Any) -> bytes:
-    try:
-        return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default).encode()
-    except ValueError:
-        plain = json.loads(json.dumps(value, default=_json_default))
-        return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False).encode()
-
-
-def inline_refs(schema: Any, _root: Any = None, _depth: int = 0) -> Any:
-    """The JSON Schema with every local ``$ref`` replaced by what it points to.
-
-    Foxglove does not follow ``$ref``; pydantic writes nested models as ``$defs`` +
-    ``$ref``. A recursive model is cut at depth 16 (an empty schema accepts anything).
-    """
-    root = schema if _root is None else _root
-    if isinstance(schema, list):
-        return [inline_refs(item, root, _depth) for item in schema]
-    if not isinstance(schema, dict):
-        return schema
-    if "$ref" in schema and isinstance(schema["$ref"], str) and schema["$ref"].startswith("#/"):
-        if _depth >= 16:
-            return {}
-        target: Any = root
-        for part in schema["$ref"][2:].split("/"):
-            target = target[part.replace("~1", "/").replace("~0", "~")]
-        merged = {k: v for k, v in schema.items() if k != "$ref"}
-        resolved = inline_refs(target, root, _depth + 1)
-        return {**resolved, **inline_refs(merged, root, _depth)} if merged else resolved
-    return {k: inline_refs(v, root, _depth) for k, v in schema.items() if k not in ("$defs", "definitions")}
-
-
-# -- the JSON channels' schemas ($ref-free) --------------------------------------------------
-_NULLABLE_INT = {"type": ["integer", "null"]}
-_ERROR = {
-    "type": "object",
-    "properties": {"kind": {"type": "string"}, "message": {"type": "string"}, "hint": {"type": "string"}},
-    "required": ["kind", "message"],
-}
-_POSE = {
-    "type": "object",
-    "properties": {
-        "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-        "quat_wxyz": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
-    },
-    "required": ["position", "quat_wxyz"],
-}
-JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
-    "/episode/meta": (
-        "maple_agent.EpisodeMeta",
-        {
-            "title": "maple_agent.EpisodeMeta",
-            "description": "What is needed to rebuild and judge the episode: seed, scene, plan, model hash, versions.",
-            "type": "object",
-            "properties": {
-                "episode_id": {"type": "string"},
-                "seed": _NULLABLE_INT,
-                "scene": {"type": ["object", "null"]},
-                "plan": {"type": ["object", "null"]},
-                "checkpoint_sha256": {"type": ["string", "null"]},
-                "versions": {"type": "object"},
-                "started_at": {"type": "string"},
-                "recorder": {"type": "object"},
-            },
-            "required": ["episode_id", "started_at", "recorder"],
-        },
-    ),
-    "/tool/schema": (
-        "maple_agent.ToolSchema",
-        {
-            "title": "maple_agent.ToolSchema",
-            "description": "A tool's input (call) or output (result) JSON Schema, $ref-free, as first used.",
-            "type": "object",
-            "properties": {
-                "tool": {"type": "string"},
-                "direction": {"enum": ["call", "result"]},
-                "schema": {"type": "object"},
-            },
-            "required": ["tool", "direction", "schema"],
-        },
-    ),
-    "/tool/call": (
-        "maple_agent.ToolCall",
-        {
-            "title": "maple_agent.ToolCall",
-            "description": "One tool call: its step, attempt, the step it derives from and its arguments.",
-            "type": "object",
-            "properties": {
-                "step": {"type": "integer", "minimum": 0},
-                "tool": {"type": "string"},
-                "attempt": {"type": "integer", "minimum": 1},
-                "parent": _NULLABLE_INT,
-                "args": {"type": "object"},
-            },
-            "required": ["step", "tool", "attempt", "parent", "args"],
-        },
-    ),
-    "/tool/result": (
-        "maple_agent.ToolResult",
-        {
-            "title": "maple_agent.ToolResult",
-            "description": "One tool result: ok, the result or the typed error, and the call's duration.",
-            "type": "object",
-            "properties": {
-                "step": {"type": "integer", "minimum": 0},
-                "tool": {"type": "string"},
-                "ok": {"type": "boolean"},
-                "result": {"type": "object"},
-                "error": {"anyOf": [_ERROR, {"type": "null"}]},
-                "duration_s": {"type": "number", "minimum": 0},
-            },
-            "required": ["step", "tool", "ok", "result", "error", "duration_s"],
-        },
-    ),
-    "/episode/observation": (
-        "maple_agent.Observation",
-        {
-            "title": "maple_agent.Observation",
-            "description": "An observation's handle and what is needed to rebuild its camera views.",
-            "type": "object",
-            "properties": {
-                "observation_id": {"type": "string"},
-                "index": {"type": "integer", "minimum": 0},
-                "step": _NULLABLE_INT,
-                "time": {"type": "number"},
-                "cameras": {"type": "array", "items": {"type": "string"}},
-                "poses": {"type": "object", "additionalProperties": _POSE},
-                "intrinsics": {
-                    "type": "object",
-                    "additionalProperties": {
-                        "type": "object",
-                        "properties": {k: {"type": "number"} for k in ("width", "height", "fx", "fy", "cx", "cy")},
-                        "required": ["width", "height", "fx", "fy", "cx", "cy"],
-                    },
-                },
-                "joint_positions": {"type": "array", "items": {"type": "number"}},
-                "jaw_width": {"type": "number"},
-            },
-            "required": ["observation_id", "index", "step", "time", "cameras", "poses", "intrinsics", "joint_positions", "jaw_width"],
-        },
-    ),
-    "/perception/grasps": (
-        "maple_agent.Grasps",
-        {
-            "title": "maple_agent.Grasps",
-            "description": "A predicted mask's handle and its ranked grasps (2D [u, v, theta, width, height, quality] and 6D).",
-            "type": "object",
-            "properties": {
-                "mask_id": {"type": "string"},
-                "index": {"type": "integer", "minimum": 0},
-                "camera": {"type": "string"},
-                "step": _NULLABLE_INT,
-                "observation_id": {"type": ["string", "null"]},
-                "query": {"type": ["string", "null"]},
-                "has_quality": {"type": "boolean"},
-                "grasps": {"type": "object"},
-            },
-            "required": ["mask_id", "index", "camera", "step", "has_quality", "grasps"],
-        },
-    ),
-    "/robot/joints": (
-        "maple_agent.JointState",
-        {
-            "title": "maple_agent.JointState",
-            "description": "Joint positions at a sim time (rad for hinges, m for slides).",
-            "type": "object",
-            "properties": {
-                "sim_time": {"type": "number"},
-                "step": _NULLABLE_INT,
-                "joints": {"type": "object", "additionalProperties": {"type": "number"}},
-            },
-            "required": ["sim_time", "step", "joints"],
-        },
-    ),
-    "/sim/state": (
-        "maple_agent.SimState",
-        {
-            "title": "maple_agent.SimState",
-            "description": "The full MuJoCo state (mj_getState, mjSTATE_INTEGRATION) as little-endian float64, base64.",
-            "type": "object",
-            "properties": {
-                "sim_time": {"type": "number"},
-                "step": _NULLABLE_INT,
-                "spec": {"type": "string"},
-                "size": {"type": "integer", "minimum": 0},
-                "dtype": {"const": "<f8"},
-                "data": {"type": "string", "contentEncoding": "base64"},
-            },
-            "required": ["sim_time", "step", "spec", "size", "dtype", "data"],
-        },
-    ),
-}
-FOXGLOVE_TYPES = {
-    "image": fox.CompressedImage,
-    "depth": fox.RawImage,
-    "instances": fox.RawImage,
-    "calibration": fox.CameraCalibration,
-    "mask": fox.RawImage,
-    "quality": fox.RawImage,
-    "tf": fox.FrameTransforms,
-    "log": fox.Log,
-}
-
-
-def _stamp(log_time: int) -> fox.Timestamp:
-    return fox.Timestamp(log_time // 1_000_000_000, log_time % 1_000_000_000)
-
-
-def _raw_image(log_time: int, frame: str, array: np.ndarray, encoding: str) -> bytes:
-    array = np.ascontiguousarray(array)
-    height, width = array.shape[:2]
-    return fox.RawImage(
-        timestamp=_stamp(log_time),
-        frame_id=frame,
-        width=width,
-        height=height,
-        encoding=encoding,
-        step=width * array.dtype.itemsize * (array.shape[2] if array.ndim == 3 else 1),
-        data=array.tobytes(),
-    ).encode()
-
-
-def _pose_values(pose: Pose | tuple) -> list[float]:
-    """[x, y, z, qw, qx, qy, qz] of a ``Pose`` or a ``(position, quat_wxyz)`` pair (a copy)."""
-    position, quat = (pose.position, pose.quat) if isinstance(pose, Pose) else pose
-    values = position.tolist() if isinstance(position, np.ndarray) else [float(p) for p in position]
-    values += quat.tolist() if isinstance(quat, np.ndarray) else [float(q) for q in quat]
-    if len(values) != 7:
-        raise ToolInputError(f"a frame must be a Pose or (position[3], quat_wxyz[4]), got {len(values)} numbers")
-    return values
-
-
-def _transform_values(stamp: fox.Timestamp, child: str, values: list[float], parent: str = "world") -> fox.FrameTransform:
-    px, py, pz, w, x, y, z = values
-    return fox.FrameTransform(
-        timestamp=stamp,
-        parent_frame_id=parent,
-        child_frame_id=child,
-        translation=fox.Vector3(x=px, y=py, z=pz),
-        rotation=fox.Quaternion(x=x, y=y, z=z, w=w),
-    )
-
-
-def _transform(stamp: fox.Timestamp, child: str, pose: Pose | tuple, parent: str = "world") -> fox.FrameTransform:
-    return _transform_values(stamp, child, _pose_values(pose), parent)
-
-
-def mask_to_mono8(mask: np.ndarray) -> np.ndarray:
-    """A mask (bool, probability in [0, 1] or uint8 0/1 or 0-255) as mono8, probability x 255."""
-    mask = np.asarray(mask)
-    if mask.ndim != 2:
-        raise ToolInputError(f"a mask must be (H, W), got shape {mask.shape}")
-    if mask.dtype == bool:
-        return mask.astype(np.uint8) * 255
-    if mask.dtype == np.uint8:
-        return mask * 255 if mask.max(initial=0) <= 1 else mask
-    return np.round(np.clip(np.nan_to_num(mask.astype(np.float32)), 0.0, 1.0) * 255).astype(np.uint8)
-
-
-def _view_dict(pose: Pose) -> dict:
-    return {"position": pose.position.tolist(), "quat_wxyz": pose.quat.tolist()}
 
 
 _OPEN: weakref.WeakSet = weakref.WeakSet()
@@ -559,12 +183,12 @@ class EpisodeRecorder:
                 # thread, the raw images already serialised.
                 bgr = cv2.cvtColor(np.ascontiguousarray(view.rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR)
                 pngs[name] = self._encoder.submit(self._png, bgr)
-                depth = _raw_image(now, name, np.asarray(view.depth, dtype="<f4"), "32FC1")
+                depth = raw_image(now, name, np.asarray(view.depth, dtype="<f4"), "32FC1")
                 ids = np.asarray(view.instance_ids)
                 if ids.size == 0 or (ids.min() >= 0 and ids.max() < 256):
-                    instances = _raw_image(now, name, ids.astype(np.uint8), "mono8")
+                    instances = raw_image(now, name, ids.astype(np.uint8), "mono8")
                 else:
-                    instances = _raw_image(now, name, ids.clip(0, 65535).astype("<u2"), "16UC1")
+                    instances = raw_image(now, name, ids.clip(0, 65535).astype("<u2"), "16UC1")
                 views[name] = (depth, instances, view.intrinsics, view.pose)
             body = {
                 "observation_id": str(observation_id),
@@ -572,7 +196,7 @@ class EpisodeRecorder:
                 "step": self._step,
                 "time": float(observation.time),
                 "cameras": list(views),
-                "poses": {n: _view_dict(v.pose) for n, v in observation.views.items()},
+                "poses": {n: view_dict(v.pose) for n, v in observation.views.items()},
                 "intrinsics": {n: dataclasses.asdict(v.intrinsics) for n, v in observation.views.items()},
                 "joint_positions": np.asarray(observation.joint_positions, float).tolist(),
                 "jaw_width": float(observation.jaw_width),
@@ -600,9 +224,9 @@ class EpisodeRecorder:
                 "has_quality": quality is not None,
                 "grasps": grasps or {},
             }
-            self._emit("/perception/mask", now, _raw_image(now, str(camera), mask_to_mono8(mask), "mono8"), index)
+            self._emit("/perception/mask", now, raw_image(now, str(camera), mask_to_mono8(mask), "mono8"), index)
             if quality is not None:
-                self._emit("/perception/quality", now, _raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
+                self._emit("/perception/quality", now, raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
             self._emit("/perception/grasps", now, to_json(body), index)
 
     def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
@@ -620,7 +244,7 @@ class EpisodeRecorder:
         with self._lock:
             self._refuse_if_unusable()
             try:
-                flat = [(name, _pose_values(pose)) for name, pose in frames.items()]
+                flat = [(name, pose_values(pose)) for name, pose in frames.items()]
                 self._robots.append((self._now(), float(sim_time), self._step, list(joints.items()), flat, np.array(sim_state, dtype="<f8", copy=True)))
                 if len(self._robots) >= ROBOT_BATCH:
                     self._serialize_robots()
@@ -636,8 +260,8 @@ class EpisodeRecorder:
             self._emit_robot("/robot/joints", now, self._joints_json(sim_time, step, joints))
             moved = [(name, values) for name, values in frames if self._moved(name, values)]
             if moved:
-                stamp = _stamp(now)
-                transforms = [_transform_values(stamp, name, values) for name, values in moved]
+                stamp = fox_stamp(now)
+                transforms = [transform_values(stamp, name, values) for name, values in moved]
                 self._emit_robot("/tf", now, fox.FrameTransforms(transforms=transforms).encode())
             state = (now, sim_time, step, array)
             last = self._last_state
@@ -784,7 +408,7 @@ class EpisodeRecorder:
         """``source``: where the line was logged; the recorder's own lines name their line here."""
         file, line = source or caller_source()
         data = fox.Log(
-            timestamp=_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent", file=os.path.basename(file), line=int(line)
+            timestamp=fox_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent", file=os.path.basename(file), line=int(line)
         ).encode()
         self._emit("/log", log_time, data)
 
@@ -853,7 +477,7 @@ class EpisodeRecorder:
 
     def _write_observation(self, log_time: int, index: int, views: dict, pngs: dict[str, bytes]) -> None:
         transforms = []
-        stamp = _stamp(log_time)
+        stamp = fox_stamp(log_time)
         for name, (depth, instances, intrinsics, pose) in views.items():
             image = fox.CompressedImage(timestamp=stamp, frame_id=name, data=pngs[name], format="png")
             self._add(f"/camera/{name}/image", log_time, image.encode(), index)
@@ -872,5 +496,5 @@ class EpisodeRecorder:
                 P=[i.fx, 0.0, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
             )
             self._add(f"/camera/{name}/calibration", log_time, calibration.encode(), index)
-            transforms.append(_transform(stamp, name, pose))
+            transforms.append(transform(stamp, name, pose))
         self._add("/tf", log_time, fox.FrameTransforms(transforms=transforms).encode())

@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maple_agent.episode.recorder import _OPEN, LOG_LEVELS, EpisodeRecorder, RecorderError, caller_source, claim_log_file
+from maple_agent.episode.feeding import caller_source, claim_log_file
+from maple_agent.episode.recorder import _OPEN, LOG_LEVELS, EpisodeRecorder, RecorderError
 from maple_agent.errors import ToolInputError
 from maple_agent.types import Observation, Pose
 

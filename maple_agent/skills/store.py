@@ -24,7 +24,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field
 
-from maple_agent.episode.recorder import safe_episode_id
+from maple_agent.episode.feeding import safe_episode_id
 from maple_agent.errors import HandleError, ToolInputError
 from maple_agent.types import CameraView, Grasp2D, Grasp6D, Observation
 

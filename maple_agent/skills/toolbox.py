@@ -46,7 +46,7 @@ from maple_agent.skills.registry import (
     parse_raw_args,
 )
 from maple_agent.episode.log_status import LogStatus, log_status
-from maple_agent.episode.recorder import ROBOT_STATE_PERIOD, episode_path, log_plumbing, new_episode_id, package_versions, safe_episode_id
+from maple_agent.episode.feeding import ROBOT_STATE_PERIOD, episode_path, log_plumbing, new_episode_id, package_versions, safe_episode_id
 from maple_agent.episode.writer_process import ProcessRecorder
 from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
 from maple_agent.types import Grasp6D
