@@ -13,6 +13,10 @@ client asked for it) and stop where they are when the client cancels the request
 arm is held at its current joints and the call ends as a ``cancelled`` error. The sim
 runs 20-30x faster than real time; ``realtime_factor`` paces it (1.0: a real arm's speed)
 so that a person watching, or a client deciding to cancel, keeps up with it.
+
+When the episode log fails (its writer died, the disk filled), every later result says so
+beside its unchanged structured content: ``_meta["maple-agent/logging"]`` (steps logged,
+why), a second text item, and once an MCP log message; ``serve-mcp`` then exits with 4.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from maple_agent.skills.registry import JSON_SCHEMA_DIALECT, Skill
 from maple_agent.skills.toolbox import Toolbox
 
 PROGRESS_PERIOD = 0.1  # s of sim time between progress notifications
+LOGGING_META = "maple-agent/logging"  # a result's _meta key once the episode log failed: LogStatus.to_dict()
 INSTRUCTIONS = (
     "Tools of a simulated Franka Panda over a tabletop. Images, masks and grasps travel as handles "
     "(observation_id, mask_id, grasp_id). A pick: observe, detect_grasp, execute_grasp, lift, verify_grasp. "
@@ -100,6 +105,7 @@ class McpToolbox:
         self.toolbox = toolbox
         self.realtime_factor = realtime_factor
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="maple-mcp")
+        self.told_log_failed = False
 
     def server(self):
         try:
@@ -140,14 +146,27 @@ class McpToolbox:
             except asyncio.CancelledError:
                 cancel.set()  # the worker stops at its next tick and logs the cancelled call
                 raise
-            return types.CallToolResult(
-                content=[types.TextContent(text=json.dumps(result))],
-                structured_content=result,
-                is_error=not result["ok"],
-            )
+            content, meta = [types.TextContent(text=json.dumps(result))], None
+            status = toolbox.log_status() if toolbox.recorder_error else None
+            if status is not None and not status.ok:
+                # The result itself stays as its schema says; the log's failure rides beside it.
+                content.append(types.TextContent(text=status.describe()))
+                meta = {LOGGING_META: status.to_dict()}
+                await self._tell_once(ctx, status)
+            return types.CallToolResult(content=content, structured_content=result, is_error=not result["ok"], meta=meta)
 
         return Server("maple-agent", version=_package_version(), instructions=INSTRUCTIONS,
                       on_list_tools=list_tools, on_call_tool=call_tool)
+
+    async def _tell_once(self, ctx, status) -> None:
+        """An MCP log message (level error) the first time a result finds the log failed."""
+        if self.told_log_failed:
+            return
+        self.told_log_failed = True
+        try:
+            await ctx.session.send_log_message("error", status.to_dict(), logger="maple-agent")
+        except Exception:  # a client that takes no log messages still has the result's _meta and text
+            pass
 
     def serve_stdio(self) -> None:
         """Serve over stdin/stdout until the client closes the connection."""

@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import random
+import select
 import signal
 import struct
 import subprocess
@@ -381,3 +382,100 @@ def test_a_dead_writer_makes_run_exit_non_zero_and_say_how_many_steps_are_logged
     assert run.returncode == expected != 0
     _recover(killed)
     assert len([s for s in read_episode(killed).steps if s.finished]) == status["steps_logged"]
+
+
+def _kill_writer_of(process: subprocess.Popen, timeout_s: float = 120.0) -> int:
+    """SIGKILL the writer process of ``process`` as soon as it has one; its pid."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and process.poll() is None:
+        writers = [c for c in _children(process.pid) if "writer_process" in Path(f"/proc/{c}/cmdline").read_text()]
+        if writers:
+            os.kill(writers[0], signal.SIGKILL)
+            _wait_gone(writers[0])
+            return writers[0]
+        time.sleep(0.005)
+    raise AssertionError(f"{process.args[3:5]} had no writer process to kill")
+
+
+def _cli_env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(TESTS.parent), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def test_a_dead_writer_makes_skill_exit_4_and_say_so_in_its_json(tmp_path):
+    from maple_agent.episode.log_status import LOG_FAILED_EXIT
+
+    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}', "--objects", "1",
+               "--log-dir", str(tmp_path)]
+    skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS.parent, env=_cli_env())
+    _kill_writer_of(skill)
+    out, err = skill.communicate(timeout=120)
+    result = json.loads(out)
+    assert result["ok"] is True and skill.returncode == LOG_FAILED_EXIT, err[-2000:]  # the lift itself succeeded
+    status = result["logging"]
+    assert status["ok"] is False and "writer process" in status["error"] and status["steps"] == 1 > status["steps_logged"]
+    assert "LOG FAILED: 0 of 1 steps are logged" in err
+
+
+class _RawMcpClient:
+    """JSON-RPC lines to ``serve-mcp``'s stdin and from its stdout, each read with a deadline."""
+
+    def __init__(self, process: subprocess.Popen) -> None:
+        self.process, self.buffer, self.ids, self.notes = process, b"", iter(range(1, 1000)), []
+
+    def send(self, method: str, params: dict | None = None, notify: bool = False) -> int | None:
+        message = {"jsonrpc": "2.0", "method": method, **({"params": params} if params is not None else {})}
+        if not notify:
+            message["id"] = next(self.ids)
+        self.process.stdin.write((json.dumps(message) + "\n").encode())
+        self.process.stdin.flush()
+        return message.get("id")
+
+    def reply(self, request_id: int, timeout_s: float = 120.0) -> dict:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            while b"\n" in self.buffer:
+                line, self.buffer = self.buffer.split(b"\n", 1)
+                message = json.loads(line)
+                if message.get("id") == request_id:
+                    return message
+                self.notes.append(message)
+            assert time.monotonic() < deadline, f"no reply to request {request_id} in {timeout_s} s"
+            if select.select([self.process.stdout], [], [], 0.1)[0]:
+                chunk = os.read(self.process.stdout.fileno(), 65536)
+                assert chunk, "serve-mcp closed its stdout"
+                self.buffer += chunk
+
+    def call(self, name: str, arguments: dict) -> dict:
+        return self.reply(self.send("tools/call", {"name": name, "arguments": arguments}))["result"]
+
+
+def test_serve_mcp_results_say_the_log_failed_and_it_exits_4(tmp_path):
+    from maple_agent.episode.log_status import LOG_FAILED_EXIT
+    from maple_agent.mcp_server import LOGGING_META
+
+    command = [sys.executable, "-m", "maple_agent.cli", "serve-mcp", "--objects", "1", "--log-dir", str(tmp_path)]
+    server = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              cwd=TESTS.parent, env=_cli_env())
+    try:
+        client = _RawMcpClient(server)
+        client.reply(client.send("initialize", {"protocolVersion": "2025-06-18", "capabilities": {},
+                                                "clientInfo": {"name": "kill-test", "version": "1"}}))
+        client.send("notifications/initialized", notify=True)
+        first = client.call("observe", {"cameras": ["overhead"]})
+        assert first["structuredContent"]["ok"] and "_meta" not in first and len(first["content"]) == 1
+        _kill_writer_of(server)
+        after = [client.call("observe", {"cameras": ["overhead"]}) for _ in range(2)]
+        server.stdin.close()
+        assert server.wait(timeout=60) == LOG_FAILED_EXIT
+        err = server.stderr.read().decode()
+    finally:
+        if server.poll() is None:
+            server.kill()
+    for n, result in enumerate(after, start=2):  # the tool's own result unchanged; the failure beside it
+        assert result["structuredContent"]["ok"] is True and result["isError"] is False
+        status = result["_meta"][LOGGING_META]
+        assert status["ok"] is False and "writer process" in status["error"] and status["steps"] == n
+        assert status["steps_logged"] == 1 and result["content"][1]["text"].startswith("LOG FAILED: 1 of")
+    told = [m for m in client.notes if m.get("method") == "notifications/message"]
+    assert len(told) == 1 and told[0]["params"]["level"] == "error", client.notes
+    assert "LOG FAILED: 1 of 3 steps are logged" in err

@@ -4,7 +4,8 @@ Exit codes as ``run``: 0 success (the instruction's goal verified: held and matc
 pick, let go where asked for a place), 1 failed (typed error or unverified goal in the
 summary), 2 the instruction could not be read (or a plan was malformed) before anything
 moved, 3 refused (nothing matches the query; a gate did not allow it), 4 success but the
-episode log failed (``logging`` in the JSON says how many steps it holds).
+episode log failed (``logging`` in the JSON says how many steps it holds; ``serve-mcp``:
+the log failed while serving, and each result after the failure said so).
 """
 
 from __future__ import annotations
@@ -95,14 +96,17 @@ def cmd_serve_mcp(args: argparse.Namespace) -> NoReturn:
         world.reset(seed=args.seed, split=args.split, n_objects=args.objects)
         with Toolbox(world, log_dir=args.log_dir, checkpoint=args.checkpoint, allow=args.allow) as toolbox:
             McpToolbox(toolbox, realtime_factor=args.realtime_factor).serve_stdio()
+        status = toolbox.log_status()  # after close: a log that failed as it was finished counts too
     finally:
         world.close()
+    if status is not None and not status.ok:
+        print(status.describe(), file=sys.stderr)
     # The client waits for this process to end once it closes stdin (and kills it after a grace).
     # The log is closed and the world too; the interpreter's teardown (torch's alone takes about a
     # second) would only keep it waiting, so end here.
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)
+    os._exit(exit_code(0, status))
 
 
 def add_planner_commands(subparsers: argparse._SubParsersAction) -> None:

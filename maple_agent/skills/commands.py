@@ -4,14 +4,16 @@
 Exit codes: 0 success (a plan: it ran through and its goal was verified), 1 failed (the
 tool's typed error, or the plan's failure or unverified goal, is in the output), 2 a usage
 or plan error raised before anything ran (the CLI's handler), 3 refused (perception found
-nothing the query names, or a gate did not allow it), 4 the episode succeeded but its log
-failed (``logging.ok`` is false in the JSON: how many steps it holds, and why).
+nothing the query names, or a gate did not allow it), 4 the call or episode succeeded but its
+log failed (``logging.ok`` is false in the JSON: how many steps it holds, and why; ``skill``
+adds ``logging`` to the tool's result when it writes a log).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from maple_agent.episode.log_status import LogStatus, exit_code
@@ -53,10 +55,13 @@ def cmd_skill(args: argparse.Namespace) -> int:
         world.reset(seed=args.seed, split=args.split, n_objects=args.objects)
         with Toolbox(world, log_dir=args.log_dir, checkpoint=args.checkpoint) as toolbox:
             result = toolbox.call(args.name, args.args)
+        status = toolbox.log_status()  # after close: a log that failed as it was finished counts too
     finally:
         world.close()
-    print(json.dumps(result, indent=2))
-    return 0 if result["ok"] else 1
+    print(json.dumps(result if status is None else {**result, "logging": status.to_dict()}, indent=2))
+    if status is not None and not status.ok:
+        print(status.describe(), file=sys.stderr)
+    return exit_code(0 if result["ok"] else 1, status)
 
 
 def cmd_tools_export(args: argparse.Namespace) -> int:
