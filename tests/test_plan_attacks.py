@@ -116,7 +116,7 @@ VAR_ATTACKS = {
     "100,000 deep": ("[" * 100_000 + "]" * 100_000, "deeper than"),
     "5000-digit number": ("9" * 5000, "digits"),
     "5000 digits with underscores": ("1_" + "0" * 5000, "digits"),
-    "5000 hex digits": ("0x" + "f" * 5000, "digits"),
+    "5000 digits in base 16": ("0x" + "f" * 5000, "digits"),
 }
 
 
