@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from maple_agent.episode import mcap_scan
+from maple_agent.episode import mcap_recover, mcap_scan
 from maple_agent.episode.commands import add_audit_commands
 from maple_agent.episode.reader import read_episode
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess
@@ -222,7 +222,7 @@ def test_recover_never_overwrites_an_earlier_unfinished_copy(tmp_path, capsys):
     assert Path(outcome["original_kept_as"]).stat().st_size == path.with_name(path.name + ".unfinished.2").stat().st_size
     assert mcap_scan.scan(path).ok
     with pytest.raises(ToolInputError, match="never overwrites"):
-        mcap_scan.recover(path.with_name(path.name + ".unfinished.2"), precious)
+        mcap_recover.recover(path.with_name(path.name + ".unfinished.2"), precious)
 
 
 # -- audit never tracebacks --------------------------------------------------------------------

@@ -14,7 +14,7 @@ import argparse
 import json
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from pathlib import Path
 from unittest import mock
 
@@ -250,6 +250,17 @@ def _throughput(rows: list[dict]) -> dict:
     }
 
 
+@contextmanager
+def _work_folder(work_dir: str | Path | None):
+    """``work_dir`` (made if need be), or a temporary folder removed afterwards."""
+    if work_dir is not None:
+        Path(work_dir).mkdir(parents=True, exist_ok=True)
+        yield Path(work_dir)
+        return
+    with tempfile.TemporaryDirectory() as folder:
+        yield Path(folder)
+
+
 def run_logging_bench(
     episodes: int = 10,
     repeats: int = 3,
@@ -277,14 +288,10 @@ def run_logging_bench(
     from maple_agent.control.motions import Motions
     from maple_agent.world.world import World
 
-    world = World(robot, image_size=image_size)
-    motions = Motions(world)
     detector, perception = _detector(checkpoint, oracle_perception)
-    own_tmp = tempfile.TemporaryDirectory() if work_dir is None else None
-    folder = Path(work_dir) if work_dir is not None else Path(own_tmp.name)
-    folder.mkdir(parents=True, exist_ok=True)
-    open_recorder(folder / "writer-warm-up.mcap", {}).close()  # the writer process starts once, before the clock
-    try:
+    with closing(World(robot, image_size=image_size)) as world, _work_folder(work_dir) as folder:
+        motions = Motions(world)
+        open_recorder(folder / "writer-warm-up.mcap", {}).close()  # the writer process starts once, before the clock
         rows = _run_arms(world, motions, folder, detector, episodes, repeats, seed, n_objects, state_period)
         writers = {writer: _overhead(rows, writer) for writer in WRITERS}
         observation_mb = round(_observation_size(world, folder), 4)  # before the reads, as it always ran
@@ -310,10 +317,6 @@ def run_logging_bench(
             "encodings": encoding_figures(world),
         }
         figures["meets_goal"] = bool(figures["overhead_fraction"] <= GOAL_FRACTION and figures["overhead_fraction_on_thread"] <= GOAL_FRACTION)
-    finally:
-        world.close()
-        if own_tmp is not None:
-            own_tmp.cleanup()
     if out_dir is not None:
         write_report(Path(out_dir), figures, rows)
     return figures

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from maple_agent.episode import mcap_scan
+from maple_agent.episode import mcap_format
 from maple_agent.episode.logged import Episode
 from maple_agent.episode.protobuf import decode_protobuf, unknown_fields
 
@@ -39,7 +39,7 @@ def _validation_failures(episode: Episode) -> tuple[int, list[str]]:
     return checked + tool_checked, failures + tool_failures + episode.malformed
 
 
-def _message_failure(channel: mcap_scan.Channel, schema: mcap_scan.Schema | None, message: mcap_scan.Message, validators: dict) -> str | None:
+def _message_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message, validators: dict) -> str | None:
     """Why ``message`` does not validate against its channel's schema (None when it does)."""
     if channel.message_encoding == "json":
         return _json_failure(channel, schema, message, validators)
@@ -56,7 +56,7 @@ def _message_failure(channel: mcap_scan.Channel, schema: mcap_scan.Schema | None
     return None
 
 
-def _json_failure(channel: mcap_scan.Channel, schema: mcap_scan.Schema | None, message: mcap_scan.Message, validators: dict) -> str | None:
+def _json_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message, validators: dict) -> str | None:
     import jsonschema
 
     try:

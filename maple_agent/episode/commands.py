@@ -19,7 +19,7 @@ from maple_agent.errors import ToolInputError
 
 
 def _cmd_audit(args: argparse.Namespace) -> int:
-    from maple_agent.episode import mcap_scan
+    from maple_agent.episode import mcap_recover, mcap_scan
     from maple_agent.episode.export import export_frames
     from maple_agent.episode.reader import read_episode
     from maple_agent.episode.replay import replay
@@ -35,7 +35,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         if before.complete and not before.problems:
             outcome = {"recovered": False, "file": str(target), "detail": "the log is complete and whole; nothing to recover"}
         else:
-            result = mcap_scan.recover(target, _free_name(target, ".recovering"))
+            result = mcap_recover.recover(target, _free_name(target, ".recovering"))
             backup = _keep_original(target)
             Path(result.output).replace(target)
             outcome = {

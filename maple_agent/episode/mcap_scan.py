@@ -1,11 +1,9 @@
-"""Our own ``mcap doctor`` and ``mcap recover``: read an MCAP file record by record, as far
-as it is whole, and say exactly what was lost.
+"""Our own ``mcap doctor``: read an MCAP file record by record, as far as it is whole, and
+say exactly what was lost.
 
 The official CLI is not installable from the registries we use, and the ``mcap`` Python
 reader stops at the first damaged byte or trusts a summary that a killed process never
-wrote. This module walks the file itself (MCAP spec: magic, then ``opcode u8, length u64,
-body`` records; chunks hold schemas, channels and messages, zstd-compressed with a CRC32
-of the uncompressed bytes), and:
+wrote. This module walks the file itself (``mcap_format``), and:
 
 * checks every chunk's CRC and the data section's CRC, then the summary (statistics,
   chunk indexes) against what it counted, and the footer's summary CRC;
@@ -18,15 +16,13 @@ of the uncompressed bytes), and:
   copies only fill in what the data section lacks, and never when the summary fails its
   CRC (one flipped bit there must not rename a channel);
 * refuses a file that is not MCAP with ``NotMcapError``;
-* ``recover(path, out)`` rewrites whatever was whole into a finished, indexed file, and
-  never over an existing one.
+* ``mcap_recover.recover(path, out)`` rewrites whatever was whole into a finished,
+  indexed file, and never over an existing one.
 """
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -34,29 +30,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import zstandard
-from mcap.writer import CompressionType, Writer
 
-from maple_agent.errors import MapleAgentError, ToolInputError
+from maple_agent.episode.mcap_format import FOOTER_SIZE, MAGIC, OPCODES, Body, Channel, Message, Schema, Truncated, chunk_length, iter_records, statistics
+from maple_agent.errors import MapleAgentError
 
-MAGIC = b"\x89MCAP0\r\n"
-OPCODES = {
-    0x01: "Header",
-    0x02: "Footer",
-    0x03: "Schema",
-    0x04: "Channel",
-    0x05: "Message",
-    0x06: "Chunk",
-    0x07: "MessageIndex",
-    0x08: "ChunkIndex",
-    0x09: "Attachment",
-    0x0A: "AttachmentIndex",
-    0x0B: "Statistics",
-    0x0C: "Metadata",
-    0x0D: "MetadataIndex",
-    0x0E: "SummaryOffset",
-    0x0F: "DataEnd",
-}
-FOOTER_SIZE = 1 + 8 + 20
 RESYNC_WINDOW = 256 * 1024 * 1024
 
 
@@ -72,33 +49,6 @@ class NotMcapError(MapleAgentError):
 
     kind = "not_mcap"
     default_hint = "Pass an episode log written by maple-agent (logs/<episode>.mcap)."
-
-
-@dataclass(frozen=True)
-class Schema:
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-
-
-@dataclass(frozen=True)
-class Channel:
-    id: int
-    schema_id: int
-    topic: str
-    message_encoding: str
-    metadata: dict
-
-
-@dataclass(frozen=True)
-class Message:
-    channel_id: int
-    sequence: int
-    log_time: int
-    publish_time: int
-    data: bytes
-    offset: int  # file offset of the record (or of its chunk)
 
 
 @dataclass
@@ -187,96 +137,6 @@ class McapContents:
         return self.channels[message.channel_id].topic
 
 
-class _Truncated(Exception):
-    pass
-
-
-class _Body:
-    """A cursor over one record's body (little-endian MCAP primitives)."""
-
-    __slots__ = ("buf", "pos", "end")
-
-    def __init__(self, buf: memoryview, pos: int, end: int) -> None:
-        self.buf, self.pos, self.end = buf, pos, end
-
-    def take(self, n: int) -> memoryview:
-        if self.pos + n > self.end:
-            raise _Truncated
-        view = self.buf[self.pos : self.pos + n]
-        self.pos += n
-        return view
-
-    def u8(self) -> int:
-        return self.take(1)[0]
-
-    def u16(self) -> int:
-        return struct.unpack_from("<H", self.take(2))[0]
-
-    def u32(self) -> int:
-        return struct.unpack_from("<I", self.take(4))[0]
-
-    def u64(self) -> int:
-        return struct.unpack_from("<Q", self.take(8))[0]
-
-    def string(self) -> str:
-        return bytes(self.take(self.u32())).decode("utf-8", errors="replace")
-
-    def bytes32(self) -> bytes:
-        return bytes(self.take(self.u32()))
-
-    def string_map(self) -> dict:
-        n = self.u32()
-        inner = _Body(self.buf, self.pos, self.pos + n)
-        self.take(n)
-        out = {}
-        while inner.pos < inner.end:
-            key = inner.string()
-            out[key] = inner.string()
-        return out
-
-    def rest(self) -> bytes:
-        return bytes(self.take(self.end - self.pos))
-
-
-def _chunk_length(buf: memoryview, body: int, end: int) -> int | None:
-    """The body length a Chunk's own fields describe (times, sizes, CRC, compression,
-    records): how the official streaming reader reads it. None if it does not fit."""
-    fixed = 8 + 8 + 8 + 4
-    if body + fixed + 4 > end:
-        return None
-    compression = struct.unpack_from("<I", buf, body + fixed)[0]
-    records_at = body + fixed + 4 + compression
-    if records_at + 8 > end:
-        return None
-    length = fixed + 4 + compression + 8 + struct.unpack_from("<Q", buf, records_at)[0]
-    return length if body + length <= end else None
-
-
-def _records(buf: memoryview, start: int, end: int):
-    """(offset, opcode, body_start, body_end) of the whole records in buf[start:end];
-    stops at the first record that does not fit and yields (offset, None, needed, 0).
-
-    A Chunk whose length field disagrees with its own fields is read by its fields when
-    a record (or the end) follows them: a damaged length field alone loses nothing."""
-    pos = start
-    while pos < end:
-        if pos + 9 > end:
-            yield pos, None, 9, 0
-            return
-        opcode = buf[pos]
-        length = struct.unpack_from("<Q", buf, pos + 1)[0]
-        if opcode == 0x06:
-            own = _chunk_length(buf, pos + 9, end)
-            follows = own is not None and (pos + 9 + own == end or buf[pos + 9 + own] in OPCODES)
-            if own != length and follows:
-                length = own
-        if pos + 9 + length > end:
-            yield pos, None, 9 + length, opcode
-            return
-        yield pos, opcode, pos + 9, pos + 9 + length
-        pos += 9 + length
-
-
 class _Scanner:
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -291,13 +151,14 @@ class _Scanner:
         self.summary_chunks: list[dict] = []
         self.summary_schemas: dict[int, Schema] = {}  # fall-backs only: see _use_summary_names
         self.summary_channels: dict[int, Channel] = {}
+        self.in_summary = False  # past the DataEnd record
 
     # -- records ---------------------------------------------------------------------------
-    def _schema(self, body: _Body, into: dict[int, Schema] | None = None) -> None:
+    def _schema(self, body: Body, into: dict[int, Schema] | None = None) -> None:
         schema = Schema(body.u16(), body.string(), body.string(), body.bytes32())
         (self.schemas if into is None else into).setdefault(schema.id, schema)
 
-    def _channel(self, body: _Body, into: dict[int, Channel] | None = None) -> None:
+    def _channel(self, body: Body, into: dict[int, Channel] | None = None) -> None:
         channel_id, schema_id = body.u16(), body.u16()
         channel = Channel(channel_id, schema_id, body.string(), body.string(), body.string_map())
         (self.channels if into is None else into).setdefault(channel.id, channel)
@@ -317,7 +178,7 @@ class _Scanner:
         for key, channel in self.summary_channels.items():
             self.channels.setdefault(key, channel)
 
-    def _message(self, body: _Body, offset: int) -> Message:
+    def _message(self, body: Body, offset: int) -> Message:
         channel_id, sequence = body.u16(), body.u32()
         log_time, publish_time = body.u64(), body.u64()
         return Message(channel_id, sequence, log_time, publish_time, body.rest(), offset)
@@ -335,12 +196,12 @@ class _Scanner:
         """Parse the records inside a chunk; returns how many messages were taken."""
         inner = memoryview(records)
         taken = 0
-        for _, opcode, start, end in _records(inner, 0, len(inner)):
+        for _, opcode, start, end in iter_records(inner, 0, len(inner)):
             if opcode is None:
                 if not salvage:
-                    raise _Truncated
+                    raise Truncated
                 break
-            body = _Body(inner, start, end)
+            body = Body(inner, start, end)
             if opcode == 0x03:
                 self._schema(body)
             elif opcode == 0x04:
@@ -361,7 +222,7 @@ class _Scanner:
             return lz4.frame.decompress(data)
         raise ValueError(f"unsupported chunk compression {compression!r}")
 
-    def _chunk(self, body: _Body, offset: int) -> bool:
+    def _chunk(self, body: Body, offset: int) -> bool:
         """A whole chunk record; False when it is damaged (its messages are dropped)."""
         r = self.report
         start_ns, end_ns = body.u64(), body.u64()
@@ -388,7 +249,7 @@ class _Scanner:
                 return False
         try:
             self._chunk_records(records, offset)
-        except (_Truncated, struct.error, UnicodeDecodeError) as error:
+        except (Truncated, struct.error, UnicodeDecodeError) as error:
             self._damaged(offset, f"{where} has malformed records inside ({type(error).__name__}); the rest of it is lost")
             return False
         return True
@@ -401,7 +262,7 @@ class _Scanner:
         """A chunk cut short: decompress what is there and keep its whole records."""
         buf, r = self.buf, self.report
         try:
-            body = _Body(buf, offset + 9, len(buf))
+            body = Body(buf, offset + 9, len(buf))
             body.u64(), body.u64(), body.u64(), body.u32()
             compression = body.string()
             length = body.u64()
@@ -412,7 +273,7 @@ class _Scanner:
                 records = payload
             else:
                 return
-        except (_Truncated, zstandard.ZstdError, struct.error):
+        except (Truncated, zstandard.ZstdError, struct.error):
             return
         r.salvaged_messages = self._chunk_records(records, offset, salvage=True)
 
@@ -421,11 +282,11 @@ class _Scanner:
         buf, end = self.buf, len(self.buf)
         if pos + 9 > end or buf[pos] != 0x06:
             return False
-        length = _chunk_length(buf, pos + 9, end)
+        length = chunk_length(buf, pos + 9, end)
         if length is None or length < 40:
             return False
         try:
-            body = _Body(buf, pos + 9, pos + 9 + length)
+            body = Body(buf, pos + 9, pos + 9 + length)
             body.u64(), body.u64()
             size, crc = body.u64(), body.u32()
             compression = body.string()
@@ -474,31 +335,14 @@ class _Scanner:
             if actual != summary_crc:
                 r.problems.append(f"the summary fails its CRC (stored {summary_crc:#010x}, computed {actual:#010x})")
         r.summary = True
-        for _, opcode, start, end in _records(buf, summary_start, footer_at):
+        for _, opcode, start, end in iter_records(buf, summary_start, footer_at):
             if opcode is None:
                 r.problems.append("the summary section is malformed")
                 return
-            body = _Body(buf, start, end)
+            body = Body(buf, start, end)
             try:
                 if opcode == 0x0B:
-                    stats = {
-                        "message_count": body.u64(),
-                        "schema_count": body.u16(),
-                        "channel_count": body.u32(),
-                        "attachment_count": body.u32(),
-                        "metadata_count": body.u32(),
-                        "chunk_count": body.u32(),
-                        "message_start_time": body.u64(),
-                        "message_end_time": body.u64(),
-                    }
-                    n = body.u32()
-                    counts = _Body(buf, body.pos, body.pos + n)
-                    per_channel = {}
-                    while counts.pos < counts.end:
-                        channel = counts.u16()
-                        per_channel[channel] = counts.u64()
-                    stats["channel_message_counts"] = per_channel
-                    self.summary_stats = stats
+                    self.summary_stats = statistics(body)
                 elif opcode == 0x08:
                     body.u64(), body.u64()
                     self.summary_chunks.append({"offset": body.u64(), "length": body.u64()})
@@ -506,92 +350,99 @@ class _Scanner:
                     self._schema(body, into=self.summary_schemas)
                 elif opcode == 0x04:
                     self._channel(body, into=self.summary_channels)
-            except _Truncated:
+            except Truncated:
                 r.problems.append(f"a {OPCODES.get(opcode, opcode)} record in the summary is malformed")
 
     def scan(self) -> None:
-        buf, r = self.buf, self.report
+        buf = self.buf
         if len(buf) == 0:
             raise NotMcapError(f"{self.path} is empty, not an MCAP log")
         if len(buf) < 8 or bytes(buf[:8]) != MAGIC:
             head = bytes(buf[:8])
             raise NotMcapError(f"{self.path} is not an MCAP log (it starts with {head!r}, MCAP files start with {MAGIC!r})")
         self._read_footer()
-        data_limit = len(buf)
-        pos = 8
-        in_summary = False
-        while pos < data_limit:
-            stop = None
-            for offset, opcode, start, end in _records(buf, pos, data_limit):
-                if opcode is None:
-                    stop = (offset, start, end)
-                    break
-                r.records[OPCODES.get(opcode, f"unknown-{opcode:#04x}")] += 1
-                pos = end
-                if in_summary:
-                    if opcode == 0x02:
-                        pos = end + 8  # trailing magic
-                        break
-                    continue
-                body = _Body(buf, start, end)
-                try:
-                    if opcode == 0x01:
-                        r.profile, r.library = body.string(), body.string()
-                    elif opcode == 0x03:
-                        self._schema(body)
-                    elif opcode == 0x04:
-                        self._channel(body)
-                    elif opcode == 0x05:
-                        self._accept(self._message(body, offset))
-                    elif opcode == 0x06:
-                        declared = struct.unpack_from("<Q", buf, offset + 1)[0]
-                        if declared != end - start:
-                            r.problems.append(
-                                f"the chunk at byte {offset} has a damaged length field ({declared}; its contents are {end - start} bytes); read by its contents"
-                            )
-                        self._chunk(body, offset)
-                    elif opcode == 0x0F:
-                        r.data_end = True
-                        in_summary = True
-                        stored = body.u32()
-                        if stored:
-                            actual = zlib.crc32(buf[:offset])
-                            r.data_crc = "ok" if actual == stored else "mismatch"
-                            if actual != stored:
-                                r.problems.append(f"the data section fails its CRC (stored {stored:#010x}, computed {actual:#010x})")
-                    elif opcode == 0x02:  # a footer without DataEnd: still the end
-                        pos = end + 8
-                        break
-                    elif opcode not in OPCODES:
-                        r.problems.append(f"unknown record opcode {opcode:#04x} at byte {offset} skipped")
-                except (_Truncated, struct.error):
-                    r.problems.append(f"a {OPCODES.get(opcode, opcode)} record at byte {offset} is malformed; skipped")
-                r.whole_bytes = pos
-            else:
-                break
-            if stop is None:
-                break
-            offset, needed, opcode = stop
-            # A record that does not fit: the end of a truncated file, or broken framing.
-            plausible = opcode in OPCODES and not (r.footer and offset < len(buf) - 8 - FOOTER_SIZE)
-            resume = self._resync(offset + 1)
-            if resume is None and plausible:
-                r.truncated_at = offset
-                have = len(buf) - offset
-                what = OPCODES.get(opcode, "record")
-                text = f"the file ends at byte {len(buf)} inside a {what} record starting at byte {offset} ({have} of {needed} bytes)"
-                if opcode == 0x06:
-                    self._salvage_truncated_chunk(offset)
-                    text += f"; {r.salvaged_messages} whole messages salvaged from it, the rest of it is lost"
-                r.problems.append(text)
-                break
-            if resume is None:
-                r.problems.append(f"broken record framing at byte {offset}; nothing after it could be read ({len(buf) - offset} bytes lost)")
-                r.truncated_at = offset
-                break
-            r.skipped_bytes += resume - offset
-            r.problems.append(f"broken record framing at byte {offset}; skipped {resume - offset} bytes to the next whole chunk at byte {resume}")
-            pos = resume
+        pos: int | None = 8
+        while pos is not None and pos < len(buf):
+            stop = self._walk(pos)
+            pos = None if stop is None else self._past_broken_record(*stop)
+        self._note_unclosed()
+        self._use_summary_names()
+        self._compare_summary()
+
+    def _walk(self, pos: int) -> tuple[int, int, int] | None:
+        """Read whole records from ``pos`` to the footer or the end of the file; the record
+        that does not fit, if one does not: (offset, bytes it needs, opcode)."""
+        r = self.report
+        for offset, opcode, start, end in iter_records(self.buf, pos, len(self.buf)):
+            if opcode is None:
+                return offset, start, end
+            r.records[OPCODES.get(opcode, f"unknown-{opcode:#04x}")] += 1
+            if opcode == 0x02:  # the footer (also one without a DataEnd): the end
+                return None
+            if self.in_summary:
+                continue
+            self._data_record(opcode, offset, Body(self.buf, start, end))
+            r.whole_bytes = end
+        return None
+
+    def _data_record(self, opcode: int, offset: int, body: Body) -> None:
+        """One whole record of the data section."""
+        r, buf = self.report, self.buf
+        try:
+            if opcode == 0x01:
+                r.profile, r.library = body.string(), body.string()
+            elif opcode == 0x03:
+                self._schema(body)
+            elif opcode == 0x04:
+                self._channel(body)
+            elif opcode == 0x05:
+                self._accept(self._message(body, offset))
+            elif opcode == 0x06:
+                declared = struct.unpack_from("<Q", buf, offset + 1)[0]
+                if declared != body.end - body.pos:
+                    r.problems.append(
+                        f"the chunk at byte {offset} has a damaged length field ({declared}; its contents are {body.end - body.pos} bytes); read by its contents"
+                    )
+                self._chunk(body, offset)
+            elif opcode == 0x0F:
+                r.data_end = True
+                self.in_summary = True
+                stored = body.u32()
+                if stored:
+                    actual = zlib.crc32(buf[:offset])
+                    r.data_crc = "ok" if actual == stored else "mismatch"
+                    if actual != stored:
+                        r.problems.append(f"the data section fails its CRC (stored {stored:#010x}, computed {actual:#010x})")
+            elif opcode not in OPCODES:
+                r.problems.append(f"unknown record opcode {opcode:#04x} at byte {offset} skipped")
+        except (Truncated, struct.error):
+            r.problems.append(f"a {OPCODES.get(opcode, opcode)} record at byte {offset} is malformed; skipped")
+
+    def _past_broken_record(self, offset: int, needed: int, opcode: int) -> int | None:
+        """A record that does not fit: the end of a truncated file (None), or broken framing,
+        past which reading resumes at the next whole chunk (its offset; None if there is none)."""
+        r, size = self.report, len(self.buf)
+        plausible = opcode in OPCODES and not (r.footer and offset < size - 8 - FOOTER_SIZE)
+        resume = self._resync(offset + 1)
+        if resume is None and plausible:
+            r.truncated_at = offset
+            what = OPCODES.get(opcode, "record")
+            text = f"the file ends at byte {size} inside a {what} record starting at byte {offset} ({size - offset} of {needed} bytes)"
+            if opcode == 0x06:
+                self._salvage_truncated_chunk(offset)
+                text += f"; {r.salvaged_messages} whole messages salvaged from it, the rest of it is lost"
+            r.problems.append(text)
+            return None
+        if resume is None:
+            r.problems.append(f"broken record framing at byte {offset}; nothing after it could be read ({size - offset} bytes lost)")
+            r.truncated_at = offset
+            return None
+        r.skipped_bytes += resume - offset
+        r.problems.append(f"broken record framing at byte {offset}; skipped {resume - offset} bytes to the next whole chunk at byte {resume}")
+        return resume
+
+    def _note_unclosed(self) -> None:
+        r = self.report
         if not r.data_end:
             last = r.message_end_ns
             when = f"; the last whole message is from {_when(last)}" if last else ""
@@ -601,8 +452,6 @@ class _Scanner:
             )
         elif not r.footer:
             r.problems.append("the footer is missing or damaged: the summary cannot be trusted or found")
-        self._use_summary_names()
-        self._compare_summary()
 
     def _compare_summary(self) -> None:
         r, stats = self.report, self.summary_stats
@@ -641,63 +490,3 @@ def read(path: str | Path) -> McapContents:
     scanner = _Scanner(path)
     scanner.scan()
     return McapContents(scanner.report, scanner.schemas, scanner.channels, scanner.messages)
-
-
-@dataclass(frozen=True)
-class RecoverReport:
-    source: str
-    output: str
-    messages: int
-    channels: int
-    problems: list[str]
-
-
-def recover(path: str | Path, out: str | Path) -> RecoverReport:
-    """``mcap recover``: rewrite every whole message of ``path`` into a finished, indexed
-    ``out``, which must not exist (it is written aside and linked into place, never over
-    a file that appeared meanwhile)."""
-    contents = read(path)
-    out = Path(out)
-    if out.resolve() == Path(path).resolve():
-        raise ToolInputError(f"recover writes a new file; {out} is the input", hint="Pass another output path.")
-    if out.exists() or out.is_symlink():
-        raise ToolInputError(f"{out} already exists; recover never overwrites a file", hint="Pass a path that does not exist yet.")
-    handle, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
-    tmp = Path(name)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            messages, channels = _rewrite(contents, stream)
-        os.link(tmp, out)  # fails, rather than overwrites, if ``out`` appeared meanwhile
-    except FileExistsError:
-        raise ToolInputError(f"{out} appeared while recovering; recover never overwrites a file", hint="Pass a path that does not exist yet.") from None
-    finally:
-        tmp.unlink(missing_ok=True)
-    return RecoverReport(str(path), str(out), messages, channels, list(contents.report.problems))
-
-
-def _rewrite(contents: McapContents, stream) -> tuple[int, int]:
-    """Every message whose channel is known, with its schema and channel, as a finished MCAP;
-    returns (messages, channels) written."""
-    written = 0
-    writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
-    library = contents.report.library or "unknown writer"
-    writer.start(profile=contents.report.profile, library=f"{library}; recovered by maple-agent")
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    for message in contents.messages:
-        channel = contents.channels.get(message.channel_id)
-        if channel is None:
-            continue
-        if channel.id not in channel_ids:
-            schema = contents.schemas.get(channel.schema_id)
-            if schema is not None and schema.id not in schema_ids:
-                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-            channel_ids[channel.id] = writer.register_channel(
-                channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), channel.metadata
-            )
-        writer.add_message(
-            channel_ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence
-        )
-        written += 1
-    writer.finish()
-    return written, len(channel_ids)

@@ -10,7 +10,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from maple_agent.episode.mcap_scan import Schema
+from maple_agent.episode.mcap_format import Schema
 from maple_agent.errors import MapleAgentError
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from maple_agent.episode import mcap_scan
+from maple_agent.episode import mcap_format, mcap_scan
 from maple_agent.episode.logged import Episode, LogLine, ObservationRecord, PerceptionRecord, SimState, Step
 from maple_agent.episode.protobuf import decode_protobuf
 
@@ -107,9 +107,9 @@ class _Parts:
     joints: list[dict] = field(default_factory=list)
     schemas: dict[tuple[str, str], dict] = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
-    log_schema: mcap_scan.Schema | None = None
+    log_schema: mcap_format.Schema | None = None
 
-    def take_json(self, topic: str, message: mcap_scan.Message) -> None:
+    def take_json(self, topic: str, message: mcap_format.Message) -> None:
         try:
             body = json.loads(message.data)
         except (ValueError, RecursionError):
@@ -141,7 +141,7 @@ class _Parts:
         elif topic == "/robot/joints" and isinstance(body, dict):
             self.joints.append({"log_time": log_time, **body})
 
-    def take_log(self, schema: mcap_scan.Schema | None, message: mcap_scan.Message) -> None:
+    def take_log(self, schema: mcap_format.Schema | None, message: mcap_format.Message) -> None:
         self.log_schema = self.log_schema or schema
         if self.log_schema is None:
             return
