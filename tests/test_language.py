@@ -14,7 +14,7 @@ from maple_agent.language import vocabulary
 from maple_agent.language.catalog import CATALOG, COLOURS, VAL_UNSEEN_TYPES
 from maple_agent.language.paraphrase import HELD_OUT
 from maple_agent.language.phrasing import GRAMMAR, TRAIN, say
-from maple_agent.language.reference import NounPhrase, Reference, parse
+from maple_agent.language.reference import NounPhrase, Reference, parse, wording
 from maple_agent.language.vocabulary import EVERY, KNOWN
 from maple_agent.perception.grounding import ground
 from maple_agent.perception.proposals import Region
@@ -60,6 +60,7 @@ def test_every_generated_expression_reads_back_as_its_form(split, words):
             for expression in refer(objects, obj.instance_id, rng, k=3):
                 reference = parse(expression.text, words)
                 assert reads_back(reference, expression.form), (expression.text, expression.form, reference)
+                assert wording(expression.text, words) == expression.text  # the network reads what it was trained on
                 said += 1
     assert said > 100
 
@@ -125,6 +126,26 @@ def test_unknown_words_are_kept_or_ignored_never_errors():
     assert parse("clear the green blocks", EVERY).target.plural
 
 
+@pytest.mark.parametrize("query, relation, target, anchor, worded", [
+    ("the can located on the left side of the box", "left_of", "can", "box", "the can on the left side of the box"),
+    ("Fetch the red mug sitting behind the bowl.", "behind", "mug", "bowl", "Fetch the red mug behind the bowl."),
+])
+def test_a_relation_is_read_past_words_no_table_knows(query, relation, target, anchor, worded):
+    reference = parse(query)
+    assert reference.relation == relation and [a.noun for a in reference.anchors] == [anchor]
+    assert target in (reference.target.noun, reference.target.unknown_noun)
+    assert wording(query) == worded
+    assert {w for w in ("located", "sitting") if w in query.lower()} <= set(reference.target.unread)  # a strict reader still sees them
+
+
+def test_what_could_say_the_opposite_or_a_head_is_never_read_past():
+    negated = "the can not located on the left side of the box"
+    assert wording(negated) == negated
+    for query in ("the most distant can", "Fetch the red can"):  # reading past finds no relation: the text stays as said
+        assert wording(query) == query
+    assert parse("the gizmo located on the left side of the box").target.unknown_noun == "gizmo"
+
+
 # -- bad input ---------------------------------------------------------------------------------------
 NOISE = "".join(np.random.default_rng(0).choice(list(string.printable[:94] + " "), 300))
 LETTER_NOISE = "".join(np.random.default_rng(1).choice(list(string.ascii_lowercase + "    "), 300))
@@ -181,7 +202,7 @@ def test_no_table_holds_a_word_only_the_held_out_paraphrases_say():
     catalog = {w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in phrase.split()} | {c.name for c in COLOURS}
     held_out = HELD_OUT.words() - TRAIN.words() - catalog
     tables = (vocabulary.SUPERLATIVE_PHRASES, vocabulary.ANCHORED_PHRASES, vocabulary.SIZE_ALIASES, vocabulary.HEADS,
-              vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS, vocabulary.ARTICLES, vocabulary.RELATIVES,
+              vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS, vocabulary.LEADERS, vocabulary.ARTICLES, vocabulary.RELATIVES,
               vocabulary.COPULAS, EVERY.spoken, EVERY.plurals, EVERY.shapes)
     read = {w for table in tables for phrase in table for w in phrase.split()}
     assert read & held_out <= {"thanks"}  # filler since before the paraphrases were written (vocabulary's note)

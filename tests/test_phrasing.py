@@ -26,14 +26,14 @@ from maple_agent.data.expressions import (
 )
 from maple_agent.data.refgrasp_sim import CATALOG_SPLIT, SPLIT_SEED_OFFSET, compose_scene, scene_samples
 from maple_agent.language.paraphrase import HELD_OUT
-from maple_agent.language.phrasing import PLAIN_ORDER, TRAIN, Phrasing, say
+from maple_agent.language.phrasing import PLAIN_ORDER, TRAIN, VAL, Phrasing, say
 from maple_agent.perception.colour_names import delta_e, linear_to_lab, srgb_to_linear
 from maple_agent.types import Pose
 from maple_agent.world.scene import CATALOG, COLOURS, KNOWN_TYPES
 from maple_agent.world.world import ObjectState
 
 PACKAGE = Path(__file__).resolve().parents[1] / "maple_agent"
-PHRASINGS = {"train": TRAIN, "held-out": HELD_OUT}
+PHRASINGS = {"train": TRAIN, "val": VAL, "held-out": HELD_OUT}
 SHAPES = {t.shape for t in CATALOG if t.shape}
 COLOUR_NAMES = {c.name for c in COLOURS}
 
@@ -177,7 +177,7 @@ def test_every_said_text_reads_back_as_its_form_alone(name):
     """On many composed scenes: each minimal form of each target, said a few times, has one
     reading, the form itself, which picks out the target and nothing else."""
     phrasing, reader = PHRASINGS[name], READERS[name]
-    splits = ("test-seen",) if phrasing is HELD_OUT else ("train", "test-unseen", "test-novel")
+    splits = {"held-out": ("test-seen",), "val": ("val",)}.get(name, ("train", "test-unseen", "test-novel"))
     rng = np.random.default_rng(0)
     said = 0
     for split, seed in product(splits, range(30 // len(splits))):
@@ -229,16 +229,24 @@ def _spoken(table) -> set[str]:
     return {w for words in table.values() for w in words}
 
 
-def test_the_held_out_lists_share_no_entry_with_the_training_lists():
-    assert not set(HELD_OUT.templates) & set(TRAIN.templates)
-    assert not _relation_phrases(HELD_OUT) & _relation_phrases(TRAIN)
-    assert not set(HELD_OUT.orders) & {PLAIN_ORDER, *TRAIN.orders}
-    assert not set(HELD_OUT.generic_heads) & set(TRAIN.generic_heads)
+@pytest.mark.parametrize("apart, other", [("held-out", "train"), ("val", "train"), ("val", "held-out")])
+def test_the_paraphrase_lists_share_no_entry_with_each_other_or_training(apart, other):
+    """A failure names only the shared entries: the held-out lists stay unread by whoever runs the tests."""
+    held, trained = PHRASINGS[apart], PHRASINGS[other]
+    shared = {
+        "templates": set(held.templates) & set(trained.templates),
+        "relations": _relation_phrases(held) & _relation_phrases(trained),
+        "orders": set(held.orders) & {PLAIN_ORDER, *trained.orders},
+        "generic heads": set(held.generic_heads) & set(trained.generic_heads),
+    }
     for table in ("nouns", "colours", "sizes", "shapes"):
-        held, trained = _spoken(getattr(HELD_OUT, table)), _spoken(getattr(TRAIN, table))
-        assert held and not held & trained, table
-    assert not _spoken(HELD_OUT.nouns) & set(DENOTATIONS) and not _spoken(HELD_OUT.colours) & COLOUR_NAMES
-    assert HELD_OUT.plain == 0.0, "test-paraphrase says its own words wherever it has some"
+        said = _spoken(getattr(held, table))
+        assert said, table
+        shared[table] = said & _spoken(getattr(trained, table))
+    shared = {table: sorted(entries) for table, entries in shared.items() if entries}
+    assert not shared, shared
+    assert not _spoken(held.nouns) & set(DENOTATIONS) and not _spoken(held.colours) & COLOUR_NAMES
+    assert held.plain == 0.0, "a paraphrase split says its own words wherever it has some"
 
 
 def test_the_held_out_content_words_appear_nowhere_in_what_training_says():
@@ -249,9 +257,11 @@ def test_the_held_out_content_words_appear_nowhere_in_what_training_says():
     content = {w for table in (HELD_OUT.nouns, HELD_OUT.colours, HELD_OUT.sizes, HELD_OUT.shapes)
                for said in _spoken(table) for w in tokenize(said)} | set(HELD_OUT.generic_heads)
     content -= catalog
-    assert content and not content & set(VOCABULARY), sorted(content & set(VOCABULARY))
-    for said in (*_relation_phrases(HELD_OUT), *HELD_OUT.templates):
-        assert set(tokenize(re.sub(r"\{\w+\}", " ", said))) - set(VOCABULARY), said
+    trained_too = sorted(content & set(VOCABULARY))
+    assert content and not trained_too, trained_too
+    no_own_word = [n for n, said in enumerate((*sorted(_relation_phrases(HELD_OUT)), *HELD_OUT.templates))
+                   if not set(tokenize(re.sub(r"\{\w+\}", " ", said))) - set(VOCABULARY)]
+    assert not no_own_word, f"{len(no_own_word)} held-out phrasings say only trained words (their indices: {no_own_word})"
     assert not set(UNSEEN_COLOUR_WORDS.values()) & set(VOCABULARY), "their benchmark's colour words are never trained either"
     assert not set(UNSEEN_COLOUR_WORDS.values()) & _spoken(HELD_OUT.colours)
 

@@ -13,6 +13,8 @@ training): each scene draws a few shapes and its objects share them as other sce
 test-paraphrase is test-seen said again in other words: the same scenes, targets and forms
 (the same seeds; forms are drawn apart from words), said in the held-out paraphrases
 (``language.paraphrase``), so the drop from test-seen to it is what new phrasing costs.
+val-paraphrase is val said again in phrasings of its own (``language.phrasing.VAL``), to
+choose settings by.
 
 Seeds: scene ``j`` of shard ``k`` of ``(split, seed)`` is seeded with
 ``SPLIT_SEED_OFFSET[split] + seed * SEED_STRIDE + k * SHARD_STRIDE + j``; the ranges
@@ -42,7 +44,7 @@ from tqdm import tqdm
 from maple_agent.data.expressions import Expression, refer
 from maple_agent.errors import ToolInputError
 from maple_agent.language.paraphrase import HELD_OUT
-from maple_agent.language.phrasing import TRAIN, Phrasing
+from maple_agent.language.phrasing import TRAIN, VAL, Phrasing
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp6D, Pose
 from maple_agent.world.oracle import oracle_grasps
 from maple_agent.world.scene import (
@@ -65,14 +67,14 @@ from maple_agent.world.world import ObjectState, World
 # val-unseen: held-out types of its own (``VAL_UNSEEN_TYPES``), for choosing settings that must
 # hold on shapes the network never saw; test-unseen's types are read by nothing but its reports;
 # test-novel's objects are of no type at all.
-SPLITS = ("train", "val", "val-unseen", "test-seen", "test-paraphrase", "test-unseen", "test-novel")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-paraphrase": "seen",
+SPLITS = ("train", "val", "val-paraphrase", "val-unseen", "test-seen", "test-paraphrase", "test-unseen", "test-novel")
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-paraphrase": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-paraphrase": "seen",
                  "test-unseen": "unseen", "test-novel": "novel"}
-SAYS_AGAIN = {"test-paraphrase": "test-seen"}  # a split → the split whose scenes and forms it says in other words
+SAYS_AGAIN = {"val-paraphrase": "val", "test-paraphrase": "test-seen"}  # a split → the split whose scenes and forms it says in other words
 SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
                      "val-unseen": 5 * 10**10, "test-novel": 6 * 10**10}
 SPLIT_SEED_OFFSET |= {split: SPLIT_SEED_OFFSET[same] for split, same in SAYS_AGAIN.items()}
-PHRASINGS: dict[str, Phrasing] = {"test-paraphrase": HELD_OUT}  # how a split's forms are said; the others: TRAIN
+PHRASINGS: dict[str, Phrasing] = {"val-paraphrase": VAL, "test-paraphrase": HELD_OUT}  # how a split's forms are said; the others: TRAIN
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes
 SHARD_STRIDE = 1000  # most scenes one shard may use
 MAX_SEED = 1000  # seed * SEED_STRIDE stays below the next split's offset

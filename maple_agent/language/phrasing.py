@@ -76,6 +76,13 @@ class Phrasing:
     shapes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     plain: float = 1.0
 
+    def __post_init__(self) -> None:
+        tables = {"relations": self.relations, "nouns": self.nouns, "colours": self.colours, "sizes": self.sizes, "shapes": self.shapes}
+        for name, table in tables.items():
+            for key, said in table.items():
+                if not isinstance(said, tuple) or not all(isinstance(p, str) for p in said):
+                    raise TypeError(f"{name}[{key!r}] must be a tuple of phrases, got {said!r}")
+
     def plus(self, more: Phrasing, plain: float) -> Phrasing:
         """This phrasing with ``more``'s words added to each list."""
 
@@ -147,22 +154,25 @@ FREE = Phrasing(
         "I'd like the {np}.",
         "Go ahead and pick up the {np}.",
         "Could you pick up the {np} for me?",
+        "Would you pick up the {np}?",
+        "Pass me the {np}, please.",
+        "I want the {np}.",
     ),
     relations={
-        "leftmost": ("{np} furthest to the left", "{np} at the far left"),
-        "rightmost": ("{np} furthest to the right", "{np} at the far right"),
-        "nearest": ("{np} closest to the robot", "closest {np}", "{np} nearest to you"),
-        "furthest": ("{np} furthest from the robot", "farthest {np}", "{np} farthest away"),
-        "tallest": ("highest {np}",),
+        "leftmost": ("{np} furthest to the left", "{np} at the far left", "{np} furthest left", "{np} on the very left"),
+        "rightmost": ("{np} furthest to the right", "{np} at the far right", "{np} furthest right", "{np} on the very right"),
+        "nearest": ("{np} closest to the robot", "closest {np}", "{np} nearest to you", "{np} closest to me", "{np} nearest the robot"),
+        "furthest": ("{np} furthest from the robot", "farthest {np}", "{np} farthest away", "{np} farthest from me"),
+        "tallest": ("highest {np}", "{np} standing tallest"),
         "shortest": ("lowest {np}",),
         "largest": ("biggest {np}",),
         "smallest": ("tiniest {np}",),
-        "left_of": ("{np} on the left side of {a}", "{np} on the left of {a}"),
-        "right_of": ("{np} on the right side of {a}", "{np} on the right of {a}"),
-        "behind": ("{np} in back of {a}", "{np} on the far side of {a}"),
-        "in_front_of": ("{np} on the near side of {a}",),
-        "next_to": ("{np} by {a}", "{np} alongside {a}"),
-        "between": ("{np} in between {a} and {b}",),
+        "left_of": ("{np} on the left side of {a}", "{np} on the left of {a}", "{np} just left of {a}", "{np} on the left-hand side of {a}"),
+        "right_of": ("{np} on the right side of {a}", "{np} on the right of {a}", "{np} just right of {a}", "{np} on the right-hand side of {a}"),
+        "behind": ("{np} in back of {a}", "{np} on the far side of {a}", "{np} at the back of {a}", "{np} just behind {a}"),
+        "in_front_of": ("{np} on the near side of {a}", "{np} ahead of {a}", "{np} just in front of {a}"),
+        "next_to": ("{np} by {a}", "{np} alongside {a}", "{np} close to {a}", "{np} right next to {a}"),
+        "between": ("{np} in between {a} and {b}", "{np} in the middle of {a} and {b}"),
     },
     generic_heads=("one",),
     orders=("{head} that is {pred}",),
@@ -197,6 +207,42 @@ FREE = Phrasing(
     shapes={"pointed": ("pointy",), "round": ("rounded",), "elongated": ("long",)},
 )
 TRAIN = GRAMMAR.plus(FREE, plain=0.5)  # half the time the catalog's own word: the grammar stays in distribution
+
+# What the val-paraphrase split says: everyday phrasings no training text and no table holds,
+# for choosing settings that must hold on new words (as the held-out paraphrases are for reporting).
+VAL = Phrasing(
+    templates=(
+        "Retrieve the {np}.",
+        "Give me the {np}.",
+        "Collect the {np}.",
+        "Could I have the {np}?",
+        "Get hold of the {np}.",
+        "Reach for the {np} and pick it up.",
+    ),
+    relations={
+        "leftmost": ("{np} at the extreme left", "{np} over on the left edge"),
+        "rightmost": ("{np} at the extreme right", "{np} over on the right edge"),
+        "nearest": ("{np} nearest the front edge", "{np} positioned closest to you"),
+        "furthest": ("remotest {np}", "{np} way at the back"),
+        "tallest": ("loftiest {np}",),
+        "shortest": ("squattest {np}",),
+        "largest": ("hugest {np}",),
+        "smallest": ("teeniest {np}",),
+        "left_of": ("{np} to the immediate left of {a}", "{np} leftward of {a}"),
+        "right_of": ("{np} to the immediate right of {a}", "{np} rightward of {a}"),
+        "behind": ("{np} on the back side of {a}", "{np} located behind {a}"),
+        "in_front_of": ("{np} before {a}", "{np} out in front of {a}"),
+        "next_to": ("{np} up against {a}", "{np} snug against {a}"),
+        "between": ("{np} wedged between {a} and {b}", "{np} with {a} on one side and {b} on the other"),
+    },
+    generic_heads=("article",),
+    orders=("{rest} {head} coloured {colour}",),
+    nouns={"box": ("storage box",), "bowl": ("soup bowl",), "book": ("textbook",)},
+    colours={"green": ("kelly green",), "blue": ("ultramarine",), "yellow": ("dandelion",)},
+    sizes={"small": ("smallish",), "large": ("largish",)},
+    shapes={"cylindrical": ("columnar",)},
+    plain=0.0,
+)
 
 
 def _pick(rng: np.random.Generator, options: Sequence[str]) -> str:

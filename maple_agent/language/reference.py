@@ -8,7 +8,11 @@ more ways to say each relation (``language.vocabulary``) and every colour of the
 
 Words it does not know are not errors: a head noun no known type has is kept as
 ``unknown_noun`` (perception weighs it by the text encoder), other unknown words are kept
-in ``unread`` and ignored here; a strict reader (the rule planner) refuses them itself.
+in ``unread``; a strict reader (the rule planner) refuses them itself. When reading past
+them finds a relation ("the can on the left-hand side of the box", "the mug sitting behind
+the bowl"), that reading wins, and ``wording`` gives the text without them: what the network
+reads, so it sees the phrasing it was trained on. The encoder does not choose substitutes:
+its similarities put antonyms side by side (leftmost/rightmost 0.89, behind/front 0.69).
 What is no referring expression at all is a typed ``ToolInputError``: text in another
 script, nothing left once filler is set aside, or noise.
 """
@@ -16,7 +20,7 @@ script, nothing left once filler is set aside, or noise.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 from maple_agent.errors import ToolInputError
@@ -28,6 +32,7 @@ from maple_agent.language.vocabulary import (
     FILLER,
     HEADS,
     KNOWN,
+    LEADERS,
     RELATIVES,
     SIZE_ALIASES,
     SUPERLATIVE_PHRASES,
@@ -42,6 +47,8 @@ HEAD_PLURALS = frozenset(plural(h) for h in HEADS)
 MAX_SYMBOL_SHARE = 0.25  # of the non-space characters: more digits and symbols than this is noise, not a phrase
 MIN_KNOWN_SHARE = 0.2  # of the words, once there are NOISE_WORDS: fewer known than this is noise
 NOISE_WORDS = 6
+PARTICIPLES = ("ing", "ed")  # "sitting", "placed": after a noun these say where it is, they name nothing
+NEGATIONS = frozenset(("not", "no", "never", "without", "except", "nor", "but", "isn", "aren", "than"))  # a reading past these could say the opposite
 PUNCTUATION = set(".,;:!?'\"-()")
 _SUPERLATIVES_LONGEST = sorted(SUPERLATIVE_PHRASES, key=lambda p: -len(p.split()))
 _ANCHORED_LONGEST = sorted(ANCHORED_PHRASES, key=lambda p: -len(p.split()))
@@ -85,6 +92,60 @@ def words_of(text: str) -> list[str]:
 def parse(text: str, vocabulary: Vocabulary = KNOWN) -> Reference:
     """The target phrase, relation and anchor phrases of ``text``, with the nouns and shape
     words of ``vocabulary`` (by default the seen types': perception's)."""
+    return _reading(text, vocabulary)[0]
+
+
+def wording(text: str, vocabulary: Vocabulary = KNOWN) -> str:
+    """``text`` as ``parse`` read it: without the words it read past (see the module), else as said."""
+    return _reading(text, vocabulary)[1]
+
+
+@lru_cache(maxsize=4096)
+def _reading(text: str, vocabulary: Vocabulary) -> tuple[Reference, str]:
+    reference = _parse_once(text, vocabulary)
+    words = words_of(text)
+    skipped = _skippable(words, vocabulary)
+    if not skipped or any(words[i] in NEGATIONS for i in skipped):
+        return reference, text
+    plain = _without(text, skipped)
+    try:
+        past = _parse_once(plain, vocabulary)
+    except ToolInputError:
+        return reference, text
+    if past.relation is None or reference.relation not in (None, past.relation) or past.target.says_nothing:
+        return reference, text
+    unread = tuple(words[i] for i in skipped)
+    return replace(past, target=replace(past.target, unread=(*unread, *past.target.unread))), plain
+
+
+def _skippable(words: list[str], vocabulary: Vocabulary) -> list[int]:
+    """Where the phrase's words no table knows stand (a request's own words before the first
+    article are set aside anyway), unless one could be a head noun: after an article, a colour,
+    size or shape word, or after another new word and no participle ("the teapot", "the tea
+    pot", but "the teapot sitting")."""
+    known, modifiers, nouns = _known_words(vocabulary, requests=False), _modifier_words(vocabulary), _noun_words(vocabulary)
+    start = words.index("the") if "the" in words else 0
+
+    def may_be_head(i: int) -> bool:
+        before = words[i - 1]
+        return (before in modifiers and before not in nouns) or (before not in known and not words[i].endswith(PARTICIPLES))
+
+    return [i for i in range(start, len(words)) if words[i] not in known and not (i and may_be_head(i))]
+
+
+def _without(text: str, skipped: list[int]) -> str:
+    """``text`` without its ``skipped``-th words (as ``words_of`` counts them) and a hyphen joining one on."""
+    spans = [m.span() for m in re.finditer(r"[A-Za-z]+", text)]
+    kept, start = [], 0
+    for i in skipped:
+        a, b = spans[i]
+        a -= text[a - 1 : a] == "-"
+        kept.append(text[start:a])
+        start = b
+    return " ".join("".join([*kept, text[start:]]).split())
+
+
+def _parse_once(text: str, vocabulary: Vocabulary) -> Reference:
     words = [w for w in _readable_words(text, vocabulary) if w not in FILLER]
     while trailer := next((t for t in TRAILERS if words[-len(t.split()):] == t.split()), None):
         words = words[: -len(trailer.split())]
@@ -121,12 +182,26 @@ def _readable_words(text: str, vocabulary: Vocabulary) -> list[str]:
     return words
 
 
-@lru_cache(maxsize=4)
-def _known_words(vocabulary: Vocabulary) -> frozenset[str]:
-    """Every word some table holds: what tells a phrase with a few new words from noise."""
+@lru_cache(maxsize=8)
+def _known_words(vocabulary: Vocabulary, requests: bool = True) -> frozenset[str]:
+    """Every word some table holds: what tells a phrase with a few new words from noise
+    (``requests``: with the words a request says before its phrase, "could you hand me")."""
     phrases = [*ARTICLES, *FILLER, *RELATIVES, *COPULAS, *SIZE_ALIASES, *HEADS, *HEAD_PLURALS, *VIEWERS, *TRAILERS,
-               *SUPERLATIVE_PHRASES, *ANCHORED_PHRASES, *vocabulary.spoken, *vocabulary.plurals, *vocabulary.shapes, *lexicon(), "to", "from", "and"]
+               *SUPERLATIVE_PHRASES, *ANCHORED_PHRASES, *vocabulary.spoken, *vocabulary.plurals, *vocabulary.shapes, *lexicon(), "to", "from", "and",
+               *(LEADERS if requests else ())]
     return frozenset(w for p in phrases for w in p.split())
+
+
+@lru_cache(maxsize=4)
+def _noun_words(vocabulary: Vocabulary) -> frozenset[str]:
+    return frozenset(w for p in (*vocabulary.spoken, *vocabulary.plurals) for w in p.split())
+
+
+@lru_cache(maxsize=4)
+def _modifier_words(vocabulary: Vocabulary) -> frozenset[str]:
+    """Words that come before a head noun: articles, sizes, shapes and colour names."""
+    phrases = [*ARTICLES, *SIZE_ALIASES, *vocabulary.shapes, *lexicon()]
+    return frozenset(w for p in phrases for w in p.split()) - {"of"}
 
 
 # -- relations --------------------------------------------------------------------------------

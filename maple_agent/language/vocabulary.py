@@ -31,7 +31,7 @@ COPULAS = ("is", "are")
 # No table holds a word only the held-out paraphrases say (``language.paraphrase``), save
 # "thanks", filler since before they were written: "which" and "'s" are read as any unknown
 # word is, ignored ("the can which is red" still reads as a red can).
-VIEWERS = ("you", "the robot")  # "closest to you", "nearest you", "furthest from the robot"
+VIEWERS = ("you", "me", "the robot")  # "closest to you", "nearest me", "furthest from the robot"
 
 
 def _said(words: Mapping[str, str], phrasing: Mapping[str, Iterable[str]]) -> dict[str, str]:
@@ -46,7 +46,7 @@ def relation_phrases(phrasing: Phrasing) -> tuple[dict[str, str], dict[str, str]
     for relation, templates in phrasing.relations.items():
         for template in templates:
             said = template.replace("{np}", " ").split("{a}")
-            (anchored if len(said) > 1 else superlative)[" ".join(said[0].split())] = relation
+            (anchored if len(said) > 1 else superlative)[" ".join(re.findall(r"[a-z]+", said[0].lower()))] = relation
     return superlative, anchored
 
 
@@ -70,6 +70,8 @@ SUPERLATIVE_PHRASES = {**OWN_SUPERLATIVES, **TRAINED_SUPERLATIVES}
 ANCHORED_PHRASES = {**OWN_ANCHORED, **TRAINED_ANCHORED}
 SIZE_ALIASES = _said({"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}, TRAIN.sizes)
 HEADS = tuple(dict.fromkeys(("object", "thing", "item", "one", *TRAIN.generic_heads)))  # generic heads: no category said
+# What instruction templates say before the phrase ("could you grab the"): words of a request, no part of it.
+LEADERS = tuple(sorted({w for t in TRAIN.templates for w in re.findall(r"[a-z]+", t.split("{np}")[0].lower())}))
 # What instruction templates say after the phrase ("…, please", "… for me"): never part of it.
 TRAILERS = tuple(sorted({" ".join(re.findall(r"[a-z]+", t.split("{np}")[1].lower())) for t in TRAIN.templates} - {""},
                         key=lambda t: -len(t.split())))

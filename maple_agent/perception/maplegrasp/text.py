@@ -101,10 +101,22 @@ class PretrainedReader:
         self.encoder = TextEncoder.load()
 
     def encode(self, texts: list[str]) -> PretrainedText:
-        return PretrainedText(*self.encoder.read(texts))
+        """Each text as the parser read it (``language.reference.wording``): the words it read
+        past to find a relation are left out, so the phrasing is one the adapter was trained on."""
+        return PretrainedText(*self.encoder.read([_worded(t) for t in texts]))
 
     def unknown(self, text: str) -> list[str]:
         return self.encoder.unread(text)
+
+
+def _worded(text: str) -> str:
+    from maple_agent.errors import ToolInputError
+    from maple_agent.language.reference import wording
+
+    try:
+        return wording(text)
+    except ToolInputError:  # no referring expression: the skills refuse it; a batch still reads it as said
+        return text
 
 
 class PretrainedTextBranch(nn.Module):
