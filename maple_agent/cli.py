@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation = commands.add_parser("eval", help="evaluate perception with the paper's metrics")
     evaluations = evaluation.add_subparsers(dest="eval", metavar="WHAT", required=True)
     perception = evaluations.add_parser("perception", help="Top-1/Top-5, mask IoU, by band, latency on fresh test scenes")
-    perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-paraphrase", "test-unseen", "val", "val-unseen", "test-novel"])
+    perception.add_argument("--split", default="test-seen", choices=["test-seen", "test-paraphrase", "test-unseen", "val", "val-paraphrase", "val-unseen", "test-novel"])
     perception.add_argument("--n", type=int, default=500, help="samples to generate and evaluate")
     perception.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS),
                             help="a method (maplegrasp, maplegrasp+ensemble, zero-shot) or an ablation's checkpoint")
