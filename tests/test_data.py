@@ -1,6 +1,5 @@
 """The referring-grasp dataset: expressions that single out their target, and shards that round-trip."""
 
-import argparse
 import json
 
 import numpy as np
@@ -25,7 +24,6 @@ from maple_agent.data.refgrasp_sim import (
     SPLIT_SEED_OFFSET,
     SPLITS,
     RefGraspShards,
-    add_data_commands,
     compose_scene,
     generate,
     grasp_targets,
@@ -239,9 +237,9 @@ def test_bad_split_and_counts_are_refused(tmp_path):
 
 
 def test_cli_adds_data_generate():
-    parser = argparse.ArgumentParser()
-    add_data_commands(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["data", "generate", "--split", "test-unseen", "--n", "5", "--out", "x", "--workers", "3"])
+    from maple_agent.cli import build_parser
+
+    args = build_parser().parse_args(["data", "generate", "--split", "test-unseen", "--n", "5", "--out", "x", "--workers", "3"])
     assert (args.split, args.n, args.out, args.seed, args.workers) == ("test-unseen", 5, "x", 0, 3) and callable(args.func)
 
 

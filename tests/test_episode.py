@@ -6,7 +6,6 @@ A user's day: the robot ran, something went wrong on the third attempt, and days
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -19,15 +18,15 @@ import cv2
 import numpy as np
 import pytest
 
+from maple_agent.cli import build_parser
 from maple_agent.episode import mcap_scan
 from maple_agent.episode.checks import run_checks
-from maple_agent.episode.commands import add_audit_commands
+from maple_agent.episode.encoding import inline_refs
 from maple_agent.episode.export import export_frames
+from maple_agent.episode.feeding import episode_path, new_episode_id, safe_episode_id
 from maple_agent.episode.logged import grasps_2d
 from maple_agent.episode.protobuf import decode_protobuf
 from maple_agent.episode.reader import read_episode
-from maple_agent.episode.encoding import inline_refs
-from maple_agent.episode.feeding import episode_path, new_episode_id, safe_episode_id
 from maple_agent.episode.recorder import EpisodeRecorder, RecorderError
 from maple_agent.episode.replay import replay
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess, open_recorder
@@ -314,8 +313,8 @@ def test_sigkilled_episode_keeps_every_finished_step(tmp_path, writer):
         assert "without closing its log" in episode.logs[-1].message and episode.logs[-1].level == "error"
     assert next(c for c in run_checks(episode) if c["name"] == "log file is whole")["ok"] is False
 
-    # audit --recover turns it into an indexed, finished file with the same steps.
-    args = _audit_parser().parse_args(["audit", str(path), "--recover", "--json"])
+    # audit recover --in-place turns it into an indexed, finished file with the same steps.
+    args = build_parser().parse_args(["audit", "recover", str(path), "--in-place", "--json"])
     assert args.func(args) == 0
     assert path.with_name(path.name + ".unfinished").is_file()
     recovered = read_episode(path)
@@ -406,28 +405,22 @@ def test_episode_ids_never_leave_the_log_folder(tmp_path):
     assert safe_episode_id(new_episode_id())
 
 
-def _audit_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="maple-agent")
-    add_audit_commands(parser.add_subparsers(dest="command", required=True))
-    return parser
-
-
 def test_audit_cli_on_a_folder_and_a_file(tmp_path, capsys):
     for number in range(2):
         with EpisodeRecorder(tmp_path / f"ep-{number}.mcap", {**META, "episode_id": f"ep-{number}"}) as recorder:
             run_synthetic_episode(recorder)
         time.sleep(0.01)
-    parser = _audit_parser()
-    args = parser.parse_args(["audit", str(tmp_path), "--json"])
+    parser = build_parser()
+    args = parser.parse_args(["audit", "show", str(tmp_path), "--json"])
     assert args.func(args) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["episode_id"] for r in rows] == ["ep-1", "ep-0"]  # newest first
     assert rows[0]["success"] is True and rows[0]["attempts"] == 2 and rows[0]["task"] == "pick the red box"
-    args = parser.parse_args(["audit", str(tmp_path / "ep-0.mcap")])
+    args = parser.parse_args(["audit", "show", str(tmp_path / "ep-0.mcap")])
     assert args.func(args) == 0
     text = capsys.readouterr().out
     assert "execute_grasp" in text and "retry: step 3" in text and "[PASS] every call has a result" in text
-    args = parser.parse_args(["audit", str(tmp_path / "ep-0.mcap"), "--json", "--export", str(tmp_path / "x")])
+    args = parser.parse_args(["audit", "export", str(tmp_path / "ep-0.mcap"), str(tmp_path / "x"), "--json"])
     assert args.func(args) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["summary"]["retries"][0]["why"].startswith("step 2 execute_grasp: grasp_failed") and report["export"]["contact_sheet"]
@@ -435,8 +428,8 @@ def test_audit_cli_on_a_folder_and_a_file(tmp_path, capsys):
 
 # -- a real episode in the simulator, audited and replayed --------------------------------------------
 def test_a_simulated_pick_is_logged_whole(world, tmp_path, checkpoint_path):
-    from maple_agent.control.motions import Motions
     from maple_agent.bench.logging import simulate_episode
+    from maple_agent.control.motions import Motions
     from maple_agent.perception.detector import MapleDetector
 
     path = tmp_path / "pick.mcap"  # written by the writer process, as the Toolbox writes

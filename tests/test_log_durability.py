@@ -8,7 +8,6 @@ reader must find every step whose call returned.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import random
@@ -24,8 +23,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from maple_agent.cli import build_parser
 from maple_agent.episode import mcap_recover, mcap_scan
-from maple_agent.episode.commands import add_audit_commands
 from maple_agent.episode.reader import read_episode
 from maple_agent.episode.writer_process import ProcessRecorder, WriterProcess
 from maple_agent.errors import ToolInputError
@@ -73,9 +72,7 @@ def _wait_gone(pid: int, timeout_s: float = 60.0) -> None:
 
 
 def _recover(path: Path) -> dict:
-    parser = argparse.ArgumentParser()
-    add_audit_commands(parser.add_subparsers())
-    args = parser.parse_args(["audit", str(path), "--recover", "--json"])
+    args = build_parser().parse_args(["audit", "recover", str(path), "--in-place", "--json"])
     assert args.func(args) == 0
     return args
 

@@ -131,7 +131,7 @@ def test_a_hostile_var_is_a_usage_error_before_anything_runs(attack, capsys):
 
 
 def test_ordinary_vars_are_still_read_as_yaml_or_kept_as_text():
-    from maple_agent.skills.commands import _var
+    from maple_agent.cli.vocabulary import plan_var as _var
 
     assert _var("h=0.3") == ("h", 0.3) and _var("p=[0.4, 0.2, 0]") == ("p", [0.4, 0.2, 0])
     assert _var("query=the red can") == ("query", "the red can") and _var("q=[oops") == ("q", "[oops")

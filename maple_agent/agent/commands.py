@@ -1,5 +1,7 @@
 """``maple-agent pick "…"``, ``maple-agent do "…"`` and ``maple-agent serve-mcp``: planners from the shell.
 
+Their flags are parsed in ``maple_agent/cli/``; each ``cmd_*`` here takes the parsed arguments.
+
 Exit codes as ``run``: 0 success (the instruction's goal verified: held and matching for a
 pick, let go where asked for a place), 1 failed (typed error or unverified goal in the
 summary), 2 the instruction could not be read (or a plan was malformed) before anything
@@ -20,13 +22,7 @@ import yaml
 
 from maple_agent.episode.log_status import exit_code
 from maple_agent.errors import PlannerError
-from maple_agent.skills.commands import EXIT_CODES, add_episode_options, allowlist, format_summary, run_and_report
-from maple_agent.world.scene import SPLITS
-
-
-def _scene_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--split", default="seen", choices=SPLITS)
-    parser.add_argument("--objects", type=int, default=4, help="objects on the table (1-12)")
+from maple_agent.skills.commands import EXIT_CODES, format_summary, run_and_report
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -107,36 +103,3 @@ def cmd_serve_mcp(args: argparse.Namespace) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(exit_code(0, status))
-
-
-def add_planner_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``pick``, ``do`` and ``serve-mcp`` to the CLI."""
-    helps = {
-        "pick": "pick up and lift one object named in words: maple-agent pick \"the red can\"",
-        "do": "plan an instruction and run it: maple-agent do \"put the red can on the blue plate\"",
-    }
-    for name, text in helps.items():
-        command = subparsers.add_parser(name, help=text)
-        command.add_argument("instruction", help="what to do, in plain words")
-        command.add_argument("--planner", choices=["rules", "llm"], default="rules",
-                             help="rules (default) or an LLM over MAPLE_LLM_PROVIDER / MAPLE_LLM_BASE_URL / MAPLE_LLM_MODEL")
-        command.add_argument("--print-plan", action="store_true", help="print the checked plan (YAML) and move nothing")
-        add_episode_options(command, seed_help="scene seed (default 0)")
-        _scene_options(command)
-        command.add_argument("--provider", choices=["openai", "anthropic"], help="LLM protocol (default $MAPLE_LLM_PROVIDER or openai)")
-        command.add_argument("--model", help="LLM model (default $MAPLE_LLM_MODEL)")
-        command.add_argument("--base-url", help="LLM server (default $MAPLE_LLM_BASE_URL or the provider's)")
-        command.add_argument("--max-steps", type=int, default=None, help="the LLM's tool-call budget (default 20)")
-        command.add_argument("--llm-timeout", type=float, default=None, metavar="S",
-                             help="seconds one LLM request may take (default $MAPLE_LLM_TIMEOUT or 120)")
-        command.set_defaults(func=cmd_plan)
-
-    serve = subparsers.add_parser("serve-mcp", help="serve the tools over MCP (stdio) on one seeded scene")
-    serve.add_argument("--seed", type=int, default=0)
-    _scene_options(serve)
-    serve.add_argument("--log-dir", default="logs", help="where the episode log goes (default: logs)")
-    serve.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    serve.add_argument("--allow", type=allowlist, metavar="TOOLS", help="only these tools (comma-separated; reads_only: every tool that only reads)")
-    serve.add_argument("--realtime-factor", type=float, metavar="F",
-                       help="pace motions at F sim seconds per wall second (1: a real arm's speed; default: as fast as it computes)")
-    serve.set_defaults(func=cmd_serve_mcp)

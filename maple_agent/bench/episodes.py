@@ -332,7 +332,7 @@ def plot(cells: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def cmd(args: argparse.Namespace) -> int:
     common = dict(trials=args.trials, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, log_dir=args.log_dir,
                   robot=getattr(args, "robot", None))
     if args.compare:
@@ -342,25 +342,3 @@ def _cmd(args: argparse.Namespace) -> int:
                       absent=args.absent, **common)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
-
-
-def add_episode_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    """Add ``bench episodes`` to the CLI's ``bench`` subparsers."""
-    episodes = bench_subparsers.add_parser("episodes", help="language picks end to end (perception, retries, no oracle)")
-    episodes.add_argument("--split", default="seen", choices=["seen", "unseen", "novel"],
-                          help="catalog types seen in training, held-out ones, or novel shapes no rule knows")
-    episodes.add_argument("--clutter", default="single", choices=["single", "cluttered"])
-    episodes.add_argument("--trials", type=int, default=20)
-    episodes.add_argument("--seed", type=int, default=0)
-    episodes.add_argument("--variant", default="maplegrasp", choices=list(VARIANTS), help="how the target is found and grasped")
-    episodes.add_argument("--compare", action="store_true", help="every variant on seen/unseen x single/cluttered and novel single (--trials each): "
-                          "the paper's robot-trials table as episodes.md and episodes.png")
-    episodes.add_argument("--unseen-colours", action="store_true", help="every query names its target's colour with a word the "
-                          "network never read (crimson, navy, teal, ...)")
-    episodes.add_argument("--absent", action="store_true", help="besides --trials present ones, as many trials whose instruction "
-                          "names something the scene lacks: false picks (something lifted) and refusals")
-    episodes.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    episodes.add_argument("--out", default="bench_out", help="folder for episodes_<variant>_<split>_<clutter>.json, episodes.md and .png")
-    episodes.add_argument("--log-dir", default=None, help="write each episode's log here (default: none)")
-    episodes.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
-    episodes.set_defaults(func=_cmd)

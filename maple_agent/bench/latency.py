@@ -143,20 +143,7 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
     plt.close(fig)
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def cmd(args: argparse.Namespace) -> int:
     figures = run(frames=args.frames, scenes=args.scenes, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, compare=args.compare)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
-
-
-def add_latency_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    """Add ``bench latency`` to the CLI's ``bench`` subparsers."""
-    bench = bench_subparsers.add_parser("latency", help="batch-1 latency: the shipped layout vs the default one, ensembling's type table vs none, or a query read cold vs warm")
-    bench.add_argument("--compare", default="layouts", choices=list(COMPARISONS), help="which two pipelines to time")
-    bench.add_argument("--frames", type=int, default=60, help="detections per pipeline")
-    bench.add_argument("--scenes", type=int, default=3)
-    bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--checkpoint", help="MapleGrasp weights (default: the shipped file)")
-    bench.add_argument("--out", default="bench_out", help="folder for latency.md, latency.png and latency.json")
-    bench.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
-    bench.set_defaults(func=_cmd)

@@ -323,37 +323,10 @@ def run_logging_bench(
 
 
 # -- the command ----------------------------------------------------------------------------------
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 320x240, got {text!r}") from None
-    return w, h
-
-
-def _cmd_bench_logging(args: argparse.Namespace) -> int:
+def cmd(args: argparse.Namespace) -> int:
     figures = run_logging_bench(
         checkpoint=args.checkpoint, oracle_perception=args.oracle_perception,
         state_period=args.state_period, episodes=args.episodes, repeats=args.repeats, seed=args.seed, n_objects=args.objects, image_size=args.image_size, robot=getattr(args, "robot", None), out_dir=args.out
     )
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
-
-
-def add_logging_bench(bench_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """``maple-agent bench logging [--episodes N] [--seed S] [--objects N] [--image-size WxH] [--out DIR] [--json]``."""
-    parser = bench_subparsers.add_parser("logging", help="episode-log overhead, size and throughput (without a recorder, with the writer process, in process)")
-    parser.add_argument("--episodes", type=int, default=10, help="episode seeds (each run without a recorder and with each writer)")
-    parser.add_argument("--repeats", type=int, default=3, help="back-to-back runs of each seed in each arm")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--objects", type=int, default=5, help="objects on the table")
-    parser.add_argument("--image-size", type=_size, default=(320, 240), metavar="WxH", help="camera resolution")
-    parser.add_argument("--checkpoint", metavar="PATH", help="MapleGrasp weights for the perception step (default: the installed model)")
-    parser.add_argument("--state-period", type=float, default=ROBOT_STATE_PERIOD, metavar="S", help="sim seconds between joint states (the Toolbox's rate by default)")
-    parser.add_argument("--oracle-perception", action="store_true", help="ground truth instead of the network (shorter episodes)")
-    parser.add_argument("--out", default="bench_out", help="folder for logging.json, logging.md and logging.png")
-    parser.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
-    parser.set_defaults(func=_cmd_bench_logging)
-    return parser
-
-

@@ -158,22 +158,8 @@ def run(parse_n: int = 600, trials: int = 10, split: str = "seen", clutter: str 
     return figures
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def cmd(args: argparse.Namespace) -> int:
     figures = run(parse_n=args.parse_n, trials=args.trials, split=args.split, clutter=args.clutter, seed=args.seed,
                   checkpoint=args.checkpoint, out_dir=args.out)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
-
-
-def add_planner_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    """Add ``bench planners`` to the CLI's ``bench`` subparsers."""
-    bench = bench_subparsers.add_parser("planners", help="rule planner: parse accuracy on generated phrasings; do vs a plan file")
-    bench.add_argument("--parse-n", type=int, default=600, help="generated instructions to parse")
-    bench.add_argument("--trials", type=int, default=10, help="episodes per driver (0: parsing only)")
-    bench.add_argument("--split", default="seen", choices=["seen", "unseen"])
-    bench.add_argument("--clutter", default="cluttered", choices=["single", "cluttered"])
-    bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    bench.add_argument("--out", default="bench_out", help="folder for planners.json")
-    bench.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
-    bench.set_defaults(func=_cmd)

@@ -17,14 +17,10 @@ A pick that does not hold what it grasped (judged by ground truth) is left out.
 Every verify result's measured numbers are kept (``--out``), so thresholds can be swept
 offline without simulating again.
 
-``python -m maple_agent.bench.referent_check --scenes 100 --seed 0 --out bench_out/referent_check.json``
+``maple-agent bench referent-check --scenes 100 --seed 0`` (rows and rates in bench_out/referent_check.json)
 """
 
 from __future__ import annotations
-
-import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
@@ -141,25 +137,3 @@ def rates(rows: list[dict]) -> dict:
         },
         "missed_mismatch_checkable": share([r for r in wrong if r["differs"] != "neither"], lambda r: r["matches"] is not False),
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m maple_agent.bench.referent_check", description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="bench_out/referent_check.json", help="rows and rates (JSON)")
-    args = parser.parse_args(argv)
-    rows = collect(args.scenes, args.seed)
-    figures = rates(rows)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": "python -m maple_agent.bench.referent_check " + " ".join(argv or []),
-                               "figures": figures, "rows": rows}, indent=1))
-    print(json.dumps(figures, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(main(sys.argv[1:]))

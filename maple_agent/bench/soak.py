@@ -180,19 +180,7 @@ def write_report(out: Path, figures: dict, samples: list[Sample]) -> None:
     plt.close(fig)
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def cmd(args: argparse.Namespace) -> int:
     figures = run(episodes=args.episodes, seed=args.seed, n_objects=args.objects, checkpoint=args.checkpoint, out_dir=args.out)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0
-
-
-def add_soak_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    """Add ``bench soak`` to the CLI's ``bench`` subparsers."""
-    bench = bench_subparsers.add_parser("soak", help="many pick episodes in one process: RSS and open fds after each")
-    bench.add_argument("--episodes", type=int, default=60)
-    bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--objects", type=int, default=4, help="objects per scene")
-    bench.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    bench.add_argument("--out", default="bench_out", help="folder for soak.md, soak.png and soak.json")
-    bench.add_argument("--json", action="store_true", help="print the figures as one line of JSON")
-    bench.set_defaults(func=_cmd)

@@ -494,20 +494,8 @@ class RefGraspShards(torch.utils.data.Dataset):
 # -- command line ----------------------------------------------------------------------------------
 
 
-def _cmd_generate(args: argparse.Namespace) -> int:
+def cmd_generate(args: argparse.Namespace) -> int:
+    """``maple-agent data generate`` (flags in ``maple_agent/cli/``)."""
     manifest = generate(args.split, args.n, args.out, seed=args.seed, workers=args.workers)
     print(json.dumps(manifest, indent=2))
     return 0
-
-
-def add_data_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``data generate`` to a CLI's subcommands."""
-    data = subparsers.add_parser("data", help="the synthetic referring-grasp dataset")
-    actions = data.add_subparsers(dest="data_command", metavar="ACTION", required=True)
-    gen = actions.add_parser("generate", help="render N samples of a split into npz shards and a manifest")
-    gen.add_argument("--split", required=True, choices=SPLITS)
-    gen.add_argument("--n", type=int, required=True, help="samples to write")
-    gen.add_argument("--out", required=True, metavar="DIR", help="folder for <split>-NNNNN.npz and manifest-<split>.json")
-    gen.add_argument("--seed", type=int, default=0, help=f"dataset seed, 0 to {MAX_SEED - 1}")
-    gen.add_argument("--workers", type=int, default=2, help="processes rendering shards in parallel")
-    gen.set_defaults(func=_cmd_generate)

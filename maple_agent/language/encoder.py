@@ -12,7 +12,6 @@ Importing this module loads nothing; ``TextEncoder.load()`` does, once per folde
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import importlib.metadata
@@ -230,13 +229,11 @@ def _median_ms(fn: Any, runs: int) -> float:
     return 1000 * float(np.median(times))
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Print load time, encode latency and the similarity table recorded in text_encoder.md."""
-    parser = argparse.ArgumentParser(prog="python -m maple_agent.language.encoder", description=main.__doc__)
-    parser.add_argument("--threads", type=int, help="torch threads (default: torch's own choice)")
-    args = parser.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+def main(threads: int | None = None) -> None:
+    """Print load time, encode latency and the similarity table recorded in text_encoder.md
+    (``maple-agent bench text-encoder [--threads N]``)."""
+    if threads:
+        torch.set_num_threads(threads)
     start = time.perf_counter()
     enc = TextEncoder.load()
     load_ms = 1000 * (time.perf_counter() - start)

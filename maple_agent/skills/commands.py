@@ -1,6 +1,6 @@
-"""``maple-agent skill``, ``maple-agent tools export`` and ``maple-agent run``: the tools from the shell.
+"""``maple-agent skill``, ``tools export``, ``run`` and ``demo``: the tools from the shell.
 
-``add_tool_commands(subparsers)`` adds the three commands to the CLI's subparsers.
+Their flags are parsed in ``maple_agent/cli/``; each ``cmd_*`` here takes the parsed arguments.
 Exit codes: 0 success (a plan: it ran through and its goal was verified), 1 failed (the
 tool's typed error, or the plan's failure or unverified goal, is in the output), 2 a usage
 or plan error raised before anything ran (the CLI's handler), 3 refused (perception found
@@ -19,27 +19,10 @@ from pathlib import Path
 from maple_agent.episode.log_status import LogStatus, exit_code
 from maple_agent.errors import ToolInputError
 
-PLANS_DIR = Path(__file__).resolve().parents[2] / "plans"
+PLANS_DIR = Path(__file__).resolve().parents[1] / "plans"  # package data; the checkout's plans/ links here
 DEFAULT_PLAN = PLANS_DIR / "pick_and_lift.yaml"
 EXIT_CODES = {"success": 0, "failed": 1, "refused": 3}  # 2: usage and plan errors (cli.main)
 WORDS = {"success": "SUCCESS", "failed": "FAILED", "refused": "REFUSED"}
-
-
-def _var(text: str) -> tuple[str, object]:
-    """``NAME=VALUE`` with VALUE read as a YAML scalar or list (``0.3``, ``[0.4, 0.2, 0]``, ``the red can``),
-    within the plan files' bounds: an alias bomb, deep nesting or a huge number is a usage error."""
-    from maple_agent.agent.plan import read_var
-    from maple_agent.errors import PlanError
-    from maple_agent.skills.registry import clip
-
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {clip(text, 80)!r}")
-    name = name.strip()
-    try:
-        return name, read_var(value, f"the value of {clip(name, 40)}")
-    except PlanError as error:
-        raise argparse.ArgumentTypeError(error.message) from None
 
 
 def _robot(args: argparse.Namespace) -> str | None:
@@ -115,7 +98,11 @@ def _log_status(data: dict) -> LogStatus | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    return run_and_report(args.plan, args)
+    """``run PLAN``; ``plans/NAME.yaml`` or ``NAME.yaml`` not found here is the shipped plan of that name."""
+    plan = Path(args.plan)
+    if not plan.exists() and plan.parent in (Path("."), Path("plans")) and (PLANS_DIR / plan.name).is_file():
+        plan = PLANS_DIR / plan.name
+    return run_and_report(plan, args)
 
 
 def format_summary(data: dict) -> str:
@@ -150,68 +137,8 @@ def format_summary(data: dict) -> str:
     return "\n".join(lines)
 
 
-def add_tool_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``skill``, ``tools`` and ``run`` to the CLI."""
-    from maple_agent.skills.registry import REGISTRY
-
-    import maple_agent.skills.toolbox  # noqa: F401  (registers every tool)
-
-    skill = subparsers.add_parser("skill", help="call one tool in a fresh seeded scene and print its JSON result")
-    skill.add_argument("name", metavar="NAME", help=f"one of: {', '.join(REGISTRY.names())}")
-    skill.add_argument("--args", default="{}", metavar="JSON", help="the tool's arguments as a JSON object (validated by the tool)")
-    skill.add_argument("--seed", type=int, default=0)
-    skill.add_argument("--split", default="seen", choices=["seen", "val-unseen", "unseen", "novel", "all"])
-    skill.add_argument("--objects", type=int, default=4, help="objects on the table (1-12)")
-    skill.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    skill.add_argument("--log-dir", default=None, help="write the episode log here (default: none)")
-    skill.set_defaults(func=cmd_skill)
-
-    tools = subparsers.add_parser("tools", help="the tools' JSON Schema manifests")
-    tool_commands = tools.add_subparsers(dest="tools", metavar="WHAT", required=True)
-    export = tool_commands.add_parser("export", help="write tools/: one JSON file per tool, openai.json, anthropic.json")
-    export.add_argument("--out", default="tools", help="folder to write (default: tools)")
-    export.add_argument("--check", action="store_true", help="write nothing; exit 1 listing files that drifted from the code")
-    export.set_defaults(func=cmd_tools_export)
-
-    run = subparsers.add_parser("run", help="run a plan file (YAML) in its seeded scene and print a summary")
-    run.add_argument("plan", help="a plan file, e.g. plans/pick_and_lift.yaml")
-    add_run_options(run)
-    run.set_defaults(func=cmd_run)
-
-
-def allowlist(text: str) -> frozenset[str]:
-    """``--allow observe,detect_grasp``: tool names; ``reads_only`` stands for every tool that only reads."""
-    from maple_agent.skills.registry import REGISTRY
-
-    names: set[str] = set()
-    for item in (t.strip() for t in text.split(",") if t.strip()):
-        if item in ("reads_only", "read-only"):
-            names |= {s.name for s in REGISTRY if s.annotations.reads_only}
-        elif item in REGISTRY:
-            names.add(item)
-        else:
-            raise argparse.ArgumentTypeError(f"no tool named {item!r}; tools: {', '.join(REGISTRY.names())}, or reads_only")
-    return frozenset(names)
-
-
-def add_episode_options(parser: argparse.ArgumentParser, seed_help: str = "scene seed (default: the plan's scene.seed)") -> None:
-    """The options of every command that runs an episode: scene seed, log, weights, output, gates."""
-    parser.add_argument("--seed", type=int, default=None, help=seed_help)
-    parser.add_argument("--log-dir", default="logs", help="where the episode log goes (default: logs)")
-    parser.add_argument("--checkpoint", help="MapleGrasp weights (default $MAPLE_AGENT_CHECKPOINT or the shipped file)")
-    parser.add_argument("--json", action="store_true", help="print the summary as one line of JSON")
-    parser.add_argument("--allow", type=allowlist, metavar="TOOLS", help="only these tools (comma-separated; reads_only: every tool that only reads)")
-    parser.add_argument("--dry-run", action="store_true", help="run in a copy of the world and report what would happen; nothing moves")
-
-
-def add_run_options(parser: argparse.ArgumentParser) -> None:
-    """The options of ``run`` (``demo`` shares them)."""
-    add_episode_options(parser)
-    parser.add_argument("--var", type=_var, action="append", metavar="NAME=VALUE", help="override one of the plan's vars")
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
-    """``maple-agent demo``: run the default plan (plans/pick_and_lift.yaml)."""
+    """``maple-agent demo``: run the shipped plan pick_and_lift.yaml (package data)."""
     if not DEFAULT_PLAN.is_file():
-        raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing", hint="run from a checkout of maple-agent")
+        raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing", hint="reinstall maple-agent; its plans are package data")
     return run_and_report(DEFAULT_PLAN, args)
