@@ -152,7 +152,7 @@ def add(commands: argparse._SubParsersAction) -> None:
     cli = benches.add_parser(
         "cli", help="wall time of `maple-agent --help`, each VERB --help and a failing audit, vs the old CLI"
     )
-    cli.add_argument("--runs", type=int, default=5, help="fresh processes per command (the median is reported)")
+    cli.add_argument("--runs", type=int, default=3, help="fresh processes per command (the median is reported)")
     cli.add_argument(
         "--baseline",
         default="HEAD-before-cli",
