@@ -99,7 +99,8 @@ class DifferentialIK:
         """A joint configuration that puts the TCP at ``target``, or ``Unreachable``."""
         distance = float(np.linalg.norm(target.position - SHOULDER))
         if distance > REACH:
-            raise Unreachable(f"target {np.round(target.position, 3).tolist()} is {distance:.2f} m from the shoulder; the arm reaches {REACH} m")
+            raise Unreachable(f"target {np.round(target.position, 3).tolist()} is {distance:.2f} m from the shoulder; "
+                              f"the arm reaches {REACH} m")
         self.reset(q_start)
         best_score, since_best = np.inf, 0
         for _ in range(max_iters):

@@ -73,7 +73,8 @@ def slerp_matrix(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
 class Motions:
     """The motion skills of one arm in one ``World``."""
 
-    def __init__(self, world: World, settings: MotionSettings = MotionSettings(), workspace: Workspace = Workspace()) -> None:
+    def __init__(self, world: World, settings: MotionSettings = MotionSettings(),
+                 workspace: Workspace = Workspace()) -> None:
         self.world, self.settings, self.workspace = world, settings, workspace
         self.ik = DifferentialIK(world.robot, dt=CONTROL_DT)
         self.on_tick = None  # optional callback(world) after each control tick (joint-state logging)

@@ -32,11 +32,13 @@ class Workspace:
         outside = [f"{axis} {value:.3f} not in {a:.2f}..{b:.2f}"
                    for axis, value, a, b in zip("xyz", position, lo, hi) if not a <= value <= b]
         if outside:
-            raise OutsideWorkspace(f"{what} at {np.round(position, 3).tolist()} is outside the workspace box: {'; '.join(outside)} m")
+            raise OutsideWorkspace(f"{what} at {np.round(position, 3).tolist()} is outside the workspace box: "
+                                   f"{'; '.join(outside)} m")
         approach = pose.rotation[:, 2]  # the TCP's z axis points from the hand into the grasp
         tilt = float(np.degrees(np.arccos(np.clip(-approach[2], -1.0, 1.0))))
         if tilt > self.max_tilt_deg:
-            raise OutsideWorkspace(f"{what} approaches {tilt:.0f} deg from straight down; the hand's limit is {self.max_tilt_deg:.0f} deg")
+            raise OutsideWorkspace(f"{what} approaches {tilt:.0f} deg from straight down; the hand's limit is "
+                                   f"{self.max_tilt_deg:.0f} deg")
 
     def check_width(self, width: float, max_width: float, what: str = "jaw") -> None:
         """Raise ``OutsideWorkspace`` unless ``width`` is an opening the hand has."""

@@ -169,8 +169,10 @@ def _cylinder_part(radius: float, half_height: float, pos) -> Part:
 
 
 def _sphere_part(radius: float, pos) -> Part:
-    lat, lon = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, 9), np.linspace(0.0, 2 * np.pi, ROUND_SEGMENTS, endpoint=False))
-    unit = np.column_stack([(np.cos(lat) * np.cos(lon)).ravel(), (np.cos(lat) * np.sin(lon)).ravel(), np.sin(lat).ravel()])
+    lat, lon = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, 9),
+                           np.linspace(0.0, 2 * np.pi, ROUND_SEGMENTS, endpoint=False))
+    unit = np.column_stack([(np.cos(lat) * np.cos(lon)).ravel(), (np.cos(lat) * np.sin(lon)).ravel(),
+                            np.sin(lat).ravel()])
     return Part("sphere", _floats((radius,)), _floats(pos), radius * unit + pos)
 
 
@@ -214,4 +216,5 @@ def novel_shape(shape_id: int) -> NovelShape:
     parts, grasp_z = _KIND_BUILDERS[kind](rng, _extents(rng))
     points = np.concatenate([p.points for p in parts])
     extent = points.max(axis=0) - points.min(axis=0)
-    return NovelShape(int(shape_id), kind, parts, (float(extent[0]), float(extent[1]), float(extent[2])), float(grasp_z / extent[2]))
+    return NovelShape(int(shape_id), kind, parts, (float(extent[0]), float(extent[1]), float(extent[2])),
+                      float(grasp_z / extent[2]))

@@ -89,7 +89,8 @@ def _slides(obj: ObjectState, up_axis: int, along: np.ndarray, slides: int) -> l
     even steps each way out to the slide range; only the centre for bodies that are not
     the same along their length (or not lying on their base)."""
     kind = TYPES[obj.type_name]
-    if not slides or kind.round or up_axis != 2 or kind.builder not in SLIDING_BUILDERS or kind.grasp_width is not None or any(kind.grasp_offset):
+    if (not slides or kind.round or up_axis != 2 or kind.builder not in SLIDING_BUILDERS
+            or kind.grasp_width is not None or any(kind.grasp_offset)):
         return [0.0]
     reach = _slide_range(obj, along)
     steps = [reach * k / slides for k in range(1, slides + 1)] if reach > SLIDE_MARGIN else []
@@ -145,9 +146,12 @@ def oracle_grasps(
     tilts = [tilt, -tilt] if np.linalg.norm(center[:2]) > NEAR else [-tilt, tilt]
     grasps = []
     placed = [(closing if closing @ preferred >= 0 else -closing, width) for closing, width in zip(closings, widths)]
-    placed = [(closing, np.cross(closing, DOWN), width) for closing, width in placed]  # each with the direction it may slide
-    shifted = [(shift, closing, along, width) for closing, along, width in placed for shift in _slides(obj, up_axis, along, slides)]
-    for shift, closing, along, width in sorted(shifted, key=lambda item: abs(item[0])):  # every centre grasp before any slid one
+    # each with the direction it may slide
+    placed = [(closing, np.cross(closing, DOWN), width) for closing, width in placed]
+    shifted = [(shift, closing, along, width) for closing, along, width in placed
+               for shift in _slides(obj, up_axis, along, slides)]
+    # every centre grasp before any slid one
+    for shift, closing, along, width in sorted(shifted, key=lambda item: abs(item[0])):
         for signed_tilt in tilts[: 2 if tilt else 1]:
             score = 1.0 - 0.05 * len(grasps)
             pose = grasp_frame(center + shift * along, closing, signed_tilt)
@@ -159,7 +163,8 @@ def oracle_grasps(
 # -- novel objects: grasps from the real cross-section ----------------------------------------
 
 
-def _chords(polygon: np.ndarray, closing: np.ndarray, along: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _chords(polygon: np.ndarray, closing: np.ndarray, along: np.ndarray,
+            ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) along ``closing`` of where each line ``p @ along = t`` crosses a convex polygon."""
     a, b = polygon, np.roll(polygon, -1, axis=0)
     sa, sb = (a @ along)[None] - ts[:, None], (b @ along)[None] - ts[:, None]
@@ -196,7 +201,8 @@ def _antipodal(polygon: np.ndarray, closing: np.ndarray, slides: int) -> list[tu
         ts = np.linspace(span.min() + inset, span.max() - inset, 41)
     low, high = _chords(polygon, closing, along, ts)
     lengths = high - low
-    good = np.flatnonzero(lengths >= lengths.max() - CHORD_TOLERANCE)  # one run: a convex body's chords are concave in t
+    # one run: a convex body's chords are concave in t
+    good = np.flatnonzero(lengths >= lengths.max() - CHORD_TOLERANCE)
     best = int(good[np.argmin(np.abs(ts[good] - polygon.mean(axis=0) @ along))])
     picks = [best]
     for step in range(1, slides + 1):
@@ -207,7 +213,8 @@ def _antipodal(polygon: np.ndarray, closing: np.ndarray, slides: int) -> list[tu
 
 
 def _novel_grasps(
-    obj: ObjectState, tilt: float, preferred_closing: np.ndarray | None, neighbours: list[ObjectState] | None, slides: int
+    obj: ObjectState, tilt: float, preferred_closing: np.ndarray | None, neighbours: list[ObjectState] | None,
+    slides: int
 ) -> list[Grasp6D]:
     """Ranked grasps of a novel object across the narrowest widths of its cross-section at the pads."""
     shape = novel_shape(obj.shape_id)

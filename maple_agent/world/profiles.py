@@ -74,7 +74,8 @@ def main() -> None:
     measured = {kind.name: measure(world, kind.name) for kind in KNOWN_TYPES}
     gain, offset = camera_response(world)
     world.close()
-    tables = {feature: {name: round(m[feature], 2) for name, m in measured.items()} for feature in ("centre_drop", "top_offset")}
+    tables = {feature: {name: round(m[feature], 2) for name, m in measured.items()}
+              for feature in ("centre_drop", "top_offset")}
     print(json.dumps({**tables, "camera_gain": round(gain, 3), "camera_offset": round(offset, 4)}, indent=1))
 
 

@@ -1,8 +1,9 @@
 """Procedural object geometry: each shape kind adds its geoms to an MjSpec body.
 
 Objects are built from primitives and from meshes generated here (solids of revolution,
-prisms; the novel family's from ``world.novel``), so the catalog needs no asset files. MuJoCo collides meshes by their convex
-hull, which is what a parallel-jaw grasp from outside touches anyway.
+prisms; the novel family's from ``world.novel``), so the catalog needs no asset files. MuJoCo
+collides meshes by their convex hull, which is what a parallel-jaw grasp from outside touches
+anyway.
 """
 
 from __future__ import annotations

@@ -16,8 +16,8 @@ import numpy as np
 from maple_agent.errors import ToolInputError
 from maple_agent.types import Observation, Pose, matrix_to_quat
 from maple_agent.world.camera import CameraRig
-from maple_agent.world.robot import RobotModel, load_robot
 from maple_agent.world.novel import novel_shape
+from maple_agent.world.robot import RobotModel, load_robot
 from maple_agent.world.scene import SceneSpec, sample_scene
 from maple_agent.world.shapes import BUILDERS, MATTE, BodyBuilder, build_novel
 
