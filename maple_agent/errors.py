@@ -124,7 +124,8 @@ class StateError(MapleAgentError):
     """The robot is not in a state where this tool makes sense (e.g. placing with an empty hand)."""
 
     kind = "invalid_state"
-    default_hint = "Bring the robot into the needed state first (execute_grasp before place, open_gripper before a new grasp)."
+    default_hint = ("Bring the robot into the needed state first "
+                    "(execute_grasp before place, open_gripper before a new grasp).")
 
 
 class PlanError(MapleAgentError):

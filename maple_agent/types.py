@@ -71,7 +71,8 @@ class Pose:
         with np.errstate(over="ignore"):
             norm = np.linalg.norm(quat)
         if not np.isfinite(norm):  # 1e200 squared overflows: dividing by inf would give a zero quaternion
-            raise ToolInputError(f"quaternion {quat.tolist()} is too large to normalise; give a unit quaternion (w, x, y, z)")
+            raise ToolInputError(f"quaternion {quat.tolist()} is too large to normalise; "
+                                 "give a unit quaternion (w, x, y, z)")
         if norm < 1e-6:
             raise ToolInputError("quaternion must not be zero")
         object.__setattr__(self, "quat", quat / norm)
@@ -123,7 +124,8 @@ class CameraIntrinsics:
 
 def _world_points(view: CameraView) -> np.ndarray:
     camera_to_world = np.hstack([view.pose.rotation, view.pose.position[:, None]])
-    return cv2.transform(view.intrinsics.deproject(view.depth), camera_to_world)  # per-pixel affine map: ~10× numpy's (H, W, 3) @ (3, 3)
+    # per-pixel affine map: ~10× numpy's (H, W, 3) @ (3, 3)
+    return cv2.transform(view.intrinsics.deproject(view.depth), camera_to_world)
 
 
 @dataclass(frozen=True)
@@ -153,7 +155,8 @@ class CameraView:
         return self._derived[name]
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_derived": {}}  # a view sent to another process carries its frame, not what was derived from it
+        # a view sent to another process carries its frame, not what was derived from it
+        return {**self.__dict__, "_derived": {}}
 
     def point_cloud(self, stride: int = 1) -> np.ndarray:
         """World-frame points (H/stride, W/stride, 3) from the depth image (read-only)."""
@@ -218,4 +221,5 @@ class Grasp2D:
         along = np.array([np.cos(self.theta), -np.sin(self.theta)]) * self.width / 2
         across = np.array([np.sin(self.theta), np.cos(self.theta)]) * self.height / 2
         centre = np.array([self.u, self.v])
-        return np.array([centre + along + across, centre - along + across, centre - along - across, centre + along - across])
+        return np.array([centre + along + across, centre - along + across, centre - along - across,
+                         centre + along - across])

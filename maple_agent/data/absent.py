@@ -26,7 +26,8 @@ def nameable_types(catalog_split: str) -> tuple[ObjectType, ...]:
 def _matches(form: Description, scene: SceneSpec) -> bool:
     """Whether any object of the scene fits the description's noun and colour."""
     types = DENOTATIONS[form.noun] if form.noun is not None else None
-    return any((types is None or o.type_name in types) and (form.colour is None or o.colour == form.colour) for o in scene.objects)
+    return any((types is None or o.type_name in types) and (form.colour is None or o.colour == form.colour)
+               for o in scene.objects)
 
 
 def absent_description(scene: SceneSpec, rng: np.random.Generator, types: tuple[ObjectType, ...]) -> Description | None:

@@ -68,13 +68,16 @@ from maple_agent.world.world import ObjectState, World
 # hold on shapes the network never saw; test-unseen's types are read by nothing but its reports;
 # test-novel's objects are of no type at all.
 SPLITS = ("train", "val", "val-paraphrase", "val-unseen", "test-seen", "test-paraphrase", "test-unseen", "test-novel")
-CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-paraphrase": "seen", "val-unseen": "val-unseen", "test-seen": "seen", "test-paraphrase": "seen",
+CATALOG_SPLIT = {"train": "seen", "val": "seen", "val-paraphrase": "seen", "val-unseen": "val-unseen",
+                 "test-seen": "seen", "test-paraphrase": "seen",
                  "test-unseen": "unseen", "test-novel": "novel"}
-SAYS_AGAIN = {"val-paraphrase": "val", "test-paraphrase": "test-seen"}  # a split → the split whose scenes and forms it says in other words
+# a split → the split whose scenes and forms it says in other words
+SAYS_AGAIN = {"val-paraphrase": "val", "test-paraphrase": "test-seen"}
 SPLIT_SEED_OFFSET = {"train": 10**10, "val": 2 * 10**10, "test-seen": 3 * 10**10, "test-unseen": 4 * 10**10,
                      "val-unseen": 5 * 10**10, "test-novel": 6 * 10**10}
 SPLIT_SEED_OFFSET |= {split: SPLIT_SEED_OFFSET[same] for split, same in SAYS_AGAIN.items()}
-PHRASINGS: dict[str, Phrasing] = {"val-paraphrase": VAL, "test-paraphrase": HELD_OUT}  # how a split's forms are said; the others: TRAIN
+# how a split's forms are said; the others: TRAIN
+PHRASINGS: dict[str, Phrasing] = {"val-paraphrase": VAL, "test-paraphrase": HELD_OUT}
 SEED_STRIDE = 10**7  # scene seeds per user seed: 10^4 shards of SHARD_STRIDE scenes
 SHARD_STRIDE = 1000  # most scenes one shard may use
 MAX_SEED = 1000  # seed * SEED_STRIDE stays below the next split's offset
@@ -226,7 +229,8 @@ def grasp_targets(obj: ObjectState, intrinsics: CameraIntrinsics, camera: Pose) 
         uv = intrinsics.project(in_camera)
         du, dv = uv[2] - uv[1]
         theta = wrap_half_turn(np.arctan2(-dv, du))
-        if len(kept) == MAX_GRASPS or any(abs(wrap_half_turn(theta - t)) < 1e-3 and np.allclose(c, centre, atol=1e-4) for t, c in kept):
+        if len(kept) == MAX_GRASPS or any(abs(wrap_half_turn(theta - t)) < 1e-3 and np.allclose(c, centre, atol=1e-4)
+                                          for t, c in kept):
             continue
         row = len(kept)
         kept.append((theta, centre))
@@ -289,7 +293,8 @@ def scene_samples(world: World, split: str, seed: int) -> list[dict]:
     visible = [
         o
         for o in objects
-        if object_type(o.type_name).graspable and np.count_nonzero(frame.instance_ids == o.instance_id) >= MIN_MASK_PIXELS
+        if object_type(o.type_name).graspable
+        and np.count_nonzero(frame.instance_ids == o.instance_id) >= MIN_MASK_PIXELS
     ]
     samples, targets = [], 0
     for i in rng.permutation(len(visible)):
@@ -334,7 +339,8 @@ def generate_shard(job: ShardJob, world: World, progress: Callable[[int], None])
     while len(samples) < job.quota:
         if scenes == SHARD_STRIDE:
             raise RuntimeError(f"shard {job.file} needed more than {SHARD_STRIDE} scenes for {job.quota} samples")
-        new = scene_samples(world, job.split, scene_seed(job.split, job.seed, job.index, scenes))[: job.quota - len(samples)]
+        seed = scene_seed(job.split, job.seed, job.index, scenes)
+        new = scene_samples(world, job.split, seed)[: job.quota - len(samples)]
         samples += new
         scenes += 1
         progress(len(new))
