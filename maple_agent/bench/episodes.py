@@ -42,10 +42,12 @@ from maple_agent.world.world import World
 LIFT_SUCCESS = 0.10  # m the named object must rise
 VARIANTS = ("maplegrasp", "maplegrasp+ensemble", "zero-shot", "cascade")
 DETECT_TOOLS = {"maplegrasp": "detect_grasp", "maplegrasp+ensemble": "ensemble_masks", "zero-shot": "zero_shot_grasp"}
-LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot baseline",
+LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling",
+          "zero-shot": "Zero-shot baseline",
           "cascade": "The plan as shipped (fallbacks)"}
 ZERO_SHOT_MAX_K = 4
-GOALS = {("seen", "single"): 0.98, ("seen", "cluttered"): 0.95, ("unseen", "cluttered"): 0.80, ("novel", "single"): 0.85}
+GOALS = {("seen", "single"): 0.98, ("seen", "cluttered"): 0.95, ("unseen", "cluttered"): 0.80,
+         ("novel", "single"): 0.85}
 UNSEEN_COLOUR_GOAL = 0.60  # every cell, with colour words the network never read
 ABSENT_FALSE_PICK_GOAL = 0.05  # of trials whose referent is absent
 CLUTTER_OBJECTS = (5, 10)
@@ -99,7 +101,8 @@ def run_absent_episode(world: World, runner_factory, plan, seed: int, split: str
     started = time.perf_counter()
     try:
         summary = runner_factory().run(with_vars(plan, {"query": query}) if planner is None else planner(query))
-        outcome, kind, episode_id = summary.outcome, summary.error["kind"] if summary.error else None, summary.episode_id
+        kind = summary.error["kind"] if summary.error else None
+        outcome, episode_id = summary.outcome, summary.episode_id
     except MapleAgentError as error:  # the planner refused the instruction
         outcome, kind, episode_id = "refused", error.kind, None
     rise = max((float(o.pose.position[2]) - z for o, z in zip(world.ground_truth(), start)), default=0.0)
@@ -193,10 +196,11 @@ def run(
         for k in tqdm(range(2 * trials if absent else trials), desc=label, unit="episode"):
             n_objects = 1 if clutter == "single" else int(rng.integers(CLUTTER_OBJECTS[0], CLUTTER_OBJECTS[1] + 1))
             if absent and k % 2:
-                episode = run_absent_episode(world, runner_factory, plan, seed * 100_000 + trials + k, split, n_objects, planner)
+                episode = run_absent_episode(world, runner_factory, plan, seed * 100_000 + trials + k, split, n_objects,
+                                             planner)
             else:
-                episode = run_episode(world, runner_factory, plan, seed * 100_000 + k // (1 + absent), split, n_objects, planner,
-                                      unseen_colours)
+                episode = run_episode(world, runner_factory, plan, seed * 100_000 + k // (1 + absent), split, n_objects,
+                                      planner, unseen_colours)
             toolbox = shared.pop("toolbox", None)
             if toolbox is not None:
                 toolbox.close()
@@ -229,7 +233,8 @@ def run(
         "failures": _count(e["error_kind"] or ("wrong_object_or_dropped" if not e["success"] else None) for e in run_),
     }
     if absent:
-        figures.update({"absent_trials": len(absent_runs), "false_pick_rate": _mean(e["false_pick"] for e in absent_runs),
+        figures.update({"absent_trials": len(absent_runs),
+                        "false_pick_rate": _mean(e["false_pick"] for e in absent_runs),
                         "absent_refused_rate": _mean(e["outcome"] == "refused" for e in absent_runs),
                         "absent_outcomes": _count(e["outcome"] for e in absent_runs),
                         "goal_false_pick_rate": ABSENT_FALSE_PICK_GOAL})
@@ -251,7 +256,8 @@ def _count(kinds) -> dict[str, int]:
     return counts
 
 
-COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("unseen", "cluttered"), ("novel", "single"))
+COLUMNS = (("seen", "single"), ("seen", "cluttered"), ("unseen", "single"), ("unseen", "cluttered"),
+           ("novel", "single"))
 
 
 def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
@@ -270,7 +276,8 @@ def write_report(out: Path, figures: dict, episodes: list[dict]) -> None:
             continue
         if "absent_trials" in data:  # its own figures; the table is of present referents
             continue
-        cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"], data.get("colour_words") == "unseen")] = data
+        unseen_words = data.get("colour_words") == "unseen"
+        cells[(data.get("variant", "maplegrasp"), data["split"], data["clutter"], unseen_words)] = data
     (out / "episodes.md").write_text(markdown_table(cells), encoding="utf-8")
     plot(cells, out / "episodes.png")
 
@@ -296,17 +303,21 @@ def markdown_table(cells: dict) -> str:
         lines += [header, "|---|" + "---|" * len(COLUMNS)]
         for v in variants:
             keys = [(v, s, c, unseen) for s, c in COLUMNS]
+            trials = (str(cells[k]["trials"]) if k in cells else "–" for k in keys)
             lines += [
-                f"| {LABELS[v]}, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in keys) + " |",
+                f"| {LABELS[v]}, first attempt | " + " | ".join(cell(k, "success_rate_first_attempt") for k in keys)
+                + " |",
                 f"| {LABELS[v]} + closed-loop retries | " + " | ".join(cell(k, "success_rate") for k in keys) + " |",
                 f"| {LABELS[v]}: mean attempts | " + " | ".join(cell(k, "mean_attempts", False) for k in keys) + " |",
-                f"| {LABELS[v]}: trials | " + " | ".join(str(cells[k]["trials"]) if k in cells else "–" for k in keys) + " |",
+                f"| {LABELS[v]}: trials | " + " | ".join(trials) + " |",
             ]
         goals = [UNSEEN_COLOUR_GOAL if unseen else GOALS.get(k) for k in COLUMNS]
-        lines += ["| Goal (with retries) | " + " | ".join("–" if g is None else f"≥ {100 * g:.0f} %" for g in goals) + " |", ""]
+        goal_cells = ("–" if g is None else f"≥ {100 * g:.0f} %" for g in goals)
+        lines += ["| Goal (with retries) | " + " | ".join(goal_cells) + " |", ""]
     shas = sorted({d["checkpoint_sha256"][:12] for d in cells.values() if d.get("checkpoint_sha256")})
     lines.append(f"Checkpoint sha256: {', '.join(shas) or '?'}. Success is judged from the simulator's ground truth "
-                 f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); the agent never reads it.")
+                 f"(the named object ≥ {LIFT_SUCCESS * 100:.0f} cm up, between both fingers); "
+                 "the agent never reads it.")
     return "\n".join(lines) + "\n"
 
 
@@ -333,10 +344,12 @@ def plot(cells: dict, path: Path) -> None:
 
 
 def cmd(args: argparse.Namespace) -> int:
-    common = dict(trials=args.trials, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, log_dir=args.log_dir,
+    common = dict(trials=args.trials, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out,
+                  log_dir=args.log_dir,
                   robot=getattr(args, "robot", None))
     if args.compare:
-        figures = [run(split=s, clutter=c, variant=v, unseen_colours=u, **common) for u in (False, True) for v in VARIANTS for s, c in COLUMNS]
+        figures = [run(split=s, clutter=c, variant=v, unseen_colours=u, **common)
+                   for u in (False, True) for v in VARIANTS for s, c in COLUMNS]
     else:
         figures = run(split=args.split, clutter=args.clutter, variant=args.variant, unseen_colours=args.unseen_colours,
                       absent=args.absent, **common)

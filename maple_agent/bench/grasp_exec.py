@@ -1,8 +1,9 @@
 """Benchmark: how well and how fast the executor picks objects given ground-truth grasps.
 
 Each trial builds a seeded scene, takes the oracle's best grasp that IK can reach (as a
-planner would), perturbs it by the requested pose noise, runs pre-grasp → approach → close → lift, and holds for a second. The judge reads
-the simulator: the object at least 15 cm above where it started, touching both fingers.
+planner would), perturbs it by the requested pose noise, runs pre-grasp → approach → close → lift,
+and holds for a second. The judge reads the simulator: the object at least 15 cm above where it
+started, touching both fingers.
 """
 
 from __future__ import annotations
@@ -66,7 +67,8 @@ def perturb(grasp: Grasp6D, rng: np.random.Generator, position_noise: float, ang
     return Grasp6D(pose, grasp.width, grasp.score)
 
 
-def run_trial(world: World, motions: Motions, seed: int, split: str, n_objects: int, noise: tuple[float, float], tilt: float) -> Trial:
+def run_trial(world: World, motions: Motions, seed: int, split: str, n_objects: int, noise: tuple[float, float],
+              tilt: float) -> Trial:
     rng = np.random.default_rng(seed + 7919)
     world.reset(seed=seed, split=split, n_objects=n_objects)
     objects = world.ground_truth()
@@ -161,10 +163,12 @@ def write_report(out_dir: Path, figures: dict, results: list[Trial]) -> None:
     stem = f"grasp-exec-{figures['split']}-{figures['clutter']}"
     stem += f"-noise{noise_cm:g}cm{noise_deg:g}deg" if noise_cm or noise_deg else ""
     stem += f"-tilt{figures['tilt_deg']:g}" if figures["tilt_deg"] else ""
-    (out_dir / f"{stem}.json").write_text(json.dumps({"figures": figures, "trials": [asdict(t) for t in results]}, indent=2))
+    (out_dir / f"{stem}.json").write_text(json.dumps({"figures": figures, "trials": [asdict(t) for t in results]},
+                                                     indent=2))
     lines = ["| seed | target | success | error | wall s | sim s | lift m |", "|---|---|---|---|---|---|---|"]
     lines += [
-        f"| {t.seed} | {t.target} | {'yes' if t.success else 'no'} | {t.error_kind or ''} | {t.wall_seconds:.3f} | {t.sim_seconds:.2f} | {t.lift:.3f} |"
+        f"| {t.seed} | {t.target} | {'yes' if t.success else 'no'} | {t.error_kind or ''} | {t.wall_seconds:.3f} | "
+        f"{t.sim_seconds:.2f} | {t.lift:.3f} |"
         for t in results
     ]
     (out_dir / f"{stem}.md").write_text("\n".join(lines) + "\n")

@@ -38,7 +38,8 @@ from maple_agent.world.world import World
 GOAL_MS = 40.0
 BLOCK = 10  # frames a layout runs in a row: alternating every call would keep neither network's weights in cache
 COMPARISONS = ("layouts", "ensembling", "text")
-QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug", "hand me the small object next to the bowl")
+QUERIES = ("grasp the red can", "pick up the leftmost box", "the ball behind the mug",
+           "hand me the small object next to the bowl")
 
 
 Detect = Callable[[CameraView, str], Detection]
@@ -52,13 +53,15 @@ def pipelines(compare: str, checkpoint: str | None = None) -> tuple[dict[str, De
     if compare == "ensembling":
         detector, source, shipped = MapleDetector(checkpoint), ProposalSource(), EnsembleConfig.load()
         configs = {"ensembling": shipped, "without geometric types": replace(shipped, geometric_types=())}
-        return ({name: (lambda view, query, c=c: ensemble_detect(detector, source, view, query, c)[0]) for name, c in configs.items()},
-                "without geometric types", "ensembling")
+        pipelines = {name: (lambda view, query, c=c: ensemble_detect(detector, source, view, query, c)[0])
+                     for name, c in configs.items()}
+        return pipelines, "without geometric types", "ensembling"
     if compare == "text":
         detector = MapleDetector(checkpoint)
         encoder = getattr(detector.reader, "encoder", None)
         if encoder is None:
-            raise ToolInputError("--compare text needs a checkpoint that reads with the pretrained encoder; this one has its own word branch")
+            raise ToolInputError("--compare text needs a checkpoint that reads with the pretrained encoder; this one "
+                                 "has its own word branch")
 
         def cold(view: CameraView, query: str) -> Detection:
             encoder.forget()
@@ -68,7 +71,8 @@ def pipelines(compare: str, checkpoint: str | None = None) -> tuple[dict[str, De
     raise ToolInputError(f"unknown comparison {compare!r}; choose one of {', '.join(COMPARISONS)}")
 
 
-def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None = None, out_dir: str | Path | None = "bench_out",
+def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None = None,
+        out_dir: str | Path | None = "bench_out",
         progress: bool = True, compare: str = "layouts") -> dict:
     """Time ``frames`` detections per pipeline; returns the figures (and writes a table and plot)."""
     if frames < 1 or scenes < 1:
@@ -89,7 +93,8 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
             frame_ids = range(start, min(start + BLOCK, frames))
             for name in (list(detectors) if block % 2 == 0 else list(reversed(detectors))):
                 for k in frame_ids:
-                    view = replace(views[k % scenes])  # a new frame each time, as from a camera: nothing derived from it yet
+                    # a new frame each time, as from a camera: nothing derived from it yet
+                    view = replace(views[k % scenes])
                     began = time.perf_counter()
                     detection = detectors[name](view, QUERIES[k % len(QUERIES)])
                     times[name].append((time.perf_counter() - began) * 1000)
@@ -102,7 +107,8 @@ def run(frames: int = 60, scenes: int = 3, seed: int = 0, checkpoint: str | None
                "speedup": base / float(np.median(t)), "meets_goal": float(np.median(t)) <= GOAL_MS}
         for name, t in times.items()
     }
-    figures = {"compare": compare, "frames": frames, "scenes": scenes, "seed": seed, "goal_ms": GOAL_MS, "baseline": baseline,
+    figures = {"compare": compare, "frames": frames, "scenes": scenes, "seed": seed, "goal_ms": GOAL_MS,
+               "baseline": baseline,
                "shipped": shipped, "pipelines": measured, "same_top_grasp": f"{same_grasp}/{frames}",
                "checkpoint_sha256": sha256(Path(checkpoint) if checkpoint else shipped_checkpoint())}
     if out_dir is not None:
@@ -124,11 +130,15 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = [f"| {figures['compare'].removesuffix('s')} | median ms | p90 ms | mean ms | speed-up vs {figures['baseline']} | ≤ 40 ms |",
+    lines = [f"| {figures['compare'].removesuffix('s')} | median ms | p90 ms | mean ms | speed-up vs "
+             f"{figures['baseline']} | ≤ 40 ms |",
              "|---|---|---|---|---|---|"]
     for name, f in figures["pipelines"].items():
-        lines.append(f"| {name} | {f['median_ms']:.1f} | {f['p90_ms']:.1f} | {f['mean_ms']:.1f} | {f['speedup']:.2f}× | {'yes' if f['meets_goal'] else 'no'} |")
-    lines += ["", f"{figures['frames']} detections each, alternating in blocks of {BLOCK}, batch 1, from an observed view to ranked grasps; "
+        lines.append(f"| {name} | {f['median_ms']:.1f} | {f['p90_ms']:.1f} | {f['mean_ms']:.1f} | {f['speedup']:.2f}× "
+                     f"| {'yes' if f['meets_goal'] else 'no'} |")
+    lines += ["",
+              f"{figures['frames']} detections each, alternating in blocks of {BLOCK}, batch 1, "
+              "from an observed view to ranked grasps; "
               f"the same top grasp in {figures['same_top_grasp']} frames."]
     (out_dir / "latency.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out_dir / "latency.json").write_text(json.dumps(figures | {"times_ms": times}, indent=1) + "\n", encoding="utf-8")
@@ -144,6 +154,7 @@ def write_report(out_dir: Path, figures: dict, times: dict[str, list[float]]) ->
 
 
 def cmd(args: argparse.Namespace) -> int:
-    figures = run(frames=args.frames, scenes=args.scenes, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out, compare=args.compare)
+    figures = run(frames=args.frames, scenes=args.scenes, seed=args.seed, checkpoint=args.checkpoint, out_dir=args.out,
+                  compare=args.compare)
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0

@@ -77,7 +77,8 @@ def _timed_snapshots(world):
 
 
 def simulate_episode(
-    world, motions, seed: int, n_objects: int, make_recorder=None, detector=None, state_period: float = ROBOT_STATE_PERIOD
+    world, motions, seed: int, n_objects: int, make_recorder=None, detector=None,
+    state_period: float = ROBOT_STATE_PERIOD
 ) -> tuple[dict, object]:
     """One pick through a real Toolbox, closed at the end (its wall time included).
 
@@ -120,14 +121,16 @@ def simulate_episode(
 
 
 def _pick(toolbox, query: str, candidates: list) -> None:
-    """observe, detect, lift a rectangle, grasp the oracle's best reachable grasp, lift, verify, place, home, observe."""
+    """observe, detect, lift a rectangle, grasp the oracle's best reachable grasp, lift, verify, place, home,
+    observe."""
     cameras = {"cameras": ["overhead", "wrist"]}
     observation_id = toolbox.call("observe", cameras)["observation_id"]
     detected = toolbox.call("detect_grasp", {"observation_id": observation_id, "query": query})
     mask_id = detected.get("mask_id")
     grasp = next((g for g in candidates if toolbox.motions.reachable(g)), candidates[0])
     rectangle = _grasp_2d(toolbox.store.view(observation_id, "overhead"), grasp)
-    toolbox.call("grasp_6dof", {"observation_id": observation_id, "u": rectangle.u, "v": rectangle.v, "mask_id": mask_id,
+    toolbox.call("grasp_6dof",
+                 {"observation_id": observation_id, "u": rectangle.u, "v": rectangle.v, "mask_id": mask_id,
                                 "theta_deg": float(np.rad2deg(rectangle.theta)), "width_px": rectangle.width})
     grasp_id = toolbox.add_grasp(grasp, observation_id, mask_id, source="oracle")
     toolbox.call("execute_grasp", {"grasp_id": grasp_id})
@@ -158,7 +161,8 @@ def _detector(checkpoint: str | Path | None, oracle_perception: bool):
     return None, "oracle (ground-truth mask and grasps)"
 
 
-def _run_arms(world, motions, folder: Path, detector, episodes: int, repeats: int, seed: int, n_objects: int, state_period: float) -> list[dict]:
+def _run_arms(world, motions, folder: Path, detector, episodes: int, repeats: int, seed: int, n_objects: int,
+              state_period: float) -> list[dict]:
     """Every seed ``repeats`` times in each arm, the arms back to back in rotating order."""
     versions = package_versions()
     arms = ("none", *WRITERS)
@@ -172,11 +176,13 @@ def _run_arms(world, motions, folder: Path, detector, episodes: int, repeats: in
 
                 def make_recorder(scene, path=path, episode_seed=episode_seed, writer=writer):
                     sha = getattr(detector, "sha256", None)
-                    meta = {"episode_id": path.stem, "seed": episode_seed, "scene": scene.to_dict(), "plan": {"task": "pick and place"},
+                    meta = {"episode_id": path.stem, "seed": episode_seed, "scene": scene.to_dict(),
+                            "plan": {"task": "pick and place"},
                             "checkpoint_sha256": sha, "versions": versions}
                     return open_recorder(path, meta, in_process=writer == "in-process")
 
-                figures, recorder = simulate_episode(world, motions, episode_seed, n_objects, make_recorder if writer != "none" else None,
+                figures, recorder = simulate_episode(world, motions, episode_seed, n_objects,
+                                                     make_recorder if writer != "none" else None,
                                                      detector, state_period)
                 if recorder is not None:
                     figures["caller_s"] = recorder.caller_seconds + figures["gather_s"]
@@ -200,11 +206,13 @@ def _overhead(rows: list[dict], writer: str) -> dict:
     return {
         "overhead_fraction": round(float(np.median(ratios)), 4),
         "overhead_fraction_90ci": [round(float(v), 4) for v in interval],
-        "overhead_fraction_mean": round(float(sum(r["wall_s"] for r in mine) / sum(without[(r["seed"], r["repeat"])] for r in mine) - 1), 4),
+        "overhead_fraction_mean": round(float(sum(r["wall_s"] for r in mine)
+                                              / sum(without[(r["seed"], r["repeat"])] for r in mine) - 1), 4),
         "overhead_pairs": len(ratios),
         "overhead_fraction_fastest": round(sum(best.values()) / sum(best_without.values()) - 1, 4),
         "overhead_fraction_on_thread": round(float(np.mean([r["caller_s"] / r["wall_s"] for r in mine])), 4),
-        "recorder_calls_fraction": round(float(np.mean([(r["caller_s"] - r["gather_s"]) / r["wall_s"] for r in mine])), 4),
+        "recorder_calls_fraction": round(float(np.mean([(r["caller_s"] - r["gather_s"]) / r["wall_s"]
+                                                        for r in mine])), 4),
         "background_cpu_fraction": round(float(np.mean([r["background_cpu_s"] / r["wall_s"] for r in mine])), 4),
         "wall_s_median": round(float(np.median([r["wall_s"] for r in mine])), 3),
     }
@@ -307,8 +315,10 @@ def run_logging_bench(
             "writer": WRITERS[0],
             **writers[WRITERS[0]],
             "writers": writers,
-            "process_vs_in_process_overhead": round(writers["process"]["overhead_fraction"] / max(writers["in-process"]["overhead_fraction"], 1e-9), 3),
-            "episode_wall_s_without_median": round(float(np.median([r["wall_s"] for r in rows if r["writer"] == "none"])), 3),
+            "process_vs_in_process_overhead": round(writers["process"]["overhead_fraction"]
+                                                    / max(writers["in-process"]["overhead_fraction"], 1e-9), 3),
+            "episode_wall_s_without_median": round(float(np.median([r["wall_s"] for r in rows
+                                                                    if r["writer"] == "none"])), 3),
             "episode_sim_s": round(float(np.mean([r["sim_s"] for r in rows if r["writer"] == WRITERS[0]])), 2),
             "goal_fraction": GOAL_FRACTION,
             "mb_per_episode": throughput.pop("mb_per_episode"),
@@ -316,7 +326,8 @@ def run_logging_bench(
             **throughput,
             "encodings": encoding_figures(world),
         }
-        figures["meets_goal"] = bool(figures["overhead_fraction"] <= GOAL_FRACTION and figures["overhead_fraction_on_thread"] <= GOAL_FRACTION)
+        figures["meets_goal"] = bool(figures["overhead_fraction"] <= GOAL_FRACTION
+                                     and figures["overhead_fraction_on_thread"] <= GOAL_FRACTION)
     if out_dir is not None:
         write_report(Path(out_dir), figures, rows)
     return figures
@@ -326,7 +337,8 @@ def run_logging_bench(
 def cmd(args: argparse.Namespace) -> int:
     figures = run_logging_bench(
         checkpoint=args.checkpoint, oracle_perception=args.oracle_perception,
-        state_period=args.state_period, episodes=args.episodes, repeats=args.repeats, seed=args.seed, n_objects=args.objects, image_size=args.image_size, robot=getattr(args, "robot", None), out_dir=args.out
+        state_period=args.state_period, episodes=args.episodes, repeats=args.repeats, seed=args.seed,
+        n_objects=args.objects, image_size=args.image_size, robot=getattr(args, "robot", None), out_dir=args.out
     )
     print(json.dumps(figures, indent=None if args.json else 2))
     return 0

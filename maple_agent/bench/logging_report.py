@@ -60,18 +60,23 @@ def encoding_figures(world, repeats: int = 10) -> dict:
     depth = view.depth.astype("<f4").tobytes()
     h, w = view.depth.shape
     stamp = fox.Timestamp(1, 2)
-    image_proto, _ = timed(lambda: fox.CompressedImage(timestamp=stamp, frame_id="overhead", data=png, format="png").encode())
-    image_json, _ = timed(lambda: json.dumps({"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "overhead", "data": base64.b64encode(png).decode(), "format": "png"}).encode())
-    depth_proto, proto_bytes = timed(lambda: fox.RawImage(timestamp=stamp, frame_id="overhead", width=w, height=h, encoding="32FC1", step=4 * w, data=depth).encode())
+    image_proto, _ = timed(
+        lambda: fox.CompressedImage(timestamp=stamp, frame_id="overhead", data=png, format="png").encode())
+    image_json, _ = timed(lambda: json.dumps({"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "overhead",
+                                              "data": base64.b64encode(png).decode(), "format": "png"}).encode())
+    depth_proto, proto_bytes = timed(lambda: fox.RawImage(timestamp=stamp, frame_id="overhead", width=w, height=h,
+                                                          encoding="32FC1", step=4 * w, data=depth).encode())
     depth_json, json_bytes = timed(
-        lambda: json.dumps({"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "overhead", "width": w, "height": h, "encoding": "32FC1", "step": 4 * w, "data": base64.b64encode(depth).decode()}).encode()
+        lambda: json.dumps({"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "overhead", "width": w, "height": h,
+                            "encoding": "32FC1", "step": 4 * w, "data": base64.b64encode(depth).decode()}).encode()
     )
     return {
         "frame": [w, h],
         "rgb_codecs": codecs,
         "compressed_image_encode_ms": {"protobuf": round(image_proto, 4), "json_base64": round(image_json, 4)},
         "depth_raw_image_encode_ms": {"protobuf": round(depth_proto, 4), "json_base64": round(depth_json, 4)},
-        "depth_kb": {"protobuf": round(len(proto_bytes) / 1e3, 1), "json_base64": round(len(json_bytes) / 1e3, 1), "protobuf_zstd": round(len(zstandard.compress(proto_bytes)) / 1e3, 1)},
+        "depth_kb": {"protobuf": round(len(proto_bytes) / 1e3, 1), "json_base64": round(len(json_bytes) / 1e3, 1),
+                     "protobuf_zstd": round(len(zstandard.compress(proto_bytes)) / 1e3, 1)},
     }
 
 
@@ -87,7 +92,8 @@ def write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
 
 def _tables(figures: dict, rows: list[dict]) -> str:
     lines = [
-        "| seed | repeat | writer | wall s | sim s | steps | on caller's thread s | writer's CPU off the thread s | MB |",
+        "| seed | repeat | writer | wall s | sim s | steps | on caller's thread s | writer's CPU off the thread s | MB "
+        "|",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -97,13 +103,16 @@ def _tables(figures: dict, rows: list[dict]) -> str:
         )
     lines += [
         "",
-        f"| writer | overhead, median of {figures['overhead_pairs']} pairs (90 % interval) | mean | on the control loop's thread | recorder calls alone | CPU off the thread |",
+        f"| writer | overhead, median of {figures['overhead_pairs']} pairs (90 % interval) | mean | on the control "
+        "loop's thread | recorder calls alone | CPU off the thread |",
         "|---|---|---|---|---|---|",
     ]
     for name, w in figures["writers"].items():
         lines.append(
-            f"| {name}{' (the Toolbox default)' if name == figures['writer'] else ''} | {w['overhead_fraction'] * 100:.2f} % ({w['overhead_fraction_90ci'][0] * 100:.2f} to "
-            f"{w['overhead_fraction_90ci'][1] * 100:.2f} %) | {w['overhead_fraction_mean'] * 100:.2f} % | {w['overhead_fraction_on_thread'] * 100:.2f} % | "
+            f"| {name}{' (the Toolbox default)' if name == figures['writer'] else ''} | "
+            f"{w['overhead_fraction'] * 100:.2f} % ({w['overhead_fraction_90ci'][0] * 100:.2f} to "
+            f"{w['overhead_fraction_90ci'][1] * 100:.2f} %) | {w['overhead_fraction_mean'] * 100:.2f} % | "
+            f"{w['overhead_fraction_on_thread'] * 100:.2f} % | "
             f"{w['recorder_calls_fraction'] * 100:.2f} % | {w['background_cpu_fraction'] * 100:.2f} % |"
         )
     lines += [
@@ -129,16 +138,20 @@ def _plot(path: Path, figures: dict, rows: list[dict]) -> None:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
     seeds = sorted({r["seed"] for r in rows})
     x = np.arange(len(seeds))
-    for offset, writer, colour in ((-0.27, "none", "tab:grey"), (0.0, "process", "tab:blue"), (0.27, "in-process", "tab:orange")):
+    for offset, writer, colour in ((-0.27, "none", "tab:grey"), (0.0, "process", "tab:blue"),
+                                   (0.27, "in-process", "tab:orange")):
         walls = [min(r["wall_s"] for r in rows if r["seed"] == s and r["writer"] == writer) for s in seeds]
-        left.bar(x + offset, walls, width=0.27, color=colour, label="without a recorder" if writer == "none" else f"{writer} writer")
+        left.bar(x + offset, walls, width=0.27, color=colour,
+                 label="without a recorder" if writer == "none" else f"{writer} writer")
     left.set_xticks(x, [str(s) for s in seeds])
     left.set_xlabel("episode seed")
     left.set_ylabel("episode wall s (fastest of repeats)")
-    left.set_title(f"{figures['writer']} writer: overhead {figures['overhead_fraction'] * 100:.1f} % (A/B), {figures['overhead_fraction_on_thread'] * 100:.1f} % on thread")
+    left.set_title(f"{figures['writer']} writer: overhead {figures['overhead_fraction'] * 100:.1f} % (A/B), "
+                   f"{figures['overhead_fraction_on_thread'] * 100:.1f} % on thread")
     left.legend()
     codecs = figures["encodings"]["rgb_codecs"]
-    right.bar(list(codecs), [c["encode_ms"] for c in codecs.values()], color=["tab:blue" if c["lossless"] else "tab:red" for c in codecs.values()])
+    right.bar(list(codecs), [c["encode_ms"] for c in codecs.values()],
+              color=["tab:blue" if c["lossless"] else "tab:red" for c in codecs.values()])
     right.set_yscale("log")
     right.tick_params(axis="x", labelrotation=25, labelsize=8)
     right.set_ylabel("ms per frame (log)")

@@ -34,7 +34,8 @@ from maple_agent.world.world import ObjectState
 
 PARSE_GOAL = 0.95
 PLACE_TEMPLATES = ("Put the {a} on the {b}.", "Place the {a} onto the {b}.", "Set the {a} on top of the {b}.",
-                   "Could you put the {a} on the {b}?", "Move the {a} onto the {b}.", "Please stack the {a} on the {b}.")
+                   "Could you put the {a} on the {b}?", "Move the {a} onto the {b}.",
+                   "Please stack the {a} on the {b}.")
 SEQUENCE_TEMPLATES = ("Pick up the {a}, then the {b}.", "Grab the {a} and then the {b}.", "{sa} Then {sb}",
                       "Get the {a}, then pick up the {b}.")
 CLEAR_TEMPLATES = ("Clear all the {np}.", "Remove every {one}.", "Clear away the {np}.", "Put away all the {np}.",
@@ -128,7 +129,8 @@ def _paired(by_plan: list[dict], by_do: list[dict]) -> dict[str, int]:
     for a, b in zip(by_plan, by_do):
         if "skipped" in a or "skipped" in b:
             continue
-        key = "both" if a["success"] and b["success"] else "plan_file_only" if a["success"] else "do_only" if b["success"] else "neither"
+        key = ("both" if a["success"] and b["success"] else "plan_file_only" if a["success"]
+               else "do_only" if b["success"] else "neither")
         counts[key] += 1
     return counts
 
@@ -142,7 +144,8 @@ def run(parse_n: int = 600, trials: int = 10, split: str = "seen", clutter: str 
                       with_episodes=True)
         by_plan = episode_bench.run(**common)
         by_do = episode_bench.run(**common, planner=plan_instruction)
-        keys = ("trials", "success_rate", "success_rate_first_attempt", "mean_attempts", "sec_per_episode_median", "failures")
+        keys = ("trials", "success_rate", "success_rate_first_attempt", "mean_attempts", "sec_per_episode_median",
+                "failures")
         figures["episodes"] = {
             "split": split, "clutter": clutter, "seed": seed,
             "plan_file": {k: by_plan[k] for k in keys},

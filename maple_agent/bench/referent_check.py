@@ -48,13 +48,15 @@ def _pick(world: World, state: np.ndarray, obj, query: str, episode: str) -> dic
         observed = toolbox.observe()
         view = toolbox.store.view(observed.observation_id, "overhead")
         mask = (view.instance_ids == obj.instance_id).astype(np.float32)
-        mask_id = toolbox.store.put_mask(MaskRecord(observed.observation_id, "overhead", mask, 1.0, query, source="oracle"))
+        mask_id = toolbox.store.put_mask(MaskRecord(observed.observation_id, "overhead", mask, 1.0, query,
+                                                    source="oracle"))
         others = [o for o in world.ground_truth() if o.instance_id != obj.instance_id]
         grasp = next((g for g in oracle_grasps(obj, neighbours=others) if toolbox.motions.reachable(g)), None)
         if grasp is None:
             return None
         grasp_id = toolbox.add_grasp(grasp, observed.observation_id, mask_id, source="oracle")
-        if not toolbox.call("execute_grasp", {"grasp_id": grasp_id})["ok"] or not toolbox.call("lift", {"height_m": 0.2})["ok"]:
+        if (not toolbox.call("execute_grasp", {"grasp_id": grasp_id})["ok"]
+                or not toolbox.call("lift", {"height_m": 0.2})["ok"]):
             return None
         if not _holds(world, obj):
             return None
@@ -135,5 +137,6 @@ def rates(rows: list[dict]) -> dict:
             what: share([r for r in wrong if r["differs"] == what], lambda r: r["matches"] is not False)
             for what in ("colour", "noun", "neither")
         },
-        "missed_mismatch_checkable": share([r for r in wrong if r["differs"] != "neither"], lambda r: r["matches"] is not False),
+        "missed_mismatch_checkable": share([r for r in wrong if r["differs"] != "neither"],
+                                           lambda r: r["matches"] is not False),
     }
