@@ -7,7 +7,8 @@ from maple_agent.data.expressions import UNSEEN_COLOUR_WORDS
 
 
 def test_unseen_colour_trials_name_colours_the_network_never_read_and_get_their_own_rows(tmp_path):
-    figures = episodes.run(split="seen", clutter="single", trials=2, variant="cascade", out_dir=tmp_path, unseen_colours=True,
+    figures = episodes.run(split="seen", clutter="single", trials=2, variant="cascade", out_dir=tmp_path,
+                           unseen_colours=True,
                            with_episodes=True)
     assert figures["colour_words"] == "unseen" and figures["trials"] + figures["skipped"] == 2
     for episode in figures["episodes"]:

@@ -57,7 +57,8 @@ def states_of(spec):
 
 # -- expressions ---------------------------------------------------------------------------------
 
-TWO_RED_CANS = [thing(1, "can", "red", 0.5, 0.15), thing(2, "can", "red", 0.5, -0.15), thing(3, "can", "blue", 0.62, 0.0)]
+TWO_RED_CANS = [thing(1, "can", "red", 0.5, 0.15), thing(2, "can", "red", 0.5, -0.15),
+                thing(3, "can", "blue", 0.62, 0.0)]
 
 
 def test_colour_alone_is_ambiguous_between_two_red_cans_and_leftmost_resolves_it():
@@ -106,7 +107,8 @@ def test_relations_within_the_margin_are_never_said():
     assert not identifies(Description("can", relation="leftmost"), close, 1), "2 cm is within the 3 cm margin"
     assert referents(Description("can", relation="leftmost"), close) == [1, 2]
     beside = [thing(1, "can", "red", 0.50, 0.03), thing(2, "box", "blue", 0.50, 0.0)]
-    assert referents(Description("can", relation="left_of", anchors=(Anchor(2, "box"),)), beside) == [1]  # maybe, not false
+    # maybe, not false
+    assert referents(Description("can", relation="left_of", anchors=(Anchor(2, "box"),)), beside) == [1]
     assert not identifies(Description("can", relation="left_of", anchors=(Anchor(2, "box"),)), beside, 1)
     for form in describe(close, 1) + describe(close, 2):
         assert form.relation not in ("leftmost", "rightmost")
@@ -211,7 +213,8 @@ def test_scaled_intrinsics_project_like_the_full_image_downsampled():
 
 
 def test_seed_ranges_never_overlap_between_splits():
-    ordered = sorted((s for s in SPLITS if s not in SAYS_AGAIN), key=SPLIT_SEED_OFFSET.get)  # those say another's scenes
+    # those say another's scenes
+    ordered = sorted((s for s in SPLITS if s not in SAYS_AGAIN), key=SPLIT_SEED_OFFSET.get)
     for lower, upper in zip(ordered, ordered[1:]):
         assert scene_seed(lower, MAX_SEED - 1, 9999, 999) < scene_seed(upper, 0, 0, 0)
 
@@ -239,7 +242,8 @@ def test_bad_split_and_counts_are_refused(tmp_path):
 def test_cli_adds_data_generate():
     from maple_agent.cli import build_parser
 
-    args = build_parser().parse_args(["data", "generate", "--split", "test-unseen", "--n", "5", "--out", "x", "--workers", "3"])
+    args = build_parser().parse_args(["data", "generate", "--split", "test-unseen", "--n", "5", "--out", "x",
+                                      "--workers", "3"])
     assert (args.split, args.n, args.out, args.seed, args.workers) == ("test-unseen", 5, "x", 0, 3) and callable(args.func)
 
 

@@ -20,8 +20,20 @@ from maple_agent.perception.detector import MapleDetector
 from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grounding import CENTRE_DROPS, TOP_OFFSETS, parse
 from maple_agent.perception.metrics import angle_difference, grasp_success, rects_to_grasps
-from maple_agent.perception.proposals import (ABOVE_TABLE, Candidate, MaskSource, ProposalSource, absorb_slivers, centre_drop, describe_region,
-                                              footprint_rect, looks_like, regions, table_heights, top_offset)
+from maple_agent.perception.proposals import (
+    ABOVE_TABLE,
+    Candidate,
+    MaskSource,
+    ProposalSource,
+    absorb_slivers,
+    centre_drop,
+    describe_region,
+    footprint_rect,
+    looks_like,
+    regions,
+    table_heights,
+    top_offset,
+)
 from maple_agent.perception.zero_shot import RAMP_OFFSET, footprint_axis, geometric_grasps
 from maple_agent.skills.commands import DEFAULT_PLAN
 from maple_agent.skills.toolbox import Toolbox
@@ -65,7 +77,8 @@ def test_an_8_bit_image_converts_to_cielab_as_its_float_values_do():
     assert fast.dtype == np.float32 and fast.shape == rgb.shape
     np.testing.assert_allclose(fast, rgb8_to_lab(rgb.astype(float)), atol=1e-3)
     np.testing.assert_allclose(rgb8_to_lab(np.array([[255, 255, 255], [0, 0, 0], [255, 0, 0]], np.uint8)),
-                               [[100.0, 0.0, 0.0], [0.0, 0.0, 0.0], [53.24, 80.09, 67.20]], atol=0.05)  # textbook Lab; the matrix has 4 decimals
+                               # textbook Lab; the matrix has 4 decimals
+                               [[100.0, 0.0, 0.0], [0.0, 0.0, 0.0], [53.24, 80.09, 67.20]], atol=0.05)
 
 
 COLOURED = (("block", "red", 0.45, 0.18), ("block", "blue", 0.45, 0.0), ("block", "cyan", 0.45, -0.18),
@@ -89,9 +102,11 @@ def test_regions_cover_each_object_once_without_instance_ids(world):
         assert (best.mask & truth_mask).sum() / (best.mask | truth_mask).sum() > 0.8
         assert abs(best.height - obj.dims[2]) < 0.01
     assert np.nanmedian(np.abs(table_heights(view)[view.instance_ids == 0])) < 0.002
-    assert len(ProposalSource().propose(view, "the small round block")) == len(truth)  # no type is both: all still ranked
+    # no type is both: all still ranked
+    assert len(ProposalSource().propose(view, "the small round block")) == len(truth)
     for word in ("red", "blue", "black", "green"):
-        assert ProposalSource().propose(view, f"the {word} block")[0].label.startswith(f"{word} ")  # what a log calls it
+        # what a log calls it
+        assert ProposalSource().propose(view, f"the {word} block")[0].label.startswith(f"{word} ")
 
 
 @pytest.mark.parametrize("centre", [(5, 5), (120, 160)])
@@ -100,7 +115,8 @@ def test_a_regions_measures_are_those_of_the_whole_image_also_where_the_image_cu
     vs, us = np.mgrid[: view.depth.shape[0], : view.depth.shape[1]]
     r = np.hypot(vs - centre[0], us - centre[1])
     mask = r < 30
-    cup = np.where(mask, np.where(r < 24, 0.02, 0.08), np.nan)  # a rim around a lower floor; at (5, 5) cut by the image's corner
+    # a rim around a lower floor; at (5, 5) cut by the image's corner
+    cup = np.where(mask, np.where(r < 24, 0.02, 0.08), np.nan)
     region = describe_region(view, mask, cup, view.point_cloud())
     assert region.centre_drop == pytest.approx(centre_drop(mask, cup)) and region.centre_drop > 0.5
     assert region.top_offset == pytest.approx(top_offset(view.point_cloud()[mask], cup[mask])[1])
@@ -110,7 +126,8 @@ def test_a_regions_measures_are_those_of_the_whole_image_also_where_the_image_cu
 def test_a_views_point_cloud_and_table_heights_are_derived_once_read_only_and_stay_behind_when_it_is_sent(world):
     view, _ = build(world, *COLOURED)
     heights, cloud = table_heights(view), view.point_cloud()
-    assert table_heights(view) is heights and np.shares_memory(view.point_cloud(), cloud)  # the source, the rule and the grasp share them
+    # the source, the rule and the grasp share them
+    assert table_heights(view) is heights and np.shares_memory(view.point_cloud(), cloud)
     np.testing.assert_array_equal(view.point_cloud(2), cloud[::2, ::2])
     with pytest.raises(ValueError, match="read-only"):
         heights[0, 0] = 1.0  # a caller cannot spoil them for the next
@@ -202,11 +219,13 @@ def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geom
     unsure, why = choose_grasps(flat_view(), bar, network[1:], config)
     assert unsure is not network[1:] and "geometry" in why
     assert abs(unsure[0].u - 39.5) < 1 and abs(unsure[0].v - 28.5) < 1 and abs(abs(unsure[0].theta) - np.pi / 2) < 0.05
-    named, why = choose_grasps(flat_view(), bar, network, config, names=["dumbbell"])  # confident, but of a shape never learnt
+    # confident, but of a shape never learnt
+    named, why = choose_grasps(flat_view(), bar, network, config, names=["dumbbell"])
     assert named[0].u == unsure[0].u and "dumbbell" in why
     speck = np.zeros((60, 80), np.float32)
     speck[10, 10] = 1.0
-    assert choose_grasps(flat_view(), speck, network[1:], config)[0] == network[1:]  # no geometry to grasp: the network's
+    # no geometry to grasp: the network's
+    assert choose_grasps(flat_view(), speck, network[1:], config)[0] == network[1:]
     assert choose_grasps(flat_view(), bar, [], config)[0][0].u == unsure[0].u  # no network grasp at all
     with pytest.raises(ToolInputError):
         EnsembleConfig(grasp_threshold=-0.1)
@@ -237,7 +256,8 @@ def test_geometric_grasp_closes_on_the_section_where_the_pads_meet_the_object(wo
     a wedge across its length, not its slope."""
     full, truth = build(world, (kind, "red", 0.5, 0.05))
     frame = downsample(full)  # the resolution the metric is taken at, as in the dataset
-    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32),
+                      frame.intrinsics, frame.camera)
     rects, _ = grasp_targets(truth[0], frame.intrinsics, frame.camera)
     grasp = geometric_grasps(view, view.instance_ids == truth[0].instance_id, 1)[0]
     assert grasp_success(grasp, rects_to_grasps(rects))
@@ -252,7 +272,8 @@ def test_the_jaws_close_across_the_footprint_on_the_table_not_its_outline_in_per
     image is turned by 90° from its footprint's, which the jaws must close along."""
     full, truth = build(world, ("wedge", "red", x, y))
     frame = downsample(full)
-    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32),
+                      frame.intrinsics, frame.camera)
     truths = rects_to_grasps(grasp_targets(truth[0], frame.intrinsics, frame.camera)[0])
     mask = view.instance_ids == truth[0].instance_id
     vs, us = np.nonzero(mask)
@@ -269,11 +290,14 @@ def test_a_ramp_closes_along_its_ridge_even_when_its_mask_misses_its_thin_low_en
     """A network's mask often misses a wedge's low tip: what is left is shorter along the
     slope than along the ridge, so its footprint's narrow axis turns by 90°. Its top sits at
     one end (a pyramid's in its middle), which says it is a ramp and which way its ridge runs."""
-    spec = SceneSpec("all", 0, (ObjectSpec("wedge", "red", "medium", 1.0, 0.5, 0.05, yaw), ObjectSpec("pyramid", "blue", "medium", 1.0, 0.5, -0.15, yaw)))
+    spec = SceneSpec("all", 0,
+                     (ObjectSpec("wedge", "red", "medium", 1.0, 0.5, 0.05, yaw),
+                      ObjectSpec("pyramid", "blue", "medium", 1.0, 0.5, -0.15, yaw)))
     world.reset(seed=0, scene=spec)
     wedge, pyramid = world.ground_truth()
     frame = downsample(world.observe(("overhead",)).view("overhead"))
-    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32), frame.intrinsics, frame.camera)
+    view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32),
+                      frame.intrinsics, frame.camera)
     heights = np.nan_to_num(table_heights(view), nan=0.0)
     masks = {o.label.split()[-1]: (view.instance_ids == o.instance_id) & (heights > ABOVE_TABLE) for o in (wedge, pyramid)}
     offsets = {kind: top_offset(view.point_cloud()[m], heights[m]) for kind, m in masks.items()}
@@ -283,7 +307,8 @@ def test_a_ramp_closes_along_its_ridge_even_when_its_mask_misses_its_thin_low_en
     (_, _), (a, b), angle = footprint_rect(view.point_cloud()[cut])
     narrow = np.deg2rad(angle if a <= b else angle + 90.0)
     slope = offsets["wedge"][0] / np.linalg.norm(offsets["wedge"][0])
-    assert abs(np.cos(narrow) * slope[0] + np.sin(narrow) * slope[1]) > 0.9  # the cut footprint's narrow axis runs down the slope
+    # the cut footprint's narrow axis runs down the slope
+    assert abs(np.cos(narrow) * slope[0] + np.sin(narrow) * slope[1]) > 0.9
     truths = rects_to_grasps(grasp_targets(wedge, frame.intrinsics, frame.camera)[0])
     assert grasp_success(geometric_grasps(view, cut, 1)[0], truths)
 
@@ -303,7 +328,8 @@ def test_only_a_noun_no_seen_type_has_makes_the_rule_unsure():
     config = EnsembleConfig()
     assert config.unknown_nouns("the crimson dumbbell") == ["dumbbell"]
     assert config.unknown_nouns("the teapot left of the red flask") == ["teapot", "flask"]
-    for query in ("grasp the burnt orange can", "the red can", "could you grab the can that is red, please", "the red one"):
+    for query in ("grasp the burnt orange can", "the red can", "could you grab the can that is red, please",
+                  "the red one"):
         assert config.unknown_nouns(query) == []
     assert EnsembleConfig(unknown_nouns_unsure=False).unknown_nouns("the dumbbell") == []
 
@@ -313,23 +339,29 @@ def test_the_sweep_picks_the_best_mean_of_both_splits_within_the_budget_on_seen(
         return {"top_k": 1, "threshold": tau, "grasp_threshold": 0.0, "top1": seen, "unseen_top1": unseen}
 
     rows = [row(0.0, 0.85, 0.60), row(0.9, 0.86, 0.70), row(0.95, 0.852, 0.78), row(1.01, 0.83, 0.90)]
-    assert ensemble_sweep.best(rows, budget=0.01)["threshold"] == 0.95  # 1.01 has the best mean but costs 3 points on seen
+    # 1.01 has the best mean but costs 3 points on seen
+    assert ensemble_sweep.best(rows, budget=0.01)["threshold"] == 0.95
     assert ensemble_sweep.best(rows, budget=0.0)["threshold"] == 0.9
-    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776)], budget=0.01)["threshold"] == 0.97  # less unseen, better mean
-    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776), row(0.99, 0.858, 0.774)], budget=0.01)["threshold"] == 0.99  # tie: more seen
+    # less unseen, better mean
+    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776)], budget=0.01)["threshold"] == 0.97
+    # tie: more seen
+    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776), row(0.99, 0.858, 0.774)], budget=0.01)["threshold"] == 0.99
 
 
 def test_a_type_joins_the_geometric_table_only_when_geometry_wins_it_beyond_chance():
-    duels = {"bottle": np.array([11, 1]), "wedge": np.array([10, 4]), "pill": np.array([10, 0]), "mug": np.array([12, 42]),
+    duels = {"bottle": np.array([11, 1]), "wedge": np.array([10, 4]), "pill": np.array([10, 0]),
+             "mug": np.array([12, 42]),
              "tin": np.array([0, 0]), "carton": np.array([1, 0])}
-    assert ensemble_sweep.geometric_types(duels) == ("bottle", "pill")  # wedge's +6 of 14 is under 2·√14; one win is chance
+    # wedge's +6 of 14 is under 2·√14; one win is chance
+    assert ensemble_sweep.geometric_types(duels) == ("bottle", "pill")
 
 
 def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(tmp_path, checkpoint_path):
     dirs = {split: tmp_path / split for split in ensemble_sweep.SPLITS}
     for split, directory in dirs.items():
         generate(split, 12, directory, seed=1, workers=1)
-    summary = ensemble_sweep.run(data_dirs=dirs, checkpoint_path=checkpoint_path, out=tmp_path / "e.json", progress=False)
+    summary = ensemble_sweep.run(data_dirs=dirs, checkpoint_path=checkpoint_path, out=tmp_path / "e.json",
+                                 progress=False)
     written = json.loads((tmp_path / "e.json").read_text())
     setting = (summary["top_k"], summary["threshold"], summary["grasp_threshold"])
     assert {(r["top_k"], r["threshold"]) for r in written["mask_table"]} == set(product(ensemble_sweep.TOP_KS, ensemble_sweep.THRESHOLDS))
@@ -374,26 +406,34 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
         result = toolbox.call("ensemble_masks", {"query": "the orange puck", "force": True})
         assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest" and result["candidate_label"] == "tall"
         assert result["geometric_types"] == list(EnsembleConfig.load().geometric_types) and "carton" in result["geometric_types"]
-        assert result["geometric_grasps"] and "looks like a carton" in result["grasp_reason"]  # the tallest thing, read by its geometry
+        # the tallest thing, read by its geometry
+        assert result["geometric_grasps"] and "looks like a carton" in result["grasp_reason"]
         record = toolbox.store.mask(result["mask_id"])
         view = toolbox.store.view(result["observation_id"], "overhead")
         assert record.source == "tallest" and np.median(view.instance_ids[record.binary]) == carton
-        detected = toolbox.call("detect_grasp", {"query": "the orange puck", "observation_id": result["observation_id"]})
-        given = toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": detected["observation_id"],
-                                                "mask_id": detected["mask_id"], "force": True})  # against MapleGrasp's stored mask
+        detected = toolbox.call("detect_grasp",
+                                {"query": "the orange puck", "observation_id": result["observation_id"]})
+        given = toolbox.call("ensemble_masks",
+                             {"query": "the orange puck", "observation_id": detected["observation_id"],
+                                                # against MapleGrasp's stored mask
+                                                "mask_id": detected["mask_id"], "force": True})
         assert given["ok"] and given["mask_source"] == "tallest" and given["mask_id"] != detected["mask_id"]
         assert toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": given["observation_id"],
-                                               "mask_id": given["mask_id"]})["error"]["kind"] == "invalid_input"  # not MapleGrasp's
+                                               # not MapleGrasp's
+                                               "mask_id": given["mask_id"]})["error"]["kind"] == "invalid_input"
         other = toolbox.call("observe", {})
         wrong = toolbox.call("ensemble_masks", {"query": "the orange puck", "observation_id": other["observation_id"],
                                                 "mask_id": result["mask_id"]})
         assert wrong["error"]["kind"] == "invalid_input" and "was made from" in wrong["error"]["message"]
-        _, read = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck", EnsembleConfig(threshold=0.0))
+        _, read = ensemble_detect(toolbox.detector, TallestSource(), view, "the vermilion puck",
+                                  EnsembleConfig(threshold=0.0))
         assert read.mask is None  # a colour word it never trained on is no sign it is lost
-        _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell", EnsembleConfig(threshold=0.0))
+        _, untrained = ensemble_detect(toolbox.detector, TallestSource(), view, "the dumbbell",
+                                       EnsembleConfig(threshold=0.0))
         assert "dumbbell" in untrained.reason  # an unseen type's noun: in the vocabulary, never trained
         assert untrained.geometric and "dumbbell" in untrained.grasp_reason  # and a shape the grasp heads never saw
-        summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"), {"query": "the carton"}))
+        summary = Runner(toolbox).run(with_vars(plan_for(load_plan(DEFAULT_PLAN), "zero-shot"),
+                                                {"query": "the carton"}))
     lifted = next(o for o in world.ground_truth() if o.instance_id == carton)
     # the tallest thing was picked, whatever the words said; they name it, since verify_grasp checks the words
     assert summary.success and lifted.pose.position[2] > 0.12
@@ -412,7 +452,8 @@ def test_pooling_a_second_mask_reuses_the_first_pass_and_changes_nothing(world):
     np.testing.assert_allclose(reused.quality, fresh.quality, atol=1e-5)
     np.testing.assert_allclose(reused.mask, fresh.mask, atol=1e-5)
     assert [(g.u, g.v, round(g.theta, 5)) for g in reused.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in fresh.grasps]
-    assert detector.detect(view, "the blue ball", reuse=first).features is not first.features  # another query: computed afresh
+    # another query: computed afresh
+    assert detector.detect(view, "the blue ball", reuse=first).features is not first.features
     bare = detector.detect(view, "the red can", grasps=False)  # what ensembling asks first: the mask and its confidence
     assert bare.grasps == [] and bare.quality is None and bare.confidence == pytest.approx(first.confidence)
     completed = detector.detect(view, "the red can", reuse=bare)  # the grasp heads alone, on the network's own mask

@@ -84,8 +84,10 @@ def test_every_form_reads_back_in_the_first_grammar_and_the_training_phrasing():
     ("the tallest one", "tallest"), ("the highest can", "tallest"), ("the shortest box", "shortest"),
     ("the lowest thing", "shortest"), ("the largest ball", "largest"), ("the biggest object", "largest"),
     ("the smallest block", "smallest"), ("the tiniest red thing", "smallest"),
-    ("the can closest to the robot", "nearest"), ("the box nearest to the robot", "nearest"), ("the mug nearest you", "nearest"),
-    ("the ball furthest from the robot", "furthest"), ("the farthest box", "furthest"), ("the can on the far left", "leftmost"),
+    ("the can closest to the robot", "nearest"), ("the box nearest to the robot", "nearest"),
+    ("the mug nearest you", "nearest"),
+    ("the ball furthest from the robot", "furthest"), ("the farthest box", "furthest"),
+    ("the can on the far left", "leftmost"),
 ])
 def test_superlatives_are_read_and_leave_no_word_behind(query, relation):
     reference = parse(query)
@@ -95,7 +97,8 @@ def test_superlatives_are_read_and_leave_no_word_behind(query, relation):
 
 
 @pytest.mark.parametrize("query, relation, anchor", [
-    ("the can on the left side of the box", "left_of", "box"), ("the can on the right side of the box", "right_of", "box"),
+    ("the can on the left side of the box", "left_of", "box"),
+    ("the can on the right side of the box", "right_of", "box"),
     ("the bowl by the grey canister", "next_to", "canister"), ("the ball near the block", "next_to", "block"),
     ("the mug beside the box", "next_to", "box"), ("the mug next to the box", "next_to", "box"),
     ("the can in back of the mug", "behind", "mug"), ("the can in front of the mug", "in_front_of", "mug"),
@@ -107,7 +110,8 @@ def test_anchored_phrasings_are_read(query, relation, anchor):
 
 
 def test_post_nominal_modifiers_politeness_and_spoken_words_are_read():
-    for query in ("the can that is red", "the can which is red", "the can that's red", "Could you grab the red can, please?"):
+    for query in ("the can that is red", "the can which is red", "the can that's red",
+                  "Could you grab the red can, please?"):
         target = parse(query).target
         assert (target.noun, target.colour.name) == ("can", "red"), query
     one = parse("the red one").target
@@ -135,13 +139,15 @@ def test_a_relation_is_read_past_words_no_table_knows(query, relation, target, a
     assert reference.relation == relation and [a.noun for a in reference.anchors] == [anchor]
     assert target in (reference.target.noun, reference.target.unknown_noun)
     assert wording(query) == worded
-    assert {w for w in ("located", "sitting") if w in query.lower()} <= set(reference.target.unread)  # a strict reader still sees them
+    # a strict reader still sees them
+    assert {w for w in ("located", "sitting") if w in query.lower()} <= set(reference.target.unread)
 
 
 def test_what_could_say_the_opposite_or_a_head_is_never_read_past():
     negated = "the can not located on the left side of the box"
     assert wording(negated) == negated
-    for query in ("the most distant can", "Fetch the red can"):  # reading past finds no relation: the text stays as said
+    # reading past finds no relation: the text stays as said
+    for query in ("the most distant can", "Fetch the red can"):
         assert wording(query) == query
     assert parse("the gizmo located on the left side of the box").target.unknown_noun == "gizmo"
 
@@ -202,7 +208,8 @@ def test_no_table_holds_a_word_only_the_held_out_paraphrases_say():
     catalog = {w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in phrase.split()} | {c.name for c in COLOURS}
     held_out = HELD_OUT.words() - TRAIN.words() - catalog
     tables = (vocabulary.SUPERLATIVE_PHRASES, vocabulary.ANCHORED_PHRASES, vocabulary.SIZE_ALIASES, vocabulary.HEADS,
-              vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS, vocabulary.LEADERS, vocabulary.ARTICLES, vocabulary.RELATIVES,
+              vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS, vocabulary.LEADERS, vocabulary.ARTICLES,
+              vocabulary.RELATIVES,
               vocabulary.COPULAS, EVERY.spoken, EVERY.plurals, EVERY.shapes)
     read = {w for table in tables for phrase in table for w in phrase.split()}
     assert read & held_out <= {"thanks"}  # filler since before the paraphrases were written (vocabulary's note)

@@ -9,9 +9,9 @@ import socket
 import time
 
 import pytest
-
 from conftest import FakeRecorder
 from llm_wire import ScriptedLLM, last_tool_results, offered_tools
+
 from maple_agent import cli
 from maple_agent.agent.llm import LLMConfig, LLMPlanner
 from maple_agent.errors import PlannerError
@@ -34,7 +34,8 @@ def _base_url(server: ScriptedLLM, provider: str) -> str:
 
 
 def _config(server: ScriptedLLM, provider: str, **more) -> LLMConfig:
-    env = {"MAPLE_LLM_PROVIDER": provider, "MAPLE_LLM_MODEL": "scripted-1", "MAPLE_LLM_BASE_URL": _base_url(server, provider)}
+    env = {"MAPLE_LLM_PROVIDER": provider, "MAPLE_LLM_MODEL": "scripted-1",
+           "MAPLE_LLM_BASE_URL": _base_url(server, provider)}
     return LLMConfig.from_env(env, **more)
 
 
@@ -53,7 +54,8 @@ def _correcting_script(provider: str) -> list:
     def corrected(body):
         (result,) = last_tool_results(body)
         assert result["error"]["kind"] == "not_allowed"
-        return [("observe", '{"cameras": ["overhead"]}' if openai else {"cameras": '["overhead"]'})]  # a JSON-string field
+        # a JSON-string field
+        return [("observe", '{"cameras": ["overhead"]}' if openai else {"cameras": '["overhead"]'})]
 
     def done(body):
         (result,) = last_tool_results(body)
@@ -74,7 +76,8 @@ def test_the_llm_planner_recovers_from_a_malformed_call_and_a_forbidden_tool(wor
     assert summary.tool_calls == 3 and summary.turns == 4 and summary.final_text.startswith("Observed obs-")
     assert server.paths == ["/v1/chat/completions" if provider == "openai" else "/v1/messages"] * 4
     first = server.requests[0]
-    assert first["model"] == "scripted-1" and offered_tools(first) == ALLOWED  # the model is shown only what it may call
+    # the model is shown only what it may call
+    assert first["model"] == "scripted-1" and offered_tools(first) == ALLOWED
     if provider == "anthropic":
         answers = server.requests[1]["messages"][-1]["content"]
         assert answers[0]["type"] == "tool_result" and answers[0]["is_error"] is True
@@ -167,6 +170,7 @@ def test_the_human_summary_keeps_the_planner_hint(tmp_path, capsys, monkeypatch)
 
 def test_anthropic_with_the_readme_base_url_asks_v1_messages_once(world):
     with ScriptedLLM([lambda body: "done"]) as server:
-        env = {"MAPLE_LLM_PROVIDER": "anthropic", "MAPLE_LLM_MODEL": "scripted-1", "MAPLE_LLM_BASE_URL": server.url + "/v1/"}
+        env = {"MAPLE_LLM_PROVIDER": "anthropic", "MAPLE_LLM_MODEL": "scripted-1",
+               "MAPLE_LLM_BASE_URL": server.url + "/v1/"}
         summary = LLMPlanner(LLMConfig.from_env(env)).run(Toolbox(world, recorder=FakeRecorder()), "nothing to do")
     assert summary.success and server.paths == ["/v1/messages"]

@@ -84,7 +84,8 @@ def _run_and_kill(tmp_path: Path, seed: int, target: str, sig: signal.Signals) -
     path = tmp_path / f"killed-{seed}.mcap"
     script = tmp_path / f"caller-{seed}.py"
     script.write_text(CALLER.format(tests=str(TESTS), path=str(path)))
-    caller = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    caller = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                              text=True,
                               start_new_session=True, cwd=tmp_path)
     words = caller.stdout.readline().split()
     assert words[0] == "writer", words
@@ -125,7 +126,8 @@ def test_every_returned_step_survives_a_kill(tmp_path, target):
         episode = read_episode(path)
         finished = {s.step for s in episode.steps if s.finished and s.ok}
         missing = sorted(set(returned) - finished)
-        assert not missing, f"seed {seed}, {target} {sig.name}: steps {missing} returned but are not in the log {sorted(finished)}; {episode.scan.problems}"
+        assert not missing, (f"seed {seed}, {target} {sig.name}: steps {missing} returned but are not in the log "
+                             f"{sorted(finished)}; {episode.scan.problems}")
         assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in returned}
         with open(path, "rb") as stream:  # the official reader agrees
             tool_results = [json.loads(m.data)["step"] for _, c, m in make_reader(stream).iter_messages(topics=["/tool/result"])]
@@ -145,7 +147,8 @@ def test_a_stray_maple_agent_folder_in_the_current_folder_never_runs_in_the_writ
     marker = tmp_path / "stray-ran"
     (stray / "__init__.py").write_text(f"open({str(marker)!r}, 'w').write('imported')\nraise SystemExit(3)\n")
     (stray / "episode" / "__init__.py").write_text("")
-    (stray / "episode" / "writer_process.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\nraise SystemExit(3)\n")
+    (stray / "episode" / "writer_process.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\nraise "
+                                                         "SystemExit(3)\n")
     monkeypatch.chdir(tmp_path)
     writer = WriterProcess()
     with ProcessRecorder(tmp_path / "real.mcap", {"episode_id": "real"}, writer=writer) as recorder:
@@ -231,9 +234,11 @@ def _stepless_log(path: Path) -> Path:
         writer = Writer(stream)
         writer.start()
         schema = writer.register_schema("loose", "jsonschema", b'{"type": "object"}')
-        for topic, body in (("/tool/call", {"tool": "observe", "args": {}}), ("/tool/result", {"tool": "observe", "ok": True})):
+        for topic, body in (("/tool/call", {"tool": "observe", "args": {}}),
+                            ("/tool/result", {"tool": "observe", "ok": True})):
             channel = writer.register_channel(topic, "json", schema)
-            writer.add_message(channel, log_time=1_700_000_000_000_000_000, data=json.dumps(body).encode(), publish_time=0)
+            writer.add_message(channel, log_time=1_700_000_000_000_000_000, data=json.dumps(body).encode(),
+                               publish_time=0)
         writer.finish()
     return path
 
@@ -286,7 +291,9 @@ def test_camera_names_cannot_point_exported_files_outside_the_folder(tmp_path, c
     evil = "../../evil"
     with EpisodeRecorder(path, {"episode_id": "sly"}) as recorder:
         recorder.tool_call(0, "observe", {}, 1, None, {"type": "object"})
-        recorder.observation("obs-0", Observation(0.0, {evil: synthetic_view(evil), "overhead": synthetic_view("overhead")}, np.zeros(7), 0.08))
+        recorder.observation("obs-0",
+                             Observation(0.0, {evil: synthetic_view(evil), "overhead": synthetic_view("overhead")},
+                                         np.zeros(7), 0.08))
         recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.0, {"type": "object"})
     out = tmp_path / "deep" / "frames"
     capsys.readouterr()
@@ -355,7 +362,8 @@ def test_a_dead_writer_makes_run_exit_non_zero_and_say_how_many_steps_are_logged
     from maple_agent.episode.log_status import LOG_FAILED_EXIT, logged_steps
 
     repo = TESTS.parent
-    command = [sys.executable, "-m", "maple_agent.cli", "run", str(repo / "plans/pick_and_lift.yaml"), "--seed", "4", "--json",
+    command = [sys.executable, "-m", "maple_agent.cli", "run", str(repo / "plans/pick_and_lift.yaml"), "--seed", "4",
+               "--json",
                "--log-dir", str(tmp_path), "--checkpoint", str(checkpoint_path), "--var", "query=I need the carton."]
     run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=repo,
                            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
@@ -401,9 +409,11 @@ def _cli_env() -> dict:
 def test_a_dead_writer_makes_skill_exit_4_and_say_so_in_its_json(tmp_path):
     from maple_agent.episode.log_status import LOG_FAILED_EXIT
 
-    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}', "--objects", "1",
+    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}', "--objects",
+               "1",
                "--log-dir", str(tmp_path)]
-    skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS.parent, env=_cli_env())
+    skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS.parent,
+                             env=_cli_env())
     _kill_writer_of(skill)
     out, err = skill.communicate(timeout=120)
     result = json.loads(out)

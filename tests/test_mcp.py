@@ -39,7 +39,8 @@ def test_mcp_lists_and_calls_the_tools_over_stdio(tmp_path):
             await client.initialize()
             tools = {t.name: t for t in (await client.list_tools()).tools}
             seen["tools"] = tools
-            seen["observe"] = await client.call_tool("observe", {"cameras": ["overhead"]})  # checked against its outputSchema
+            # checked against its outputSchema
+            seen["observe"] = await client.call_tool("observe", {"cameras": ["overhead"]})
             seen["bad"] = await client.call_tool("lift", {"height_m": 5})
             progress: list = []
 
@@ -99,7 +100,8 @@ def _server_command(log_dir: Path) -> list[str]:
     return [sys.executable, "-m", "maple_agent.cli", "serve-mcp", "--objects", "1", "--log-dir", str(log_dir)]
 
 
-@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed: the strict TypeScript client cannot run")
+@pytest.mark.skipif(shutil.which("node") is None,
+                    reason="node is not installed: the strict TypeScript client cannot run")
 @pytest.mark.skipif(not (STRICT_CLIENT / "node_modules" / "@modelcontextprotocol" / "sdk").is_dir(),
                     reason="the TypeScript MCP SDK is not installed: run `npm ci --prefix tests/strict_mcp`")
 def test_a_strict_typescript_client_sees_every_typed_error(tmp_path):
@@ -120,9 +122,11 @@ def test_a_strict_typescript_client_sees_every_typed_error(tmp_path):
 
 def test_serve_mcp_exits_promptly_when_stdin_closes(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    server = subprocess.Popen(_server_command(tmp_path), cwd=REPO, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    server = subprocess.Popen(_server_command(tmp_path), cwd=REPO, env=env, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE)
     hello = {"jsonrpc": "2.0", "id": 1, "method": "initialize",
-             "params": {"protocolVersion": "2025-06-18", "capabilities": {}, "clientInfo": {"name": "t", "version": "1"}}}
+             "params": {"protocolVersion": "2025-06-18", "capabilities": {},
+                        "clientInfo": {"name": "t", "version": "1"}}}
     server.stdin.write((json.dumps(hello) + "\n").encode())
     server.stdin.flush()
     assert b'"id":1' in server.stdout.readline()  # serving: the scene is built and the log open

@@ -16,8 +16,16 @@ from maple_agent.data.expressions import (
     referents,
     tokenize,
 )
-from maple_agent.data.refgrasp_sim import (MAX_SEED, SAYS_AGAIN, SEED_STRIDE, SPLIT_SEED_OFFSET, SPLITS, RefGraspShards,
-                                           compose_scene, generate)
+from maple_agent.data.refgrasp_sim import (
+    MAX_SEED,
+    SAYS_AGAIN,
+    SEED_STRIDE,
+    SPLIT_SEED_OFFSET,
+    SPLITS,
+    RefGraspShards,
+    compose_scene,
+    generate,
+)
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.language.catalog import noun_denotations
 from maple_agent.language.phrasing import TRAIN

@@ -40,7 +40,8 @@ def test_the_angle_map_says_which_angles_are_right_at_each_pixel():
     across_short, across_long = [80.0, 60.0, 0.0, 12.0, 6.0], [80.0, 60.0, np.pi / 2, 30.0, 6.0]
     maps = rects_to_maps(np.array([across_short, across_long]), (120, 160))
     assert (maps[4, 58:63, 78:83] == TWO_ANGLES).all()  # both grasps cover the centre: either angle is right
-    assert maps[4, 65, 80] == ONE_ANGLE and np.isclose(np.abs(0.5 * np.arctan2(maps[2, 65, 80], maps[1, 65, 80])), np.pi / 2)
+    assert maps[4, 65, 80] == ONE_ANGLE and np.isclose(np.abs(0.5 * np.arctan2(maps[2, 65, 80], maps[1, 65, 80])),
+                                                       np.pi / 2)
     assert maps[4, 5, 5] == 0  # nothing to learn on the background
     single = rects_to_maps(np.array([across_long]), (120, 160))
     np.testing.assert_array_equal(single[4] == ONE_ANGLE, single[0] > 0)
@@ -207,9 +208,11 @@ def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
     from maple_agent.training.model_card import write_model_card
 
     config = tmp_path / "run.yaml"
-    config.write_text("# Why this run: the labels changed.\n#   maple-agent data generate ...\nsteps: 10\n# not a note\n")
+    config.write_text("# Why this run: the labels changed.\n#   maple-agent data generate ...\nsteps: 10\n# not a "
+                      "note\n")
     meta = {"train_config": {"command": f"maple-agent train --config {config} --ship", "data": []}, "params": 7}
-    figures = [{"split": "test-seen", "n": 4, "top1": 0.5, "top5": 0.75, "mask_iou": 0.6, "by_band": {"L1": 1.0}, "latency_ms_median": 9.0}]
+    figures = [{"split": "test-seen", "n": 4, "top1": 0.5, "top5": 0.75, "mask_iou": 0.6, "by_band": {"L1": 1.0},
+                "latency_ms_median": 9.0}]
     card = write_model_card(tmp_path / "card.md", meta, figures).read_text()
     assert "Why this run: the labels changed." in card and "maple-agent data generate ..." in card
     assert "not a note" not in card and "| test-seen | maplegrasp | 4 | 0.500 |" in card
@@ -229,7 +232,8 @@ def test_lost_top1_is_split_into_wrong_objects_and_wrong_grasps_by_type(tmp_path
     elsewhere = np.roll(mask, 30, axis=1).astype(bool)
 
     def sample(kind):
-        return {"rects": np.array([[20.0, 15.0, 0.0, 12.0, 5.0]]), "mask": mask, "band": 1, "n_objects": 3, "target_type": kind}
+        return {"rects": np.array([[20.0, 15.0, 0.0, 12.0, 5.0]]), "mask": mask, "band": 1, "n_objects": 3,
+                "target_type": kind}
 
     right, crossed = Grasp2D(20, 15, 0.0, 12, 5, 1.0), Grasp2D(20, 15, np.pi / 2, 12, 5, 1.0)
     scored = Scored()
@@ -260,7 +264,8 @@ def test_lifting_survives_a_rectangle_too_narrow_or_turned_the_wrong_way(world):
     world.reset(seed=2, split="seen", n_objects=6)
     view = world.observe(("overhead",)).view("overhead")
     for obj in world.ground_truth():
-        if obj.type_name == "mug":  # beside its handle the section is 68 of the hand's 80 mm: no room for a worse rectangle
+        # beside its handle the section is 68 of the hand's 80 mm: no room for a worse rectangle
+        if obj.type_name == "mug":
             continue
         truth = oracle_grasps(obj)[0]
         rect = _oracle_rect(view, truth)
@@ -273,7 +278,8 @@ def test_lifting_survives_a_rectangle_too_narrow_or_turned_the_wrong_way(world):
     assert box.type_name == "box" and max(box.dims[:2]) > 0.08
     truth = oracle_grasps(box)[0]
     rect = _oracle_rect(view, truth)
-    turned = lift_to_6dof(view, Grasp2D(rect.u, rect.v, rect.theta + np.pi / 2, rect.width, rect.height), view.instance_ids == box.instance_id)
+    turned = lift_to_6dof(view, Grasp2D(rect.u, rect.v, rect.theta + np.pi / 2, rect.width, rect.height),
+                          view.instance_ids == box.instance_id)
     assert abs(turned.closing_axis @ truth.closing_axis) > np.cos(np.deg2rad(35))
 
 
@@ -327,7 +333,8 @@ def test_the_pretrained_branch_reads_every_word_and_round_trips(tmp_path):
     image, _ = _batch(Tokenizer([]))
     with torch.no_grad():
         out = model(image, read)
-    assert out.mask_logits.shape == (4, 1, 120, 160) and torch.isfinite(out.mask_logits).all()  # a text of no words still reads
+    # a text of no words still reads
+    assert out.mask_logits.shape == (4, 1, 120, 160) and torch.isfinite(out.mask_logits).all()
     path = tmp_path / "minilm.pt"
     checkpoint.save(path, model, reader, {})
     loaded, loaded_reader, _ = checkpoint.load(path)
@@ -342,7 +349,8 @@ def test_distilling_the_adapter_makes_it_read_as_the_word_branch(tiny_model):
     assert _token_words("Grasp the red-can.", [None, (0, 5), (6, 9), (10, 13), (13, 14), (14, 17), (17, 18), None]) == [-1, 0, 1, 2, -1, 3, -1, -1]
     teacher, tokenizer = tiny_model
     student = MapleGrasp(ModelConfig(vocabulary_size=0, text_encoder="all-minilm-l6-v2"))
-    config = TrainConfig(distill_steps=40, distill_lr=3e-3, batch_size=4, log_every=10, text_encoder="all-minilm-l6-v2", init_from="x")
+    config = TrainConfig(distill_steps=40, distill_lr=3e-3, batch_size=4, log_every=10, text_encoder="all-minilm-l6-v2",
+                         init_from="x")
     curve = distill_text(student, teacher, tokenizer, TEXTS, config, progress=False)
     assert [c["distill_step"] for c in curve] == [10, 20, 30, 40]
     assert curve[-1]["token_mse"] < 0.5 * curve[0]["token_mse"] and curve[-1]["sentence_mse"] < 0.5 * curve[0]["sentence_mse"]

@@ -163,7 +163,8 @@ class Reader:
 
 
 def meaning(form: Description) -> tuple:
-    return (form.noun, form.colour, form.size, form.shape, form.relation, tuple((a.noun, a.colour) for a in form.anchors))
+    return (form.noun, form.colour, form.size, form.shape, form.relation,
+            tuple((a.noun, a.colour) for a in form.anchors))
 
 
 READERS = {name: Reader(p) for name, p in PHRASINGS.items()}
@@ -261,8 +262,10 @@ def test_the_held_out_content_words_appear_nowhere_in_what_training_says():
     assert content and not trained_too, trained_too
     no_own_word = [n for n, said in enumerate((*sorted(_relation_phrases(HELD_OUT)), *HELD_OUT.templates))
                    if not set(tokenize(re.sub(r"\{\w+\}", " ", said))) - set(VOCABULARY)]
-    assert not no_own_word, f"{len(no_own_word)} held-out phrasings say only trained words (their indices: {no_own_word})"
-    assert not set(UNSEEN_COLOUR_WORDS.values()) & set(VOCABULARY), "their benchmark's colour words are never trained either"
+    assert not no_own_word, (f"{len(no_own_word)} held-out phrasings say only trained words (their indices: "
+                             f"{no_own_word})")
+    assert not set(UNSEEN_COLOUR_WORDS.values()) & set(VOCABULARY), ("their benchmark's colour words are never trained "
+                                                                     "either")
     assert not set(UNSEEN_COLOUR_WORDS.values()) & _spoken(HELD_OUT.colours)
 
 

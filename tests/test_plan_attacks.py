@@ -44,7 +44,8 @@ ATTACKS = {
     "3000 nested do": (_nested_do(3000), "deeper than"),
     "5000-digit index": ("name: index\nsteps:\n  - tool: observe\n    save_as: obs\n  - tool: lift\n"
                          "    args: {height_m: '${obs.cameras[" + "9" * 5000 + "]}'}\n", "9 digits"),
-    "5000-digit number": ("name: digits\nsteps:\n  - repeat: " + "9" * 5000 + "\n    steps: [{tool: move_home}]\n", "digits"),
+    "5000-digit number": ("name: digits\nsteps:\n  - repeat: " + "9" * 5000 + "\n    steps: [{tool: move_home}]\n",
+                          "digits"),
     "10,000 motion steps": ("name: long\nsteps:\n" + MOTION * 10_000, "tool calls"),
     "10,000 for_each items": ("name: items\nsteps:\n  - for_each: [" + ", ".join(["1"] * 10_000) + "]\n"
                               "    steps: [{tool: move_home}]\n", "at most"),

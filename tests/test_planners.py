@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from conftest import FakeRecorder
+
 from maple_agent import cli
 from maple_agent.agent.plan import DoStep, ForEachStep, Plan, ToolStep, load_plan
 from maple_agent.agent.rules import ObjectPhrase, Task, parse_instruction, plan_instruction, plan_pick
@@ -98,7 +98,8 @@ def test_a_sequence_sets_the_first_object_aside_and_it_refers_back():
 @pytest.mark.parametrize(
     "instruction, understood, problem",
     [
-        ("pick up the frobnicator", "verb 'pick up' (pick)", "'frobnicator' is not a colour, size, shape or object noun"),
+        ("pick up the frobnicator", "verb 'pick up' (pick)",
+         "'frobnicator' is not a colour, size, shape or object noun"),
         ("pick up the red blok", "colour 'red'", "did you mean 'block'"),
         ("put the red can", "object 'red can'", "does not say where to put it"),
         ("pick up the red cans", "colour 'red'", "plural"),
@@ -167,7 +168,9 @@ def test_an_allowlist_refuses_other_tools_and_plans_that_need_them(world):
     refused = toolbox.call("move_home", {})
     assert refused["error"]["kind"] == "not_allowed" and "observe" in refused["error"]["message"]
     assert recorder.of("tool_result")[0][1] == "move_home"  # logged like every call
-    with pytest.raises(PlanError, match="not on the allowlist: ensemble_masks, execute_grasp, lift, move_home, open_gripper, verify_grasp, zero_shot_grasp$"):
+    with pytest.raises(PlanError,
+                       match="not on the allowlist: ensemble_masks, execute_grasp, lift, move_home, open_gripper, "
+                             "verify_grasp, zero_shot_grasp$"):
         Runner(toolbox).run(plan_pick("the red can"))
     np.testing.assert_array_equal(world.sim_state(), before)
     with pytest.raises(ToolInputError, match="unknown tools teleport"):
@@ -197,7 +200,9 @@ def test_a_dry_run_moves_a_copy_of_the_world_and_reports_what_would_move(world):
     observed = toolbox.call("observe", {})
     target = next(o for o in copy.ground_truth() if o.label == "orange can")
     grasp = next(g for g in oracle_grasps(target) if toolbox.motions.reachable(g))
-    given = {"obs1": observed, "target1": {"query": "the orange can", "grasps": [{"grasp_id": toolbox.add_grasp(grasp, observed["observation_id"])}]}}
+    given = {"obs1": observed,
+             "target1": {"query": "the orange can",
+                         "grasps": [{"grasp_id": toolbox.add_grasp(grasp, observed["observation_id"])}]}}
     steps = [s for s in plan.steps if getattr(s, "save_as", None) not in given]
 
     summary = Runner(toolbox).run(plan.model_copy(update={"steps": steps}), given=given)

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import FakeRecorder
 
+from maple_agent import cli
 from maple_agent.agent.plan import (
     Plan,
     check_plan,
@@ -27,9 +29,6 @@ from maple_agent.agent.plan import (
 )
 from maple_agent.agent.runner import Runner, run_plan
 from maple_agent.errors import PlanError, PlanReferenceError
-from conftest import FakeRecorder
-
-from maple_agent import cli
 from maple_agent.skills.toolbox import Toolbox
 from maple_agent.world.oracle import oracle_grasps
 
@@ -73,10 +72,12 @@ def test_yaml_with_code_tags_is_refused(tmp_path):
 
 
 BAD_PLANS = {
-    "unsaved name": [{"tool": "observe"}, {"tool": "detect_grasp", "args": {"query": "the can", "observation_id": "${obs.observation_id}"}}],
+    "unsaved name": [{"tool": "observe"},
+                     {"tool": "detect_grasp", "args": {"query": "the can", "observation_id": "${obs.observation_id}"}}],
     "typo in a field": [{"tool": "observe", "save_as": "obs"},
                         {"tool": "detect_grasp", "args": {"query": "x", "observation_id": "${obs.observation_idd}"}}],
-    "field of the wrong tool": [{"tool": "observe", "save_as": "obs"}, {"tool": "execute_grasp", "args": {"grasp_id": "${obs.grasps[0].grasp_id}"}}],
+    "field of the wrong tool": [{"tool": "observe", "save_as": "obs"},
+                                {"tool": "execute_grasp", "args": {"grasp_id": "${obs.grasps[0].grasp_id}"}}],
     "used before saved": [{"tool": "execute_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}},
                           {"tool": "detect_grasp", "args": {"query": "the can"}, "save_as": "detect"}],
     "unknown tool": [{"tool": "teleport"}],
@@ -89,8 +90,10 @@ BAD_PLANS = {
     "two step kinds": [{"tool": "lift", "do": [{"tool": "lift"}]}],
     "unknown fallback tool": [{"tool": "observe", "fallback": [{"tool": "teleport"}]}],
     "bad fallback argument": [{"tool": "observe", "save_as": "obs"},
-                              {"tool": "detect_grasp", "args": {"query": "x"}, "fallback": [{"tool": "zero_shot_grasp", "args": {"k": 99}}]}],
-    "code as a reference": [{"tool": "observe", "save_as": "obs"}, {"tool": "lift", "args": {"height_m": "${obs.__class__}"}}],
+                              {"tool": "detect_grasp", "args": {"query": "x"},
+                               "fallback": [{"tool": "zero_shot_grasp", "args": {"k": 99}}]}],
+    "code as a reference": [{"tool": "observe", "save_as": "obs"},
+                            {"tool": "lift", "args": {"height_m": "${obs.__class__}"}}],
 }
 
 
@@ -150,7 +153,8 @@ def _scene_grasps(toolbox: Toolbox, label: str, observation_id: str):
     world = toolbox.world
     objects = world.ground_truth()
     target = next(o for o in objects if o.label == label)
-    neighbour = max((o for o in objects if o is not target), key=lambda o: np.linalg.norm(o.pose.position - target.pose.position))
+    neighbour = max((o for o in objects if o is not target),
+                    key=lambda o: np.linalg.norm(o.pose.position - target.pose.position))
     reach = lambda obj: next(g for g in oracle_grasps(obj) if toolbox.motions.reachable(g))  # noqa: E731
     view = toolbox.store.view(observation_id, "overhead")
     mask_id = toolbox.add_mask(observation_id, (view.instance_ids == target.instance_id).astype(np.float32))
@@ -183,7 +187,8 @@ def test_pick_and_lift_retries_a_displaced_grasp_and_holds_the_target(world):
     assert "still stands where it was" in retry.message
     second = [s for s in summary.steps if s.attempt == 2]
     # the neighbour the displaced grasp took is put back where it stood, not dropped from the lift
-    assert [s.tool for s in second] == ["put_back", "open_gripper", "move_home", "execute_grasp", "lift", "verify_grasp"]
+    assert [s.tool for s in second] == ["put_back", "open_gripper", "move_home", "execute_grasp", "lift",
+                                        "verify_grasp"]
     assert all(s.parent == retry.step for s in second)
     assert summary.outcome == "success" and summary.goal_verified is True
     executed = [args[2]["grasp_id"] for args in recorder.of("tool_call") if args[1] == "execute_grasp"]
@@ -204,7 +209,8 @@ def test_pick_and_place_puts_the_object_on_the_destination(world):
     target, mask_id, grasps = _scene_grasps(toolbox, "black tin", observed["observation_id"])
     box = next(o for o in world.ground_truth() if o.label == "purple box")
     view = toolbox.store.view(observed["observation_id"], "overhead")
-    destination = toolbox.add_mask(observed["observation_id"], (view.instance_ids == box.instance_id).astype(np.float32))
+    destination = toolbox.add_mask(observed["observation_id"],
+                                   (view.instance_ids == box.instance_id).astype(np.float32))
     given = {"obs": observed, "detect": {"query": plan.vars["query"], "mask_id": mask_id, "grasps": grasps[1:]},
              "destination": {"mask_id": destination}}
     steps = [s for s in plan.steps if getattr(s, "save_as", None) not in ("obs", "detect", "destination")]
@@ -228,8 +234,10 @@ def test_retries_skip_unavailable_rungs_and_give_up_after_max_attempts(world):
     good = next(g for g in oracle_grasps(target) if toolbox.motions.reachable(g))
     from maple_agent.types import Grasp6D, Pose
 
-    air = toolbox.add_grasp(Grasp6D(Pose(good.pose.position + [0, 0, 0.12], good.pose.quat), good.width), observed["observation_id"])
-    plan = {"name": "give_up", "steps": [{"do": [{"tool": "execute_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}],
+    air = toolbox.add_grasp(Grasp6D(Pose(good.pose.position + [0, 0, 0.12], good.pose.quat), good.width),
+                            observed["observation_id"])
+    plan = {"name": "give_up",
+            "steps": [{"do": [{"tool": "execute_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}],
                                           "retry": {"max_attempts": 2, "ladder": ["ensemble", "next_grasp"]}}]}
     summary = Runner(toolbox).run(plan, given={"detect": {"grasps": [{"grasp_id": air}]}})
 
@@ -250,15 +258,19 @@ def test_a_failed_step_falls_back_in_order_and_saves_what_worked(world):
     toolbox = Toolbox(world, recorder=recorder, episode_id="fallback")
     plan = {"name": "fallback", "steps": [
         {"tool": "observe", "save_as": "obs"},
-        {"tool": "detect_grasp", "args": {"query": "the orange can", "observation_id": "obs-fallback-99"}, "save_as": "detect",
+        {"tool": "detect_grasp", "args": {"query": "the orange can", "observation_id": "obs-fallback-99"},
+         "save_as": "detect",
          "fallback_on": ["unknown_handle"],
-         "fallback": [{"tool": "ensemble_masks", "args": {"query": "the orange can", "observation_id": "obs-fallback-98"}},
-                      {"tool": "zero_shot_grasp", "args": {"query": "the orange can", "observation_id": "${obs.observation_id}"}}]},
+         "fallback": [{"tool": "ensemble_masks",
+                       "args": {"query": "the orange can", "observation_id": "obs-fallback-98"}},
+                      {"tool": "zero_shot_grasp",
+                       "args": {"query": "the orange can", "observation_id": "${obs.observation_id}"}}]},
         {"tool": "verify_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}]}
     summary = Runner(toolbox).run(plan)
 
     calls = [(c.name, c.ok, c.parent) for c in toolbox.history]
-    assert calls[:4] == [("observe", True, None), ("detect_grasp", False, None), ("ensemble_masks", False, 2), ("zero_shot_grasp", True, 3)]
+    assert calls[:4] == [("observe", True, None), ("detect_grasp", False, None), ("ensemble_masks", False, 2),
+                         ("zero_shot_grasp", True, 3)]
     assert summary.saved["detect"]["grasps"], "the zero-shot grasps are saved as detect"
     assert calls[4][0] == "verify_grasp"  # the plan went on with what the fallback found
     assert sum("falling back to" in m for m in recorder.logs("warning")) == 2
@@ -269,7 +281,8 @@ def test_a_failed_step_falls_back_in_order_and_saves_what_worked(world):
 
 
 # -- the shipped plans as they are, with perception ----------------------------------------------
-TYPED_OUTCOMES = {"grasp_failed", "wrong_object", "collision", "timeout", "unreachable", "no_grasp", "not_found", "invalid_state",
+TYPED_OUTCOMES = {"grasp_failed", "wrong_object", "collision", "timeout", "unreachable", "no_grasp", "not_found",
+                  "invalid_state",
                   "invalid_input"}
 
 

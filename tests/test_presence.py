@@ -85,7 +85,8 @@ def test_the_sweep_fits_on_val_writes_the_model_and_its_curve(tmp_path):
     dirs = {split: tmp_path / split for split in presence_sweep.SPLITS}
     for split, directory in dirs.items():
         generate(split, 16, directory, seed=2, workers=1)
-    figures = presence_sweep.run(n=16, data_dirs={k: str(v) for k, v in dirs.items()}, out=tmp_path / "p.json", plot_dir=tmp_path)
+    figures = presence_sweep.run(n=16, data_dirs={k: str(v) for k, v in dirs.items()}, out=tmp_path / "p.json",
+                                 plot_dir=tmp_path)
     written = json.loads((tmp_path / "p.json").read_text())
     assert written["threshold"] == figures["threshold"] and set(written["curves"]) == set(presence_sweep.SPLITS)
     assert (tmp_path / "presence_curve.png").stat().st_size > 0
@@ -98,6 +99,7 @@ def test_eval_absent_and_bench_absent_report_refusals_and_false_picks(tmp_path):
     figures = evaluate_absent(split="val", n=6, data_dir=tmp_path / "val", progress=False)
     assert figures["n"] >= 4 and 0.0 <= figures["absent_refused"] <= 1.0
     assert figures["present_top1"] <= figures["present_top1_without_gate"]
-    bench = episodes.run(split="seen", clutter="single", trials=1, variant="cascade", absent=True, out_dir=tmp_path / "b")
+    bench = episodes.run(split="seen", clutter="single", trials=1, variant="cascade", absent=True,
+                         out_dir=tmp_path / "b")
     assert bench["trials"] + bench["absent_trials"] + bench["skipped"] == 2
     assert bench["false_pick_rate"] in (0.0, 1.0) and (tmp_path / "b" / "episodes_cascade_seen_single_absent.json").is_file()

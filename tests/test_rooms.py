@@ -80,4 +80,5 @@ def test_no_room_imports_a_room_above_it():
 def test_perception_imports_neither_the_world_nor_data_nor_control_nor_skills():
     for room, allowed in PURE.items():
         for path in (PACKAGE / room).rglob("*.py"):
-            assert imported_rooms(path) - {room} <= allowed, f"{path.name} imports {imported_rooms(path) - {room} - allowed}"
+            assert imported_rooms(path) - {room} <= allowed, (f"{path.name} imports "
+                                                              f"{imported_rooms(path) - {room} - allowed}")

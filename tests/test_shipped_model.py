@@ -64,10 +64,12 @@ def test_the_latency_bench_times_two_pipelines_and_the_two_layouts_rank_the_same
     assert all(f["median_ms"] > 0 for f in figures["pipelines"].values())
     assert {p.name for p in tmp_path.iterdir()} == {"latency.md", "latency.png", "latency.json"}
     assert "channels-last" in (tmp_path / "latency.md").read_text()
-    ensembling = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="ensembling")
+    ensembling = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False,
+                             compare="ensembling")
     assert set(ensembling["pipelines"]) == {"ensembling", "without geometric types"} and ensembling["baseline"] == "without geometric types"
     text = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="text")
-    assert set(text["pipelines"]) == {"warm query", "cold query"} and text["same_top_grasp"] == "2/2"  # reading afresh changes nothing
+    # reading afresh changes nothing
+    assert set(text["pipelines"]) == {"warm query", "cold query"} and text["same_top_grasp"] == "2/2"
     with pytest.raises(ToolInputError, match="at least 1"):
         latency.run(frames=0, out_dir=None)
     with pytest.raises(ToolInputError, match="unknown comparison"):

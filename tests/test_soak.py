@@ -14,7 +14,8 @@ def test_a_short_soak_reports_its_figures_writes_its_files_and_holds_its_descrip
     assert figures["rss_mib_end"] > 0 and figures["rss_mib_baseline"] > 0 and isinstance(figures["rss_growth_pct"], float)
     written = json.loads((tmp_path / "soak.json").read_text())
     assert written["figures"] == figures and [s["episode"] for s in written["samples"]] == [1, 2, 3, 4]
-    assert {s["fds"] for s in written["samples"]} == {figures["fds_first"]} == {figures["fds_last"]}  # no descriptor kept per episode
+    # no descriptor kept per episode
+    assert {s["fds"] for s in written["samples"]} == {figures["fds_first"]} == {figures["fds_last"]}
     assert "fds first → last" in (tmp_path / "soak.md").read_text() and (tmp_path / "soak.png").is_file()
 
 

@@ -44,7 +44,8 @@ def test_deterministic_and_cached(encoder):
     one = encoder.encode_one("golf ball")
     assert encoder.encode_one("golf ball") is one and not one.flags.writeable
     np.testing.assert_array_equal(one, encoder.encode(["golf ball"])[0])
-    np.testing.assert_allclose(one, encoder.encode(texts)[1], atol=1e-6)  # padding in a batch changes nothing that matters
+    # padding in a batch changes nothing that matters
+    np.testing.assert_allclose(one, encoder.encode(texts)[1], atol=1e-6)
     assert TextEncoder.load() is encoder
 
 
@@ -94,7 +95,8 @@ def test_import_is_lazy_and_loading_never_imports_sentence_transformers():
         "assert not {'tokenizers', 'safetensors', 'sentence_transformers', 'transformers'} & set(sys.modules)\n"
         "assert encoder._load.cache_info().currsize == 0\n"
         "encoder.TextEncoder.load()\n"
-        "assert not {'sentence_transformers', 'transformers', 'huggingface_hub'} & set(sys.modules), sorted(sys.modules)\n"
+        "assert not {'sentence_transformers', 'transformers', 'huggingface_hub'} & set(sys.modules), "
+        "sorted(sys.modules)\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr

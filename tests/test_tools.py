@@ -101,7 +101,8 @@ def test_llm_formats_and_tools_dir_are_up_to_date(tmp_path):
         assert "$schema" not in entry["function"]["parameters"]
     for entry in anthropic_tools():
         assert set(entry) == {"name", "description", "input_schema"}
-        assert not any(k in entry["input_schema"] for k in ("anyOf", "oneOf", "allOf"))  # Anthropic refuses these on top
+        # Anthropic refuses these on top
+        assert not any(k in entry["input_schema"] for k in ("anyOf", "oneOf", "allOf"))
     assert check_tools(REPO / "tools") == [], "run `maple-agent tools export` and commit tools/"
     assert cli.main(["tools", "export", "--check", "--out", str(REPO / "tools")]) == 0
 
@@ -186,10 +187,13 @@ JSON_VALUES = st.recursive(
 DEEP = json.loads("[" * 900 + "]" * 900)
 LOOP: dict = {}
 LOOP["again"] = LOOP
-HOSTILE_VALUES = [10**4400, -(10**4500), DEEP, LOOP, "x" * 200_000, {"k" * 200_000: 1}, {1: 2}, b"\xff", {1, 2}, object(),
+HOSTILE_VALUES = [10**4400, -(10**4500), DEEP, LOOP, "x" * 200_000, {"k" * 200_000: 1}, {1: 2}, b"\xff", {1, 2},
+                  object(),
                   list(range(20_000))]
-HOSTILE_TEXTS = ["[" * 100_000 + "]" * 100_000, '{"k": ' + "[" * 5000 + "]" * 5000 + "}", '{"height_m": 1' + "0" * 4400 + "}",
-                 '{"k": ' + "9" * 4500 + "}", '{"position": [1e400, 0, 0]}', "\ufeff{}", '{"query": "' + "q" * 200_000 + '"}']
+HOSTILE_TEXTS = ["[" * 100_000 + "]" * 100_000, '{"k": ' + "[" * 5000 + "]" * 5000 + "}",
+                 '{"height_m": 1' + "0" * 4400 + "}",
+                 '{"k": ' + "9" * 4500 + "}", '{"position": [1e400, 0, 0]}', "\ufeff{}",
+                 '{"query": "' + "q" * 200_000 + '"}']
 HOSTILE_RAW = [*HOSTILE_TEXTS, b"\xff\xfe{", "\ud800".encode("utf-8", "surrogatepass"), LOOP, DEEP, 10**4400, object()]
 HOSTILE_NAMES = [10**4400, None, ["lift"], "x" * 100_000, "teleport", "LIFT", "lift\x00", ""]
 # Handles issued before the fixture's world.reset(): stale in the scene the calls meet.
@@ -266,7 +270,8 @@ def test_ten_thousand_hostile_calls_are_typed_logged_and_move_nothing(world, tmp
     q0, t0, first = world.arm_q(), world.time, toolbox.last_step + 1
     kinds: dict[str, int] = {}
 
-    @settings(max_examples=FUZZ_CALLS, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=FUZZ_CALLS, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
     @given(bad_calls())
     def check(call):
         name, args = call
@@ -313,7 +318,8 @@ def test_handles_do_not_outlive_a_reset_of_the_world(world):
     grasp_id = toolbox.add_grasp(Grasp6D(Pose(np.array([0.5, 0.0, 0.1])), 0.04), observation_id)
     world.reset(seed=11, split="seen", n_objects=4)
     t0 = world.time
-    for name, args in [("execute_grasp", {"grasp_id": grasp_id}), ("detect_grasp", {"query": "the can", "observation_id": observation_id})]:
+    for name, args in [("execute_grasp", {"grasp_id": grasp_id}),
+                       ("detect_grasp", {"query": "the can", "observation_id": observation_id})]:
         error = toolbox.call(name, args)["error"]
         assert error["kind"] == "unknown_handle" and "stale" in error["message"] and "observe again" in error["hint"]
     assert world.time == t0, "a grasp of the previous scene moved the arm"
@@ -396,7 +402,8 @@ def test_every_call_and_result_reaches_the_recorder(world, checkpoint_path):
     world.reset(seed=10, split="seen", n_objects=4)
     toolbox = Toolbox(world, checkpoint=checkpoint_path, recorder=recorder, episode_id="rec")
     observed = toolbox.call("observe", {})
-    detected = toolbox.call("detect_grasp", {"query": "Pick up the orange can.", "observation_id": observed["observation_id"]})
+    detected = toolbox.call("detect_grasp",
+                            {"query": "Pick up the orange can.", "observation_id": observed["observation_id"]})
     assert detected["ok"] or detected["error"]["kind"] in ("no_grasp", "not_found")
     toolbox.call("lift", '{"height_m": "high"}')  # a JSON string is logged as the object it parses to
     toolbox.call("open_gripper", {"width_m": 0.06})  # a motion: joint states while it runs
@@ -432,7 +439,8 @@ def test_every_call_and_result_reaches_the_recorder(world, checkpoint_path):
 def _target_and_neighbour(world: World, motions: Motions, label: str):
     objects = world.ground_truth()
     target = next(o for o in objects if o.label == label)
-    others = sorted((o for o in objects if o is not target), key=lambda o: -np.linalg.norm(o.pose.position - target.pose.position))
+    others = sorted((o for o in objects if o is not target),
+                    key=lambda o: -np.linalg.norm(o.pose.position - target.pose.position))
     reach = lambda obj: next(g for g in oracle_grasps(obj) if motions.reachable(g))  # noqa: E731
     return target, reach(target), others[0], reach(others[0])
 

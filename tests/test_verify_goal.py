@@ -128,7 +128,8 @@ ZERO_SHOT_PICK = {
     "vars": {"query": QUERY},
     "steps": [
         {"tool": "observe", "save_as": "obs"},
-        {"tool": "zero_shot_grasp", "args": {"query": "${vars.query}", "observation_id": "${obs.observation_id}"}, "save_as": "detect"},
+        {"tool": "zero_shot_grasp", "args": {"query": "${vars.query}", "observation_id": "${obs.observation_id}"},
+         "save_as": "detect"},
         {"do": [{"tool": "execute_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}},
                 {"tool": "lift", "args": {"height_m": 0.2}},
                 {"tool": "verify_grasp", "args": {"grasp_id": "${detect.grasps[0].grasp_id}"}}],
