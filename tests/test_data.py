@@ -51,7 +51,8 @@ def thing(instance_id, type_name, colour, x, y, size="medium"):
 def states_of(spec):
     """A composed scene as ground truth, without physics: objects stay where they were placed."""
     return [
-        state(i, o.type_name, o.colour, o.size_label, o.dims, o.x, o.y, o.yaw) for i, o in enumerate(spec.objects, start=1)
+        state(i, o.type_name, o.colour, o.size_label, o.dims, o.x, o.y, o.yaw)
+        for i, o in enumerate(spec.objects, start=1)
     ]
 
 
@@ -198,7 +199,8 @@ def test_rectangles_follow_the_screen_angle_convention():
     reach = 0.08 / 2 - 0.009 - 0.005  # half its length, less a finger's half breadth and the margin
     slid = rects[1:5]
     assert np.allclose(slid[:, 2], np.pi / 2) and np.allclose(slid[:, 1], 59.5, atol=0.05)  # same angle, along the box
-    assert sorted(np.abs(slid[:, 0] - 79.5)) == pytest.approx([reach / 2 * 209.2 / depth] * 2 + [reach * 209.2 / depth] * 2, rel=1e-3)
+    assert (sorted(np.abs(slid[:, 0] - 79.5))
+            == pytest.approx([reach / 2 * 209.2 / depth] * 2 + [reach * 209.2 / depth] * 2, rel=1e-3))
     can_rects, _ = grasp_targets(thing(2, "can", "red", 0.6, 0.1), intrinsics, camera)
     thetas = can_rects[~np.isnan(can_rects[:, 0]), 2]
     assert len(thetas) == 8 and np.all((thetas > -np.pi / 2) & (thetas <= np.pi / 2 + 1e-6))
@@ -244,7 +246,8 @@ def test_cli_adds_data_generate():
 
     args = build_parser().parse_args(["data", "generate", "--split", "test-unseen", "--n", "5", "--out", "x",
                                       "--workers", "3"])
-    assert (args.split, args.n, args.out, args.seed, args.workers) == ("test-unseen", 5, "x", 0, 3) and callable(args.func)
+    assert ((args.split, args.n, args.out, args.seed, args.workers) == ("test-unseen", 5, "x", 0, 3)
+            and callable(args.func))
 
 
 # -- generation -----------------------------------------------------------------------------------
@@ -291,7 +294,8 @@ def test_samples_have_the_documented_format(runs):
     for key, (shape, dtype) in expected.items():
         assert shard[key].shape == shape and shard[key].dtype == dtype, key
     assert shard["text"].dtype.kind == "U" and shard["text"].shape == (n,)
-    assert np.all((shard["scene_seed"] >= SPLIT_SEED_OFFSET["train"]) & (shard["scene_seed"] < SPLIT_SEED_OFFSET["val"]))
+    assert np.all((shard["scene_seed"] >= SPLIT_SEED_OFFSET["train"])
+                  & (shard["scene_seed"] < SPLIT_SEED_OFFSET["val"]))
     assert set(shard["band"].tolist()) <= {1, 2, 3, 4}
     assert shard["intrinsics"][0] == pytest.approx([209.24, 209.24, 79.5, 59.5], abs=0.01)
 

@@ -64,7 +64,8 @@ def ids_of(truth, label: str) -> int:
 
 # -- the colour lexicon -----------------------------------------------------------------------
 def test_lexicon_reads_multi_word_and_unusual_colour_names():
-    assert [w.name for *_, w in find_colour_words("the burnt orange and navy blue mug".split())] == ["burnt orange", "navy blue"]
+    assert ([w.name for *_, w in find_colour_words("the burnt orange and navy blue mug".split())]
+            == ["burnt orange", "navy blue"])
     assert nearest_name(np.full((5, 3), (220, 20, 60)), ("red", "blue", "green")) == "red"  # crimson's sRGB
     assert nearest_name(np.full((5, 3), (0, 0, 128))) == "blue"  # navy, in the eleven basic terms a log's label uses
     with pytest.raises(ToolInputError):
@@ -135,13 +136,15 @@ def test_a_views_point_cloud_and_table_heights_are_derived_once_read_only_and_st
     assert sent._derived == {} and len(pickle.dumps(view)) < cloud.nbytes
     np.testing.assert_array_equal(table_heights(sent), heights)
     moved = replace(view, depth=view.depth + 0.01)  # another frame: derived afresh
-    assert not np.shares_memory(moved.point_cloud(), cloud) and moved.point_cloud()[..., 2].mean() < cloud[..., 2].mean()
+    assert (not np.shares_memory(moved.point_cloud(), cloud)
+            and moved.point_cloud()[..., 2].mean() < cloud[..., 2].mean())
 
 
 # -- relations on hand-built scenes ---------------------------------------------------------------------
 def test_parser_splits_target_relation_and_anchors():
     q = parse("Get the small crimson cylindrical object between the blue box and the teal mug.")
-    assert (q.target.size, q.target.colour.name, q.target.shape, q.relation) == ("small", "crimson", "cylindrical", "between")
+    assert ((q.target.size, q.target.colour.name, q.target.shape, q.relation)
+            == ("small", "crimson", "cylindrical", "between"))
     assert [(a.noun, a.colour.name) for a in q.anchors] == [("box", "blue"), ("mug", "teal")]
     assert parse("Grasp the coffee mug on the far left.").target.noun == "coffee mug"
     assert parse("Can you grab the can behind the red block?").relation == "behind"
@@ -234,7 +237,8 @@ def test_grasp_rule_keeps_confident_network_grasps_and_else_takes_the_masks_geom
 def test_a_mask_reads_as_the_type_it_looks_like_and_the_table_sends_those_grasps_to_geometry(world):
     view, truth = build(world, ("bottle", "red", 0.5, 0.15), ("can", "blue", 0.5, -0.12), ("wedge", "green", 0.62, 0.0))
     masks = {o.label.split()[-1]: view.instance_ids == o.instance_id for o in truth}
-    assert {kind: looks_like(view, mask) for kind, mask in masks.items()} == {"bottle": "bottle", "can": "can", "wedge": "wedge"}
+    assert ({kind: looks_like(view, mask) for kind, mask in masks.items()}
+            == {"bottle": "bottle", "can": "can", "wedge": "wedge"})
     assert looks_like(view, np.zeros_like(masks["can"])) is None  # nothing above the table to measure
     network = [Grasp2D(10.0, 10.0, 0.0, 12.0, 4.0, 0.9)]  # confident: only the table can overrule it
     config = EnsembleConfig(geometric_types=("bottle", "wedge"))
@@ -299,7 +303,8 @@ def test_a_ramp_closes_along_its_ridge_even_when_its_mask_misses_its_thin_low_en
     view = CameraView("overhead", frame.rgb, frame.depth.astype(np.float32), frame.instance_ids.astype(np.int32),
                       frame.intrinsics, frame.camera)
     heights = np.nan_to_num(table_heights(view), nan=0.0)
-    masks = {o.label.split()[-1]: (view.instance_ids == o.instance_id) & (heights > ABOVE_TABLE) for o in (wedge, pyramid)}
+    masks = {o.label.split()[-1]: (view.instance_ids == o.instance_id) & (heights > ABOVE_TABLE)
+             for o in (wedge, pyramid)}
     offsets = {kind: top_offset(view.point_cloud()[m], heights[m]) for kind, m in masks.items()}
     assert offsets["wedge"][1] > RAMP_OFFSET > 0.3 > offsets["pyramid"][1]
     assert looks_like(view, masks["wedge"]) == "wedge" and looks_like(view, masks["pyramid"]) != "wedge"
@@ -345,7 +350,8 @@ def test_the_sweep_picks_the_best_mean_of_both_splits_within_the_budget_on_seen(
     # less unseen, better mean
     assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776)], budget=0.01)["threshold"] == 0.97
     # tie: more seen
-    assert ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776), row(0.99, 0.858, 0.774)], budget=0.01)["threshold"] == 0.99
+    assert (ensemble_sweep.best(rows + [row(0.97, 0.856, 0.776), row(0.99, 0.858, 0.774)], budget=0.01)["threshold"]
+            == 0.99)
 
 
 def test_a_type_joins_the_geometric_table_only_when_geometry_wins_it_beyond_chance():
@@ -364,23 +370,31 @@ def test_sweep_scores_the_whole_rule_on_both_val_splits_and_writes_the_setting(t
                                  progress=False)
     written = json.loads((tmp_path / "e.json").read_text())
     setting = (summary["top_k"], summary["threshold"], summary["grasp_threshold"])
-    assert {(r["top_k"], r["threshold"]) for r in written["mask_table"]} == set(product(ensemble_sweep.TOP_KS, ensemble_sweep.THRESHOLDS))
+    assert ({(r["top_k"], r["threshold"]) for r in written["mask_table"]}
+            == set(product(ensemble_sweep.TOP_KS, ensemble_sweep.THRESHOLDS)))
     assert [r["grasp_threshold"] for r in written["grasp_table"]] == list(ensemble_sweep.GRASP_THRESHOLDS)
-    assert {(r["top_k"], r["threshold"], r["grasp_threshold"]) for r in written["mask_table"] + written["grasp_table"]} >= {setting}
-    assert summary["val_top1"] >= summary["val_top1_best"] - ensemble_sweep.COST_BUDGET >= summary["val_top1_network_alone"] - ensemble_sweep.COST_BUDGET
-    # at τ = 0 only unknown nouns make the rule step in: never on val, on val-unseen for every query naming an unseen thing
+    assert {(r["top_k"], r["threshold"], r["grasp_threshold"])
+            for r in written["mask_table"] + written["grasp_table"]} >= {setting}
+    assert (summary["val_top1"] >= summary["val_top1_best"] - ensemble_sweep.COST_BUDGET
+            >= summary["val_top1_network_alone"] - ensemble_sweep.COST_BUDGET)
+    # at τ = 0 only unknown nouns make the rule step in: never on val, on val-unseen for every query naming an
+    # unseen thing
     unseen = RefGraspShards(dirs["val-unseen"], "val-unseen")
     unread = np.mean([bool(EnsembleConfig().unknown_nouns(str(unseen[i]["text"]))) for i in range(len(unseen))])
     alone = [r for r in written["mask_table"] if r["threshold"] == 0.0]
-    assert all(r["ensembled_fraction"] == 0.0 and r["unseen_ensembled_fraction"] == pytest.approx(unread) for r in alone) and unread > 0
+    assert all(r["ensembled_fraction"] == 0.0 and r["unseen_ensembled_fraction"] == pytest.approx(unread)
+               for r in alone) and unread > 0
     # the sweep's figures are the evaluated rule's: the same Top-1 on the same samples
     loaded = EnsembleConfig.load(tmp_path / "e.json")
     assert (loaded.top_k, loaded.threshold, loaded.grasp_threshold) == setting
     detector = MapleDetector(checkpoint_path)
-    assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=loaded, progress=False)["top1"] == pytest.approx(summary["val_unseen_top1"])
+    assert (evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=loaded, progress=False)["top1"]
+            == pytest.approx(summary["val_unseen_top1"]))
     every = tuple(kind.name for kind in KNOWN_TYPES)  # and with a type table that sends every grasp to geometry
     swept = ensemble_sweep.collect(detector, unseen, ProposalSource(), progress=False).score(*setting, every)["top1"]
-    assert evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=replace(loaded, geometric_types=every), progress=False)["top1"] == pytest.approx(swept)
+    every_type = replace(loaded, geometric_types=every)
+    assert (evaluate_shards(detector, unseen, method="maplegrasp+ensemble", config=every_type, progress=False)["top1"]
+            == pytest.approx(swept))
     assert summary["checkpoint_sha256"] == detector.sha256 and summary["n"] == {"val": 12, "val-unseen": 12}
 
 
@@ -404,8 +418,10 @@ def test_a_plugged_in_mask_source_is_used_end_to_end(world, checkpoint_path):
     carton = ids_of(world.ground_truth(), "green carton")
     with Toolbox(world, log_dir=None, checkpoint=checkpoint_path, mask_source=TallestSource()) as toolbox:
         result = toolbox.call("ensemble_masks", {"query": "the orange puck", "force": True})
-        assert result["ok"] and result["ensembled"] and result["mask_source"] == "tallest" and result["candidate_label"] == "tall"
-        assert result["geometric_types"] == list(EnsembleConfig.load().geometric_types) and "carton" in result["geometric_types"]
+        assert (result["ok"] and result["ensembled"] and result["mask_source"] == "tallest"
+                and result["candidate_label"] == "tall")
+        assert (result["geometric_types"] == list(EnsembleConfig.load().geometric_types)
+                and "carton" in result["geometric_types"])
         # the tallest thing, read by its geometry
         assert result["geometric_grasps"] and "looks like a carton" in result["grasp_reason"]
         record = toolbox.store.mask(result["mask_id"])
@@ -451,11 +467,13 @@ def test_pooling_a_second_mask_reuses_the_first_pass_and_changes_nothing(world):
     assert reused.features is first.features
     np.testing.assert_allclose(reused.quality, fresh.quality, atol=1e-5)
     np.testing.assert_allclose(reused.mask, fresh.mask, atol=1e-5)
-    assert [(g.u, g.v, round(g.theta, 5)) for g in reused.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in fresh.grasps]
+    assert ([(g.u, g.v, round(g.theta, 5)) for g in reused.grasps]
+            == [(g.u, g.v, round(g.theta, 5)) for g in fresh.grasps])
     # another query: computed afresh
     assert detector.detect(view, "the blue ball", reuse=first).features is not first.features
     bare = detector.detect(view, "the red can", grasps=False)  # what ensembling asks first: the mask and its confidence
     assert bare.grasps == [] and bare.quality is None and bare.confidence == pytest.approx(first.confidence)
     completed = detector.detect(view, "the red can", reuse=bare)  # the grasp heads alone, on the network's own mask
     np.testing.assert_allclose(completed.quality, first.quality, atol=1e-6)
-    assert [(g.u, g.v, round(g.theta, 5)) for g in completed.grasps] == [(g.u, g.v, round(g.theta, 5)) for g in first.grasps]
+    assert ([(g.u, g.v, round(g.theta, 5)) for g in completed.grasps]
+            == [(g.u, g.v, round(g.theta, 5)) for g in first.grasps])

@@ -21,11 +21,13 @@ TESTS = Path(__file__).parent
 FORBIDDEN = frozenset(w for kind in TEST_UNSEEN_TYPES for noun in nouns_for(kind) for w in noun.split()) | {
     w for kind in TEST_UNSEEN_TYPES for w in kind.split()}
 SHAPE_WORDS_OF_TEST_TYPES_ONLY = {
-    w for t in types_in_split("unseen") if t.graspable for w in t.shape.split()} - {w for t in KNOWN_TYPES for w in t.shape.split()}
+    w for t in types_in_split("unseen") if t.graspable for w in t.shape.split()} - {
+    w for t in KNOWN_TYPES for w in t.shape.split()}
 
 
 def _named(words) -> set[str]:
-    return {w for phrase in words for w in re.findall(r"[a-z]+", str(phrase).lower())} & (FORBIDDEN | SHAPE_WORDS_OF_TEST_TYPES_ONLY)
+    named = {w for phrase in words for w in re.findall(r"[a-z]+", str(phrase).lower())}
+    return named & (FORBIDDEN | SHAPE_WORDS_OF_TEST_TYPES_ONLY)
 
 
 def test_the_held_out_types_split_into_disjoint_val_and_test_types():
@@ -61,5 +63,6 @@ def test_the_profiles_script_measures_known_types_only():
 
 def test_no_unit_test_names_a_test_unseen_type():
     for path in TESTS.glob("*.py"):
-        strings = [node.value for node in ast.walk(ast.parse(path.read_text())) if isinstance(node, ast.Constant) and isinstance(node.value, str)]
+        strings = [node.value for node in ast.walk(ast.parse(path.read_text()))
+                   if isinstance(node, ast.Constant) and isinstance(node.value, str)]
         assert not _named(strings), f"{path.name} names {sorted(_named(strings))}"

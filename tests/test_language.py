@@ -29,7 +29,8 @@ def objects_of(seed: int, split: str) -> list[ObjectState]:
     """A seeded layout's objects as the grammar sees them (as placed; no physics needed)."""
     scene = sample_scene(seed, split, 3 + seed % 6)
     return [ObjectState(i, f"object{i}", o.type_name, o.type.family, o.colour, o.size_label, o.dims,
-                        Pose(np.array([o.x, o.y, o.dims[2] / 2])), o.shape_id) for i, o in enumerate(scene.objects, start=1)]
+                        Pose(np.array([o.x, o.y, o.dims[2] / 2])), o.shape_id)
+            for i, o in enumerate(scene.objects, start=1)]
 
 
 def said_colour(phrase: NounPhrase, colour: str | None) -> bool:
@@ -199,13 +200,15 @@ def test_tallest_and_largest_are_grounded_on_height_and_bulk():
                region(0.55, (0.10, 0.09, 0.06)),  # squat and wide: the most bulk
                region(0.65, (0.04, 0.04, 0.03))]  # small all round
     best = {relation: ground(f"the {word} object", regions).ranked[0][0]
-            for relation, word in (("tallest", "tallest"), ("shortest", "lowest"), ("largest", "biggest"), ("smallest", "smallest"))}
+            for relation, word in (("tallest", "tallest"), ("shortest", "lowest"), ("largest", "biggest"),
+                                   ("smallest", "smallest"))}
     assert best == {"tallest": 0, "shortest": 2, "largest": 1, "smallest": 2}
 
 
 # -- the tables ----------------------------------------------------------------------------------------
 def test_no_table_holds_a_word_only_the_held_out_paraphrases_say():
-    catalog = {w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in phrase.split()} | {c.name for c in COLOURS}
+    catalog = ({w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in phrase.split()}
+               | {c.name for c in COLOURS})
     held_out = HELD_OUT.words() - TRAIN.words() - catalog
     tables = (vocabulary.SUPERLATIVE_PHRASES, vocabulary.ANCHORED_PHRASES, vocabulary.SIZE_ALIASES, vocabulary.HEADS,
               vocabulary.FILLER, vocabulary.TRAILERS, vocabulary.VIEWERS, vocabulary.LEADERS, vocabulary.ARTICLES,

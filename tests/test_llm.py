@@ -90,7 +90,8 @@ def test_the_llm_planner_recovers_from_a_malformed_call_and_a_forbidden_tool(wor
 @pytest.mark.parametrize("provider", ["openai", "anthropic"])
 def test_the_step_budget_stops_a_model_that_never_finishes(world, provider):
     toolbox = Toolbox(world, recorder=FakeRecorder())
-    observe = (lambda body: [("observe", "{}" if provider == "openai" else {})])
+    def observe(body):
+        return [("observe", "{}" if provider == "openai" else {})]
     with ScriptedLLM([observe] * 5) as server:
         summary = LLMPlanner(_config(server, provider, max_steps=2)).run(toolbox, "keep looking")
     assert not summary.success and summary.error["kind"] == "step_budget"

@@ -46,7 +46,8 @@ for step in range(400):
     recorder.observation(f"obs-{{step}}", synthetic_observation(0.1 * step, shift=step % 5))
     recorder.robot_state(0.1 * step, {{"joint1": 0.1 * step}}, {{}}, np.full(32, float(step)))
     try:
-        recorder.tool_result(step, "observe", {{"ok": True, "observation_id": f"obs-{{step}}"}}, 0.001, {{"type": "object"}})
+        recorder.tool_result(step, "observe", {{"ok": True, "observation_id": f"obs-{{step}}"}}, 0.001,
+                             {{"type": "object"}})
     except RecorderError as error:
         print("lost", step, flush=True)
         continue
@@ -130,7 +131,8 @@ def test_every_returned_step_survives_a_kill(tmp_path, target):
                              f"{sorted(finished)}; {episode.scan.problems}")
         assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in returned}
         with open(path, "rb") as stream:  # the official reader agrees
-            tool_results = [json.loads(m.data)["step"] for _, c, m in make_reader(stream).iter_messages(topics=["/tool/result"])]
+            tool_results = [json.loads(m.data)["step"]
+                            for _, c, m in make_reader(stream).iter_messages(topics=["/tool/result"])]
         assert set(returned) <= set(tool_results)
 
 
@@ -219,7 +221,8 @@ def test_recover_never_overwrites_an_earlier_unfinished_copy(tmp_path, capsys):
     outcome = json.loads(capsys.readouterr().out)
     assert precious.read_bytes() == b"an earlier original"
     assert outcome["original_kept_as"].endswith(".unfinished.2") and "already existed" in outcome["note"]
-    assert Path(outcome["original_kept_as"]).stat().st_size == path.with_name(path.name + ".unfinished.2").stat().st_size
+    assert (Path(outcome["original_kept_as"]).stat().st_size
+            == path.with_name(path.name + ".unfinished.2").stat().st_size)
     assert mcap_scan.scan(path).ok
     with pytest.raises(ToolInputError, match="never overwrites"):
         mcap_recover.recover(path.with_name(path.name + ".unfinished.2"), precious)
@@ -300,7 +303,8 @@ def test_camera_names_cannot_point_exported_files_outside_the_folder(tmp_path, c
     assert main(["audit", str(path), "--export", str(out), "--json"]) == 0
     export = json.loads(capsys.readouterr().out)["export"]
     on_disk = sorted(p.name for p in out.iterdir())
-    assert sorted([Path(f).name for f in export["frames"]] + ["contact-sheet.png"]) == on_disk and len(export["frames"]) == 2
+    assert (sorted([Path(f).name for f in export["frames"]] + ["contact-sheet.png"]) == on_disk
+            and len(export["frames"]) == 2)
     assert all(Path(f).resolve().parent == out.resolve() for f in export["frames"])
     assert [p.parent for p in tmp_path.glob("**/*evil*")] == [out]  # the only such file is inside the folder
 
@@ -321,7 +325,8 @@ def test_log_lines_name_their_real_source_and_a_failed_step_is_logged_once(world
     ours = next(entry for entry in logs if entry.message == "a line from the test")
     assert (ours.file, ours.line) == ("test_log_durability.py", line)
     failures = [entry for entry in logs if "lift failed" in entry.message]
-    assert len(failures) == 1 and failures[0].file == "toolbox.py" and failures[0].line > 0 and failures[0].level == "warning"
+    assert (len(failures) == 1 and failures[0].file == "toolbox.py" and failures[0].line > 0
+            and failures[0].level == "warning")
 
 
 def test_replay_restores_the_state_of_every_observation_and_says_so(world, tmp_path):
@@ -419,7 +424,8 @@ def test_a_dead_writer_makes_skill_exit_4_and_say_so_in_its_json(tmp_path):
     result = json.loads(out)
     assert result["ok"] is True and skill.returncode == LOG_FAILED_EXIT, err[-2000:]  # the lift itself succeeded
     status = result["logging"]
-    assert status["ok"] is False and "writer process" in status["error"] and status["steps"] == 1 > status["steps_logged"]
+    assert (status["ok"] is False and "writer process" in status["error"]
+            and status["steps"] == 1 > status["steps_logged"])
     assert "LOG FAILED: 0 of 1 steps are logged" in err
 
 

@@ -35,7 +35,8 @@ def test_mcp_lists_and_calls_the_tools_over_stdio(tmp_path):
     seen: dict = {}
 
     async def session() -> None:  # at real-time pace, so the cancel lands mid-lift however busy the machine
-        async with stdio_client(_server(tmp_path, "--realtime-factor", "1")) as (read, write), ClientSession(read, write) as client:
+        async with (stdio_client(_server(tmp_path, "--realtime-factor", "1")) as (read, write),
+                    ClientSession(read, write) as client):
             await client.initialize()
             tools = {t.name: t for t in (await client.list_tools()).tools}
             seen["tools"] = tools
@@ -61,7 +62,8 @@ def test_mcp_lists_and_calls_the_tools_over_stdio(tmp_path):
 
     tools = seen["tools"]
     assert set(tools) >= {"observe", "detect_grasp", "execute_grasp", "lift", "verify_grasp", "place", "move_home"}
-    assert tools["observe"].annotations.read_only_hint is True and tools["observe"].annotations.destructive_hint is False
+    assert (tools["observe"].annotations.read_only_hint is True
+            and tools["observe"].annotations.destructive_hint is False)
     assert tools["lift"].annotations.read_only_hint is False and tools["lift"].annotations.destructive_hint is True
     assert tools["lift"].input_schema["properties"]["height_m"]["maximum"] == 0.4
     ok, failed = tools["observe"].output_schema["anyOf"]  # the envelope: the output, or the typed error
@@ -85,7 +87,8 @@ def test_mcp_lists_and_calls_the_tools_over_stdio(tmp_path):
 
 def test_mcp_serves_only_the_allowed_tools(tmp_path):
     async def session() -> tuple:
-        async with stdio_client(_server(tmp_path, "--allow", "reads_only")) as (read, write), ClientSession(read, write) as client:
+        async with (stdio_client(_server(tmp_path, "--allow", "reads_only")) as (read, write),
+                    ClientSession(read, write) as client):
             await client.initialize()
             names = [t.name for t in (await client.list_tools()).tools]
             refused = await client.call_tool("move_home", {})

@@ -47,14 +47,16 @@ from maple_agent.world.scene import (
 from maple_agent.world.world import ObjectState
 
 # Words that name a catalog type or shape (a template's "Can you ..." is not the noun "can").
-CATALOG_WORDS = {w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in tokenize(phrase)} - set(SIZE_WORDS)
+CATALOG_WORDS = ({w for t in CATALOG for phrase in (t.name, *t.synonyms, t.shape) for w in tokenize(phrase)}
+                 - set(SIZE_WORDS))
 TEMPLATE_WORDS = {w for template in TRAIN.templates for w in tokenize(template.replace("{np}", ""))}
 
 
 def states_of(spec: SceneSpec) -> list[ObjectState]:
     """A scene as ground truth without physics: objects stay where they were placed."""
     return [ObjectState(i, f"object{i}", o.type_name, o.type.family, o.colour, o.size_label, o.dims,
-                        Pose(np.array([o.x, o.y, 0.0]), np.array([np.cos(o.yaw / 2), 0.0, 0.0, np.sin(o.yaw / 2)])), o.shape_id)
+                        Pose(np.array([o.x, o.y, 0.0]), np.array([np.cos(o.yaw / 2), 0.0, 0.0, np.sin(o.yaw / 2)])),
+                        o.shape_id)
             for i, o in enumerate(spec.objects, start=1)]
 
 
@@ -101,7 +103,8 @@ def test_novel_objects_are_in_no_table_and_no_other_split():
                 assert names and names <= {NOVEL.name, "plate"} and NOVEL.name in names
             else:
                 assert NOVEL.name not in names, split
-    ends = sorted((SPLIT_SEED_OFFSET[s], SPLIT_SEED_OFFSET[s] + MAX_SEED * SEED_STRIDE) for s in SPLITS if s not in SAYS_AGAIN)
+    ends = sorted((SPLIT_SEED_OFFSET[s], SPLIT_SEED_OFFSET[s] + MAX_SEED * SEED_STRIDE)
+                  for s in SPLITS if s not in SAYS_AGAIN)
     assert all(a[1] <= b[0] for a, b in zip(ends, ends[1:])), "test-novel's seeds meet no other split's"
 
 

@@ -218,7 +218,8 @@ def test_the_model_card_carries_the_run_configs_own_notes(tiny_model, tmp_path):
     assert "not a note" not in card and "| test-seen | maplegrasp | 4 | 0.500 |" in card
     assert "more often" not in card
     meta["train_config"]["type_weights"] = {"wedge": 3.0}
-    assert "these target types more often: {'wedge': 3.0}" in write_model_card(tmp_path / "card3.md", meta, figures).read_text()
+    assert ("these target types more often: {'wedge': 3.0}"
+            in write_model_card(tmp_path / "card3.md", meta, figures).read_text())
     config.unlink()  # a card written where the config is gone has no notes, and no error
     assert "## Notes" not in write_model_card(tmp_path / "card2.md", meta, figures).read_text()
 
@@ -242,7 +243,8 @@ def test_lost_top1_is_split_into_wrong_objects_and_wrong_grasps_by_type(tmp_path
     scored.add(sample("mug"), elsewhere, [])  # another object's mask
     failures = scored.figures()["failures"]
     assert failures["all"] == {"n": 3, "top1": 1 / 3, "wrong_object": 1, "wrong_grasp_on_right_object": 1}
-    assert failures["by_type"]["wedge"]["wrong_grasp_on_right_object"] == 1 and failures["by_type"]["mug"]["wrong_object"] == 1
+    assert (failures["by_type"]["wedge"]["wrong_grasp_on_right_object"] == 1
+            and failures["by_type"]["mug"]["wrong_object"] == 1)
     figures = [{"split": "val", "latency_ms_median": 9.0, **scored.figures()}]
     card = write_model_card(tmp_path / "card.md", {"train_config": {"data": []}}, figures).read_text()
     assert "| val | maplegrasp | 3 | 1 | 1 | wedge 1/2 |" in card
@@ -305,7 +307,8 @@ def test_a_shipped_cards_figures_are_remeasured_with_this_code_and_keep_its_reco
     before = json.loads(target.with_suffix(".json").read_text())
     remeasure(target, eval_n=4)
     after = json.loads(target.with_suffix(".json").read_text())
-    assert [(f["split"], f["n"], f["variant"]) for f in after["figures"]] == [(split, 4, "standard-l1") for split in CARD_SPLITS]
+    assert ([(f["split"], f["n"], f["variant"]) for f in after["figures"]]
+            == [(split, 4, "standard-l1") for split in CARD_SPLITS])
     assert after["meta"] == before["meta"] and after["last_losses"] == before["last_losses"] is not None
     card = target.with_suffix(".md").read_text()
     assert "| test-seen | standard-l1 | 4 |" in card and json.dumps(before["last_losses"]) in card
@@ -346,11 +349,13 @@ def test_the_pretrained_branch_reads_every_word_and_round_trips(tmp_path):
 def test_distilling_the_adapter_makes_it_read_as_the_word_branch(tiny_model):
     from maple_agent.training.train import TrainConfig, _token_words, distill_text
 
-    assert _token_words("Grasp the red-can.", [None, (0, 5), (6, 9), (10, 13), (13, 14), (14, 17), (17, 18), None]) == [-1, 0, 1, 2, -1, 3, -1, -1]
+    assert (_token_words("Grasp the red-can.", [None, (0, 5), (6, 9), (10, 13), (13, 14), (14, 17), (17, 18), None])
+            == [-1, 0, 1, 2, -1, 3, -1, -1])
     teacher, tokenizer = tiny_model
     student = MapleGrasp(ModelConfig(vocabulary_size=0, text_encoder="all-minilm-l6-v2"))
     config = TrainConfig(distill_steps=40, distill_lr=3e-3, batch_size=4, log_every=10, text_encoder="all-minilm-l6-v2",
                          init_from="x")
     curve = distill_text(student, teacher, tokenizer, TEXTS, config, progress=False)
     assert [c["distill_step"] for c in curve] == [10, 20, 30, 40]
-    assert curve[-1]["token_mse"] < 0.5 * curve[0]["token_mse"] and curve[-1]["sentence_mse"] < 0.5 * curve[0]["sentence_mse"]
+    assert (curve[-1]["token_mse"] < 0.5 * curve[0]["token_mse"]
+            and curve[-1]["sentence_mse"] < 0.5 * curve[0]["sentence_mse"])

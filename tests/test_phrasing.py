@@ -275,7 +275,8 @@ def test_only_the_split_builder_imports_the_held_out_paraphrases():
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, (ast.Import, ast.ImportFrom)) else []
             module = node.module if isinstance(node, ast.ImportFrom) and node.module else ""
-            if "maple_agent.language.paraphrase" in {module, *names} or (module == "maple_agent.language" and "paraphrase" in names):
+            if ("maple_agent.language.paraphrase" in {module, *names}
+                    or (module == "maple_agent.language" and "paraphrase" in names)):
                 importers.add(path.relative_to(PACKAGE).as_posix())
     assert importers == {"data/refgrasp_sim.py"}
 
@@ -284,7 +285,8 @@ def test_no_other_source_lists_a_held_out_phrase_or_word():
     """A parser's table or a swept setting that named a held-out word would make the split measure nothing."""
     words = _spoken(HELD_OUT.nouns) | _spoken(HELD_OUT.colours) | _spoken(HELD_OUT.sizes) | _spoken(HELD_OUT.shapes)
     words |= set(HELD_OUT.generic_heads)
-    cores = {max((" ".join(piece.split()) for piece in re.split(r"\{\w+\}", p)), key=len) for p in _relation_phrases(HELD_OUT)}
+    cores = {max((" ".join(piece.split()) for piece in re.split(r"\{\w+\}", p)), key=len)
+             for p in _relation_phrases(HELD_OUT)}
     for path in PACKAGE.rglob("*.py"):
         if path.name == "paraphrase.py":
             continue

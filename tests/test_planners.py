@@ -86,11 +86,13 @@ def test_a_sequence_sets_the_first_object_aside_and_it_refers_back():
     assert parse_instruction("Pick up the ball, then put it on the plate.") == [
         Task("place", ObjectPhrase(noun="ball"), ObjectPhrase(noun="plate"))
     ]
-    assert parse_instruction("Could you grab the small red can to the left of the blue box and then the golf ball?") == [
+    instruction = "Could you grab the small red can to the left of the blue box and then the golf ball?"
+    assert parse_instruction(instruction) == [
         Task("pick", ObjectPhrase("can", "red", "small", relation="left_of", anchors=(ObjectPhrase("box", "blue"),))),
         Task("pick", ObjectPhrase("golf ball")),
     ]
-    assert [t.target.text for t in parse_instruction("get the ball, the mug and the red can")] == ["ball", "mug", "red can"]
+    assert ([t.target.text for t in parse_instruction("get the ball, the mug and the red can")]
+            == ["ball", "mug", "red can"])
     place = parse_instruction("put the can on the far left on top of the flat round thing")
     assert place == [Task("place", ObjectPhrase("can", relation="leftmost"), ObjectPhrase(shape="flat round"))]
 
@@ -127,7 +129,8 @@ def test_generated_phrasings_parse_at_the_goal():
 
 
 def test_cli_print_plan_moves_nothing_and_a_bad_instruction_exits_2(tmp_path, capsys):
-    assert cli.main(["do", "put the red can on the blue plate", "--print-plan", "--seed", "3", "--log-dir", str(tmp_path)]) == 0
+    assert cli.main(["do", "put the red can on the blue plate", "--print-plan", "--seed", "3",
+                     "--log-dir", str(tmp_path)]) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
     assert load_plan(printed).scene.seed == 3 and not list(tmp_path.iterdir())
     assert cli.main(["pick", "the flibbertigibbet", "--log-dir", str(tmp_path)]) == 2

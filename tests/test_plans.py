@@ -165,7 +165,8 @@ def _scene_grasps(toolbox: Toolbox, label: str, observation_id: str):
 
 def _without_detection(plan: Plan) -> Plan:
     """The plan's own steps after its observe and detect_grasp steps (the test provides those results)."""
-    return plan.model_copy(update={"steps": [s for s in plan.steps if getattr(s, "save_as", None) not in ("obs", "detect")]})
+    steps = [s for s in plan.steps if getattr(s, "save_as", None) not in ("obs", "detect")]
+    return plan.model_copy(update={"steps": steps})
 
 
 def test_pick_and_lift_retries_a_displaced_grasp_and_holds_the_target(world):

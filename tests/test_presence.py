@@ -102,4 +102,5 @@ def test_eval_absent_and_bench_absent_report_refusals_and_false_picks(tmp_path):
     bench = episodes.run(split="seen", clutter="single", trials=1, variant="cascade", absent=True,
                          out_dir=tmp_path / "b")
     assert bench["trials"] + bench["absent_trials"] + bench["skipped"] == 2
-    assert bench["false_pick_rate"] in (0.0, 1.0) and (tmp_path / "b" / "episodes_cascade_seen_single_absent.json").is_file()
+    assert (bench["false_pick_rate"] in (0.0, 1.0)
+            and (tmp_path / "b" / "episodes_cascade_seen_single_absent.json").is_file())

@@ -47,9 +47,11 @@ def imported_rooms(path: Path) -> set[str]:
     """The rooms of ``maple_agent`` a module imports, anywhere in it."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-        names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+        names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                 else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
         if isinstance(node, ast.ImportFrom) and node.level:
-            names = [".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts[: -node.level]) + "." + (node.module or "")]
+            package = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts[: -node.level])
+            names = [package + "." + (node.module or "")]
         found |= {name.split(".")[1] for name in names if name.startswith("maple_agent.")}
     return found
 

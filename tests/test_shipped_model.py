@@ -66,7 +66,8 @@ def test_the_latency_bench_times_two_pipelines_and_the_two_layouts_rank_the_same
     assert "channels-last" in (tmp_path / "latency.md").read_text()
     ensembling = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False,
                              compare="ensembling")
-    assert set(ensembling["pipelines"]) == {"ensembling", "without geometric types"} and ensembling["baseline"] == "without geometric types"
+    assert (set(ensembling["pipelines"]) == {"ensembling", "without geometric types"}
+            and ensembling["baseline"] == "without geometric types")
     text = latency.run(frames=2, scenes=1, checkpoint=checkpoint_path, out_dir=None, progress=False, compare="text")
     # reading afresh changes nothing
     assert set(text["pipelines"]) == {"warm query", "cold query"} and text["same_top_grasp"] == "2/2"

@@ -11,7 +11,8 @@ from maple_agent.skills.toolbox import Toolbox
 def test_a_short_soak_reports_its_figures_writes_its_files_and_holds_its_descriptors(tmp_path):
     figures = soak.run(episodes=4, out_dir=tmp_path, progress=False)
     assert figures["benchmark"] == "soak" and figures["episodes"] == 4 and figures["baseline_episode"] == 2
-    assert figures["rss_mib_end"] > 0 and figures["rss_mib_baseline"] > 0 and isinstance(figures["rss_growth_pct"], float)
+    assert (figures["rss_mib_end"] > 0 and figures["rss_mib_baseline"] > 0
+            and isinstance(figures["rss_growth_pct"], float))
     written = json.loads((tmp_path / "soak.json").read_text())
     assert written["figures"] == figures and [s["episode"] for s in written["samples"]] == [1, 2, 3, 4]
     # no descriptor kept per episode

@@ -177,7 +177,8 @@ def _numeric_paths(prop: dict) -> list[tuple]:
 
 
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers(-(10**6), 10**6) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12),
+    st.none() | st.booleans() | st.integers(-(10**6), 10**6) | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=12),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
     max_leaves=6,
 )
@@ -227,7 +228,8 @@ def bad_calls(draw):
         args.pop(draw(st.sampled_from(required)), None)
     elif mutation in ("huge", "nan"):
         name, path = draw(st.sampled_from(numeric))
-        value = draw(st.sampled_from([1e308, -1e308, 10**40, math.inf, -math.inf, 1e12])) if mutation == "huge" else math.nan
+        huge = st.sampled_from([1e308, -1e308, 10**40, math.inf, -math.inf, 1e12])
+        value = draw(huge) if mutation == "huge" else math.nan
         if path:
             args[name] = [value, 0.1, 0.0]
         else:
@@ -246,7 +248,8 @@ def bad_calls(draw):
     elif mutation == "hostile_raw":
         return tool.name, draw(st.sampled_from(HOSTILE_RAW))
     elif mutation == "not_object":
-        return tool.name, draw(st.lists(JSON_VALUES, max_size=3) | st.integers() | st.sampled_from(["[1, 2]", "null", "{oops", "3", '"text"']))
+        text = st.sampled_from(["[1, 2]", "null", "{oops", "3", '"text"'])
+        return tool.name, draw(st.lists(JSON_VALUES, max_size=3) | st.integers() | text)
     if draw(st.booleans()):
         return tool.name, json.dumps(args)  # as an LLM might send it (NaN becomes the literal NaN)
     return tool.name, args
@@ -345,7 +348,8 @@ def test_two_toolboxes_of_one_episode_id_never_share_a_handle(world):
         for handle in issued[box]:
             assert re.fullmatch(HANDLE_PATTERNS[handle.split("-", 1)[0]], handle)  # the format the schemas promise
         error = other.call("verify_grasp", {"grasp_id": issued[box][2]})["error"]
-        assert error["kind"] == "unknown_handle" and "another toolbox" in error["message"] and "observe again" in error["hint"]
+        assert (error["kind"] == "unknown_handle" and "another toolbox" in error["message"]
+                and "observe again" in error["hint"])
         error = other.call("detect_grasp", {"query": "the can", "observation_id": issued[box][0]})["error"]
         assert error["kind"] == "unknown_handle"
     assert len({HandleStore("same").token for _ in range(5000)}) == 5000  # never reused in a process
@@ -369,8 +373,10 @@ def test_handles_are_checked_by_kind_and_episode(world):
     with pytest.raises(MapleAgentError, match="obs handle where a mask handle"):
         toolbox.store.mask(obs)  # and the store, for Python callers
     assert toolbox.call("place", {"position": [0.4, 0.1, 0.0]})["error"]["kind"] == "invalid_state"
-    assert toolbox.call("place", {"position": [0.4, 0.1, 0.0], "on_query": "the box"})["error"]["kind"] == "invalid_input"
-    assert toolbox.call("execute_grasp", {"grasp_id": obs.replace("obs-", "grasp-")[:-1] + "99"})["error"]["kind"] == "unknown_handle"
+    assert (toolbox.call("place", {"position": [0.4, 0.1, 0.0], "on_query": "the box"})["error"]["kind"]
+            == "invalid_input")
+    assert (toolbox.call("execute_grasp", {"grasp_id": obs.replace("obs-", "grasp-")[:-1] + "99"})["error"]["kind"]
+            == "unknown_handle")
     with pytest.raises(ToolError) as raised:
         toolbox.lift(height_m=3.0)
     assert raised.value.kind == "invalid_input" and "height_m" in raised.value.message

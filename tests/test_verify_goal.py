@@ -149,11 +149,13 @@ def test_the_cli_exit_code_and_word_follow_the_goal(tmp_path, capsys):
     logs = str(tmp_path / "logs")
 
     code, data = _cli(capsys, "run", str(plan), "--json", "--log-dir", logs)
-    assert code == 0 and data["outcome"] == "success" and data["success"] and data["goal_verified"] is True, data["reason"]
+    assert (code == 0 and data["outcome"] == "success" and data["success"]
+            and data["goal_verified"] is True), data["reason"]
 
     # the case: no red can on the table; whatever is picked must not be reported as success
     code, data = _cli(capsys, "run", str(plan), "--json", "--log-dir", logs, "--var", "query=the red can")
-    assert data["outcome"] in ("failed", "refused") and not data["success"] and code == {"failed": 1, "refused": 3}[data["outcome"]]
+    assert (data["outcome"] in ("failed", "refused") and not data["success"]
+            and code == {"failed": 1, "refused": 3}[data["outcome"]])
     assert data["error"]["kind"] in ("wrong_object", "not_found", "no_grasp"), data["error"]
 
     code = cli.main(["run", str(plan), "--log-dir", logs, "--allow", "observe,zero_shot_grasp"])
