@@ -80,6 +80,9 @@ def synthetic_observation(t: float, shift: int = 0) -> Observation:
 
 SCENE = {"split": "seen", "seed": 7, "objects": []}
 META = {"episode_id": "ep-test", "seed": 7, "scene": SCENE, "plan": {"task": "pick the red box"}, "checkpoint_sha256": None, "versions": {"test": "1"}}
+# the tools' annotations as the registry declares them (tools/*.json)
+_READS, _MOVES = {"reads_only": True, "moves_robot": False, "changes_world": False}, {"reads_only": False, "moves_robot": True, "changes_world": True}
+ANNOTATIONS = {"observe": _READS, "detect_grasp": _READS, "execute_grasp": _MOVES, "verify_grasp": _READS}
 
 
 def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
@@ -88,7 +91,7 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
     rng = np.random.default_rng(0)
 
     def step(number, tool, args, body, attempt=1, parent=None, duration=0.01):
-        recorder.tool_call(number, tool, args, attempt, parent, TOOL_SCHEMA)
+        recorder.tool_call(number, tool, args, attempt, parent, TOOL_SCHEMA, ANNOTATIONS[tool])
         result = body()
         recorder.tool_result(number, tool, result, duration, RESULT_SCHEMA)
         steps.append({"step": number, "tool": tool, "args": args, "attempt": attempt, "parent": parent, "result": result, "duration_s": duration})
@@ -101,8 +104,11 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
         mask = np.zeros((120, 160), np.float32)
         mask[38:62, 30:50] = 0.97
         quality = (mask * 0.8).astype(np.float32)
-        grasps = {"grasps_2d": [[40.0, 50.0, 0.0, 30.0, 8.0, 0.9], [40.0, 48.0, 0.3, 28.0, 8.0, 0.7]], "grasps_6d": [{"position": [0.4, 0.1, 0.03], "quat_wxyz": [0, 1, 0, 0], "width": 0.04, "score": 0.9}]}
-        recorder.perception("mask-0", "overhead", mask, quality, grasps)
+        rows = [[40.0, 50.0, 0.0, 30.0, 8.0, 0.9], [40.0, 48.0, 0.3, 28.0, 8.0, 0.7]]
+        grasps = {"ranked_2d": [dict(zip(("u", "v", "theta", "width", "height", "quality"), row), rank=i) for i, row in enumerate(rows)],
+                  "grasps_6d": [{"position": [0.4, 0.1, 0.03], "quat_wxyz": [0, 1, 0, 0], "width": 0.04, "score": 0.9}]}
+        # the mask's own query and observation
+        recorder.perception("mask-0", "overhead", mask, quality, grasps, "the red box", "obs-0")
         return {"ok": True, "mask_id": "mask-0", "grasps": [{"id": "g0"}, {"id": "g1"}]}
 
     def motion(ok):
@@ -152,7 +158,8 @@ def test_episode_reads_back_step_for_step(episode_file):
     summary = episode.summary()
     assert summary["task"] == "pick the red box" and summary["success"] is True and summary["attempts"] == 2
     assert summary["retries"] == [{"step": 3, "tool": "execute_grasp", "attempt": 2, "after_step": 2, "why": "step 2 execute_grasp: grasp_failed: jaw closed to 0.0 mm"}]
-    assert summary["perception_s"] == pytest.approx(0.07) and summary["motion_s"] == pytest.approx(0.901)
+    # categories from the tools' logged annotations: verify_grasp reads only, so it counts as perception
+    assert summary["perception_s"] == pytest.approx(0.071) and summary["motion_s"] == pytest.approx(0.9)
     assert [line.message for line in episode.logs if line.level == "warning"][0] == "fingers closed on nothing"
 
     # Images come back exactly (PNG and raw float32 are lossless); the mask to 1/255.
@@ -464,8 +471,8 @@ def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path, checkpoi
         recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.01, {})
         recorder.tool_call(1, "detect_grasp", {"observation_id": "obs-0", "query": query}, 1, None, {})
         detection = detector.detect(observation.view("overhead"), query)
-        grasps = {"grasps_2d": [[g.u, g.v, g.theta, g.width, g.height, g.quality] for g in detection.grasps]}
-        recorder.perception("mask-0", "overhead", detection.mask, detection.quality, grasps)
+        grasps = {"ranked_2d": [{"u": g.u, "v": g.v, "theta": g.theta, "width": g.width, "height": g.height, "quality": g.quality} for g in detection.grasps]}
+        recorder.perception("mask-0", "overhead", detection.mask, detection.quality, grasps, query, "obs-0")
         recorder.tool_result(1, "detect_grasp", {"ok": True, "mask_id": "mask-0"}, 0.05, {})
     episode = read_episode(path)
     checks = {c["name"]: c["ok"] for c in run_checks(episode, checkpoint=checkpoint)}

@@ -418,15 +418,16 @@ def test_every_call_and_result_reaches_the_recorder(world, checkpoint_path):
     calls, results = recorder.of("tool_call"), recorder.of("tool_result")
     assert [c[0] for c in calls] == [r[0] for r in results] == [1, 2, 3, 4]
     assert [c[1] for c in calls] == ["observe", "detect_grasp", "lift", "open_gripper"]
-    for (step, name, args, attempt, parent, schema), (_, _, result, duration, result_schema) in zip(calls, results):
+    for (step, name, args, attempt, parent, schema, annotations), (_, _, result, duration, result_schema) in zip(calls, results):
         assert attempt == 1 and parent is None and duration >= 0
         jsonschema.validate(args, {"type": "object"})
         jsonschema.validate(result, result_schema)  # every result matches the schema it is logged with
-        assert schema == REGISTRY.get(name).input_schema
+        assert schema == REGISTRY.get(name).input_schema and annotations == REGISTRY.get(name).annotations.to_dict()
     assert results[2][2]["error"]["kind"] == "invalid_input" and calls[2][2] == {"height_m": "high"}
     assert [o[0] for o in recorder.of("observation")] == [observed["observation_id"]]
     if detected["ok"]:
-        mask_id, camera, mask, quality, grasps = recorder.of("perception")[0]
+        mask_id, camera, mask, quality, grasps, query, observation_id = recorder.of("perception")[0]
+        assert (query, observation_id) == ("Pick up the orange can.", observed["observation_id"])  # the mask's own
         assert mask_id == detected["mask_id"] and mask.shape == (240, 320) and quality.shape == mask.shape
         assert [g["grasp_id"] for g in grasps["grasps_6d"]] == [g["grasp_id"] for g in detected["grasps"]]
         assert grasps["ranked_2d"] and all(toolbox.store.grasp(g["grasp_id"]) for g in detected["grasps"])

@@ -15,15 +15,14 @@ from typing import Any
 import cv2
 import numpy as np
 
+from maple_agent.episode import records_v1
 from maple_agent.episode.mcap_scan import McapContents, ScanReport
 from maple_agent.episode.protobuf import decode_protobuf, raw_image_array
-from maple_agent.episode.recorder import MOTION_TOOLS, PERCEPTION_TOOLS
+from maple_agent.episode.records import FORMAT_VERSION, Grasps, ToolAnnotations
 from maple_agent.errors import ToolInputError
 from maple_agent.types import CameraIntrinsics, CameraView, Grasp2D, Observation, Pose
 
-SUCCESS_KEYS = ("success", "holding", "held", "grasped", "lifted", "verified")
 RESULT_KEYS = ("observation_id", "mask_id", "grasp_id", "object_id", "success", "holding")
-GRASP_2D_KEYS = ("grasps_2d", "2d", "grasps2d", "ranked_2d", "rectangles", "grasps")
 
 
 @dataclass(frozen=True)
@@ -41,14 +40,11 @@ class Step:
     duration_s: float | None
     called_at: float  # unix seconds (the call's log time)
     finished_at: float | None
+    category: str = "other"  # perception, motion or other: from the tool's logged annotations
 
     @property
     def finished(self) -> bool:
         return self.ok is not None
-
-    @property
-    def category(self) -> str:
-        return "perception" if self.tool in PERCEPTION_TOOLS else "motion" if self.tool in MOTION_TOOLS else "other"
 
     @property
     def key(self) -> str:
@@ -101,7 +97,7 @@ class PerceptionRecord:
     observation_id: str | None
     query: str | None
     has_quality: bool
-    grasps: dict
+    grasps: Grasps
     log_time: int
 
 
@@ -133,6 +129,8 @@ class Episode:
     joint_states: list[dict]
     tool_schemas: dict[tuple[str, str], dict]
     contents: McapContents
+    tool_annotations: dict[str, ToolAnnotations] = field(default_factory=dict)
+    format_version: int = FORMAT_VERSION
     orphan_results: list[int] = field(default_factory=list)
     duplicate_steps: list[int] = field(default_factory=list)
     malformed: list[str] = field(default_factory=list)  # records left out, and why
@@ -180,7 +178,7 @@ class Episode:
 
     @property
     def success(self) -> bool | None:
-        """The last ``verify_grasp``'s verdict; without one, whether the last step succeeded."""
+        """The last ``verify_grasp``'s verdict (its output's ``held``); without one, whether the last step succeeded."""
         if not self.steps:
             return None
         verifies = [s for s in self.steps if s.tool == "verify_grasp"]
@@ -188,10 +186,10 @@ class Episode:
             last = verifies[-1]
             if not last.ok:
                 return False
-            for key in SUCCESS_KEYS:
-                if isinstance((last.result or {}).get(key), bool):
-                    return last.result[key]
-            return True
+            if self.format_version < 2:
+                return records_v1.success(last.result)
+            held = (last.result or {}).get("held")
+            return held if isinstance(held, bool) else True
         return bool(self.steps[-1].ok)
 
     @property
@@ -324,31 +322,6 @@ class Episode:
         earlier = [o for o in self.observations if o.log_time <= perception.log_time and perception.camera in o.cameras]
         return earlier[-1] if earlier else None
 
-def grasps_2d(grasps: dict) -> list[Grasp2D]:
-    """Ranked 2D grasps from a logged grasps document: ``[u, v, theta, width, height, quality]``
-    rows (or dicts with those keys) under ``grasps_2d`` (or a similar key)."""
-
-    def parse(items: Any) -> list[Grasp2D] | None:
-        if not isinstance(items, list) or not items:
-            return None
-        out = []
-        for item in items:
-            if isinstance(item, dict) and {"u", "v", "theta", "width", "height"} <= set(item):
-                out.append(Grasp2D(*(float(item[k]) for k in ("u", "v", "theta", "width", "height")), float(item.get("quality", 1.0))))
-            elif isinstance(item, (list, tuple)) and len(item) >= 5 and all(isinstance(x, (int, float)) for x in item[:6]):
-                out.append(Grasp2D(*(float(x) for x in item[:6])))
-            else:
-                return None
-        return out
-
-    if not isinstance(grasps, dict):
-        return parse(grasps) or []
-    for key in GRASP_2D_KEYS:
-        found = parse(grasps.get(key))
-        if found:
-            return found
-    for value in grasps.values():
-        found = parse(value) if isinstance(value, list) else grasps_2d(value) if isinstance(value, dict) else None
-        if found:
-            return found
-    return []
+def grasps_2d(grasps: Grasps) -> list[Grasp2D]:
+    """A logged mask's ranked 2D grasps."""
+    return [Grasp2D(g.u, g.v, g.theta, g.width, g.height, g.quality) for g in grasps.ranked_2d]

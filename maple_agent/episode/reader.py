@@ -10,92 +10,68 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 
-from maple_agent.episode import mcap_format, mcap_scan
+from maple_agent.episode import mcap_format, mcap_scan, records, records_v1
 from maple_agent.episode.logged import Episode, LogLine, ObservationRecord, PerceptionRecord, SimState, Step
 from maple_agent.episode.protobuf import decode_protobuf
 
 LEVEL_NAMES = {0: "unknown", 1: "debug", 2: "info", 3: "warning", 4: "error", 5: "fatal"}
 
 
-class _Malformed(Exception):
-    """A JSON record that parses but lacks a field the reader needs (or has the wrong type)."""
-
-
-def _need(body: Any, key: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
-    """``body[key]`` if it is a ``kind`` (``default`` when absent, if given), else ``_Malformed``."""
-    if not isinstance(body, dict):
-        raise _Malformed(f"the record is a JSON {type(body).__name__}, not an object")
-    if key not in body:
-        if default is not ...:
-            return default
-        raise _Malformed(f"it has no {key!r}")
-    value = body[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
-        raise _Malformed(f"its {key!r} is {type(value).__name__}, not {' or '.join(k.__name__ for k in kinds)}")
+def _plain(value: Any) -> Any:
+    """Nested records as the dicts they were written as (format-1 records hold dicts already)."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(by_alias=True)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
     return value
 
 
-_NUMBER = (int, float)
-_OPTIONAL_INT = (int, type(None))
+def _observation(record: records.ObservationRecord, log_time: int) -> ObservationRecord:
+    return ObservationRecord(record.observation_id, record.index, record.step, float(record.time), tuple(record.cameras), _plain(record.poses),
+                             _plain(record.intrinsics), tuple(float(v) for v in record.joint_positions), float(record.jaw_width), log_time)
 
 
-def _call(body: Any) -> dict:
-    return {
-        "step": _need(body, "step", int),
-        "tool": _need(body, "tool", str),
-        "attempt": _need(body, "attempt", int, 1),
-        "parent": _need(body, "parent", _OPTIONAL_INT, None),
-        "args": _need(body, "args", dict, {}),
-    }
+def _perception(record: records.PerceptionRecord, log_time: int) -> PerceptionRecord:
+    return PerceptionRecord(record.mask_id, record.index, record.camera, record.step, record.observation_id, record.query, record.has_quality,
+                            record.grasps, log_time)
 
 
-def _result(body: Any) -> dict:
-    return {
-        "step": _need(body, "step", int),
-        "ok": _need(body, "ok", bool),
-        "result": _need(body, "result", (dict, type(None)), None),
-        "error": _need(body, "error", (dict, type(None)), None),
-        "duration_s": _need(body, "duration_s", (*_NUMBER, type(None)), None),
-    }
+def _sim_state(record: records.SimStateRecord, log_time: int) -> SimState:
+    state = np.frombuffer(base64.b64decode(record.data, validate=True), dtype=np.dtype(record.dtype)).copy()
+    return SimState(float(record.sim_time), record.step, record.spec, state, log_time)
 
 
-def _observation(body: Any, log_time: int) -> ObservationRecord:
-    cameras = tuple(_need(body, "cameras", list))
-    if not all(isinstance(c, str) for c in cameras):
-        raise _Malformed("its 'cameras' are not all strings")
-    return ObservationRecord(
-        _need(body, "observation_id", str), _need(body, "index", int), _need(body, "step", _OPTIONAL_INT, None),
-        float(_need(body, "time", _NUMBER)), cameras, _need(body, "poses", dict), _need(body, "intrinsics", dict),
-        tuple(float(v) for v in _need(body, "joint_positions", list)), float(_need(body, "jaw_width", _NUMBER)), log_time,
-    )
-
-
-def _perception(body: Any, log_time: int) -> PerceptionRecord:
-    return PerceptionRecord(
-        _need(body, "mask_id", str), _need(body, "index", int), _need(body, "camera", str), _need(body, "step", _OPTIONAL_INT, None),
-        _need(body, "observation_id", (str, type(None)), None), _need(body, "query", (str, type(None)), None),
-        _need(body, "has_quality", bool), _need(body, "grasps", (dict, list)), log_time,
-    )
-
-
-def _sim_state(body: Any, log_time: int) -> SimState:
-    data = base64.b64decode(_need(body, "data", str), validate=True)
-    state = np.frombuffer(data, dtype=np.dtype(_need(body, "dtype", str, "<f8"))).copy()
-    return SimState(float(_need(body, "sim_time", _NUMBER)), _need(body, "step", _OPTIONAL_INT, None), _need(body, "spec", str), state, log_time)
+def format_version(contents: mcap_scan.McapContents) -> int:
+    """The log's format: its meta's ``recorder.version``, else its header's library; 1 when it says none."""
+    for message in contents.messages:
+        channel = contents.channels.get(message.channel_id)
+        if channel is not None and channel.topic == "/episode/meta":
+            try:
+                version = json.loads(message.data).get("recorder", {}).get("version")
+            except (ValueError, RecursionError, AttributeError):
+                break
+            if isinstance(version, int) and not isinstance(version, bool):
+                return version
+            break
+    found = re.fullmatch(r"maple-agent recorder v(\d+)", contents.report.library or "")
+    return int(found.group(1)) if found else 1
 
 
 @dataclass
 class _Parts:
     """What one pass over the messages collects, by channel."""
 
+    version: int
     meta: dict = field(default_factory=dict)
+    annotations: dict[str, records.ToolAnnotations] = field(default_factory=dict)
     calls: dict[int, tuple[dict, int]] = field(default_factory=dict)
     results: dict[int, tuple[dict, int]] = field(default_factory=dict)
     duplicates: list[int] = field(default_factory=list)
@@ -111,35 +87,52 @@ class _Parts:
 
     def take_json(self, topic: str, message: mcap_format.Message) -> None:
         try:
-            body = json.loads(message.data)
-        except (ValueError, RecursionError):
+            if self.version >= 2:
+                record = records.parse(topic, message.data) if topic in records.CHANNELS else None
+            else:
+                try:
+                    body = json.loads(message.data)
+                except (ValueError, RecursionError):
+                    return  # reported by the schema check
+                record = records_v1.parse(topic, body)
+        except records.NotJson:
             return  # reported by the schema check
+        except ValueError as error:  # RecordError; bad base64
+            self.malformed.append(f"{topic} #{message.sequence}: {error}; left out")
+            return
         try:
-            self._take_body(topic, body, message.log_time)
-        except (_Malformed, ValueError, TypeError) as error:  # ValueError: bad base64 or dtype
+            if record is not None:
+                self._take_record(topic, record, message.log_time)
+        except (ValueError, TypeError) as error:  # bad base64 or dtype
             self.malformed.append(f"{topic} #{message.sequence}: {error}; left out")
 
-    def _take_body(self, topic: str, body: Any, log_time: int) -> None:
+    def _take_record(self, topic: str, record: Any, log_time: int) -> None:
         if topic == "/episode/meta":
-            self.meta = body if isinstance(body, dict) else self.meta
+            self.meta = _plain(record)
         elif topic == "/tool/schema":
-            self.schemas[(_need(body, "tool", str), _need(body, "direction", str))] = _need(body, "schema", dict)
+            self.schemas[(record.tool, record.direction)] = record.schema_
+            if record.direction == "call" and record.annotations is not None:
+                self.annotations[record.tool] = record.annotations
         elif topic == "/tool/call":
-            call = _call(body)
-            if call["step"] in self.calls:
-                self.duplicates.append(call["step"])
-            self.calls[call["step"]] = (call, log_time)
+            if record.step in self.calls:
+                self.duplicates.append(record.step)
+            self.calls[record.step] = (record, log_time)
         elif topic == "/tool/result":
-            result = _result(body)
-            self.results[result["step"]] = (result, log_time)
+            self.results[record.step] = (record, log_time)
         elif topic == "/episode/observation":
-            self.observations.append(_observation(body, log_time))
+            self.observations.append(_observation(record, log_time))
         elif topic == "/perception/grasps":
-            self.perceptions.append(_perception(body, log_time))
+            self.perceptions.append(_perception(record, log_time))
         elif topic == "/sim/state":
-            self.states.append(_sim_state(body, log_time))
-        elif topic == "/robot/joints" and isinstance(body, dict):
-            self.joints.append({"log_time": log_time, **body})
+            self.states.append(_sim_state(record, log_time))
+        elif topic == "/robot/joints":
+            self.joints.append({"log_time": log_time, **_plain(record)})
+
+    def category(self, tool: str) -> str:
+        if self.version < 2:
+            return records_v1.category(tool)
+        annotations = self.annotations.get(tool)
+        return annotations.category if annotations is not None else "other"
 
     def take_log(self, schema: mcap_format.Schema | None, message: mcap_format.Message) -> None:
         self.log_schema = self.log_schema or schema
@@ -157,19 +150,21 @@ class _Parts:
         for number in sorted(self.calls):
             call, called_at = self.calls[number]
             result, finished_at = self.results.get(number, (None, None))
+            error = None if result is None or result.error is None else result.error.model_dump(exclude_none=True)
             steps.append(
                 Step(
                     step=number,
-                    tool=call["tool"],
-                    attempt=call["attempt"],
-                    parent=call["parent"],
-                    args=call["args"],
-                    ok=None if result is None else result["ok"],
-                    result=None if result is None else result["result"],
-                    error=None if result is None else result["error"],
-                    duration_s=None if result is None else result["duration_s"],
+                    tool=call.tool,
+                    attempt=call.attempt,
+                    parent=call.parent,
+                    args=call.args,
+                    ok=None if result is None else result.ok,
+                    result=None if result is None else result.result,
+                    error=error,
+                    duration_s=None if result is None else result.duration_s,
                     called_at=called_at / 1e9,
                     finished_at=None if finished_at is None else finished_at / 1e9,
+                    category=self.category(call.tool),
                 )
             )
         return steps
@@ -183,7 +178,7 @@ def read_episode(path: str | Path) -> Episode:
     on what a valid MCAP file holds."""
     path = Path(path)
     contents = mcap_scan.read(path)
-    parts = _Parts()
+    parts = _Parts(format_version(contents))
     for message in contents.messages:
         channel = contents.channels.get(message.channel_id)
         if channel is None:
@@ -204,6 +199,8 @@ def read_episode(path: str | Path) -> Episode:
         sim_states=parts.states,
         joint_states=parts.joints,
         tool_schemas=parts.schemas,
+        tool_annotations=parts.annotations,
+        format_version=parts.version,
         contents=contents,
         orphan_results=sorted(set(parts.results) - set(parts.calls)),
         duplicate_steps=parts.duplicates,

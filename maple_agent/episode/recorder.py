@@ -17,12 +17,8 @@ episode into one MCAP file that Foxglove opens as is (figures: ``maple-agent ben
   chunk, so a killed process loses at most the step in flight; ``audit --recover`` indexes
   such a file.
 
-Channels: ``/episode/meta``, ``/tool/schema``, ``/tool/call``, ``/tool/result``,
-``/episode/observation``, ``/perception/grasps``, ``/robot/joints``, ``/sim/state`` (json);
-``/camera/<name>/image`` (CompressedImage png), ``…/depth`` (RawImage 32FC1),
-``…/instances`` (RawImage mono8/16UC1), ``…/calibration`` (CameraCalibration),
-``/perception/mask`` (mono8), ``/perception/quality`` (32FC1), ``/tf`` (FrameTransforms),
-``/log`` (foxglove.Log); their schemas are in ``channels``.
+Channels: the JSON ones write the records of ``records`` and nothing else; images, masks,
+``/tf`` and ``/log`` are foxglove protobuf (``channels``).
 """
 
 from __future__ import annotations
@@ -50,6 +46,8 @@ from mcap.writer import CompressionType, Writer
 from maple_agent.episode.channels import FOXGLOVE_TYPES, JSON_SCHEMAS
 from maple_agent.episode.encoding import fox_stamp, inline_refs, mask_to_mono8, pose_values, raw_image, to_json, transform, transform_values, view_dict
 from maple_agent.episode.feeding import caller_source, claim_log_file
+from maple_agent.episode.records import FORMAT_VERSION, EpisodeMeta, ObservationRecord, PerceptionRecord, Record, RecordError, SimStateRecord
+from maple_agent.episode.records import ToolCall, ToolResult, ToolSchema, build
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import Observation, Pose
 
@@ -57,7 +55,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     import foxglove.messages as fox
 
-RECORDER_VERSION = 1
+RECORDER_VERSION = FORMAT_VERSION
 PNG_LEVEL = 1
 # No PNG row filter: on flat-shaded renders it is ~2x faster than the adaptive filters and
 # the files come out no bigger (measured: 1.2 ms / 16.8 KB against 2.8 ms / 21.1 KB at 320x240).
@@ -70,9 +68,6 @@ ROBOT_BATCH = 256  # robot states serialised in one go at the latest
 FRAME_TOLERANCE = 1e-5  # m and quaternion units: a frame that moved less is not sent again on /tf
 SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
 SIM_STATE_SPEC = "mjSTATE_INTEGRATION"
-PERCEPTION_TOOLS = ("observe", "segment_target", "detect_grasp", "grasp_6dof", "ensemble_masks", "zero_shot_grasp")
-MOTION_TOOLS = ("execute_grasp", "lift", "place", "move_home", "open_gripper", "verify_grasp")
-QUERY_KEYS = ("query", "expression", "text", "target", "instruction", "description")
 LOG_LEVELS = {"debug": fox.LogLevel.Debug, "info": fox.LogLevel.Info, "warning": fox.LogLevel.Warning, "error": fox.LogLevel.Error}
 
 
@@ -127,7 +122,6 @@ class EpisodeRecorder:
         self._closed = False
         self._broken: BaseException | None = None
         self._step: int | None = None
-        self._step_args: dict = {}
         self._observations = 0
         self._perceptions = 0
         self._last_state: tuple | None = None  # (sim time, step) of the last sim state written
@@ -147,13 +141,15 @@ class EpisodeRecorder:
         _OPEN.add(self)
 
     # -- the contract ---------------------------------------------------------------------
-    def tool_call(self, step: int, name: str, args: dict, attempt: int, parent: int | None, schema: dict) -> None:
+    def tool_call(self, step: int, name: str, args: dict, attempt: int, parent: int | None, schema: dict,
+                  annotations: dict | None = None) -> None:
+        """``annotations``: the tool's (``Annotations.to_dict()``), logged with its schema."""
         with self._guard():
             now = self._now()
-            self._step, self._step_args = int(step), dict(args or {})
-            self._tool_schema(now, name, "call", schema)
-            body = {"step": int(step), "tool": name, "attempt": int(attempt), "parent": None if parent is None else int(parent), "args": args or {}}
-            self._emit("/tool/call", now, to_json(body), int(step))
+            record = build(ToolCall, step=int(step), tool=name, attempt=int(attempt), parent=None if parent is None else int(parent), args=args or {})
+            self._step = record.step
+            self._tool_schema(now, name, "call", schema, annotations)
+            self._emit("/tool/call", now, _json(record), record.step)
             if int(attempt) > 1:
                 self._log(now, "info", f"step {step}: {name} attempt {attempt} (retry of step {parent})")
 
@@ -164,9 +160,9 @@ class EpisodeRecorder:
             result = dict(result or {})
             error = result.get("error") if isinstance(result.get("error"), dict) else None
             ok = bool(result.get("ok", error is None))
+            record = build(ToolResult, step=int(step), tool=name, ok=ok, result=result, error=error, duration_s=float(duration_s))
             self._tool_schema(now, name, "result", schema)
-            body = {"step": int(step), "tool": name, "ok": ok, "result": result, "error": error, "duration_s": float(duration_s)}
-            self._emit("/tool/result", now, to_json(body), int(step))
+            self._emit("/tool/result", now, _json(record), record.step)
             self._drain(block=True)
             self._writer.flush()
 
@@ -190,44 +186,38 @@ class EpisodeRecorder:
                 else:
                     instances = raw_image(now, name, ids.clip(0, 65535).astype("<u2"), "16UC1")
                 views[name] = (depth, instances, view.intrinsics, view.pose)
-            body = {
-                "observation_id": str(observation_id),
-                "index": index,
-                "step": self._step,
-                "time": float(observation.time),
-                "cameras": list(views),
-                "poses": {n: view_dict(v.pose) for n, v in observation.views.items()},
-                "intrinsics": {n: dataclasses.asdict(v.intrinsics) for n, v in observation.views.items()},
-                "joint_positions": np.asarray(observation.joint_positions, float).tolist(),
-                "jaw_width": float(observation.jaw_width),
-            }
-            self._emit("/episode/observation", now, to_json(body), index)
+            record = build(
+                ObservationRecord,
+                observation_id=str(observation_id),
+                index=index,
+                step=self._step,
+                time=float(observation.time),
+                cameras=list(views),
+                poses={n: view_dict(v.pose) for n, v in observation.views.items()},
+                intrinsics={n: dataclasses.asdict(v.intrinsics) for n, v in observation.views.items()},
+                joint_positions=np.asarray(observation.joint_positions, float).tolist(),
+                jaw_width=float(observation.jaw_width),
+            )
+            self._emit("/episode/observation", now, _json(record), index)
             self._backlog.append(("observation", now, index, views, pngs))
             if sum(1 for item in self._backlog if item[0] == "observation") > MAX_PENDING_OBSERVATIONS:
                 self._drain(block=True)  # backpressure: never more than a few frames in memory
 
-    def perception(self, mask_id: str, camera: str, mask: np.ndarray, quality: np.ndarray | None, grasps: dict) -> None:
+    def perception(self, mask_id: str, camera: str, mask: np.ndarray, quality: np.ndarray | None, grasps: dict,
+                   query: str | None = None, observation_id: str | None = None) -> None:
+        """A mask, its quality map and its grasps (a ``records.Grasps``); ``query`` and
+        ``observation_id`` are the mask's own (``MaskRecord``), the grasps' query by default."""
         with self._guard():
             now = self._now()
+            record = build(PerceptionRecord, mask_id=str(mask_id), index=self._perceptions, camera=str(camera), step=self._step,
+                           observation_id=observation_id, query=query if query is not None else (grasps or {}).get("query"),
+                           has_quality=quality is not None, grasps=grasps or {})
             index = self._perceptions
             self._perceptions += 1
-            args = self._step_args
-            query = next((args[k] for k in QUERY_KEYS if isinstance(args.get(k), str)), None)
-            observation_id = args.get("observation_id") if isinstance(args.get("observation_id"), str) else None
-            body = {
-                "mask_id": str(mask_id),
-                "index": index,
-                "camera": str(camera),
-                "step": self._step,
-                "observation_id": observation_id,
-                "query": query,
-                "has_quality": quality is not None,
-                "grasps": grasps or {},
-            }
             self._emit("/perception/mask", now, raw_image(now, str(camera), mask_to_mono8(mask), "mono8"), index)
             if quality is not None:
                 self._emit("/perception/quality", now, raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
-            self._emit("/perception/grasps", now, to_json(body), index)
+            self._emit("/perception/grasps", now, _json(record), index)
 
     def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
         """Joint positions, frames (``Pose``, or ``(position, quat_wxyz)``, cheaper to build)
@@ -354,6 +344,8 @@ class EpisodeRecorder:
             try:
                 self._drain(block=False)
                 yield
+            except RecordError as error:  # refused before anything was written: the log goes on
+                raise RecorderError(f"not a valid log record: {error}") from None
             except RecorderError as error:
                 self._broken = error
                 raise
@@ -382,7 +374,10 @@ class EpisodeRecorder:
             "sim_state": SIM_STATE_SPEC,
             "compression": "zstd",
         }
-        return json.loads(to_json(meta))
+        try:
+            return build(EpisodeMeta, **json.loads(to_json(meta))).model_dump()
+        except RecordError as error:
+            raise RecorderError(f"the episode's meta is not an EpisodeMeta: {error}") from None
 
     def _now(self) -> int:
         """Wall-clock ns, strictly increasing across all calls (one clock for all channels)."""
@@ -397,12 +392,13 @@ class EpisodeRecorder:
             raise RecorderError("PNG encoding failed")
         return png.tobytes()
 
-    def _tool_schema(self, now: int, tool: str, direction: str, schema: dict | None) -> None:
+    def _tool_schema(self, now: int, tool: str, direction: str, schema: dict | None, annotations: dict | None = None) -> None:
         inlined = inline_refs(schema or {})
-        encoded = to_json(inlined)
+        encoded = to_json([inlined, annotations])
         if self._tool_schemas.get((tool, direction)) != encoded:
             self._tool_schemas[(tool, direction)] = encoded
-            self._emit("/tool/schema", now, to_json({"tool": tool, "direction": direction, "schema": inlined}), 0)
+            record = build(ToolSchema, tool=tool, direction=direction, schema=inlined, annotations=annotations)
+            self._emit("/tool/schema", now, _json(record), 0)
 
     def _log(self, log_time: int, level: str, message: str, source: tuple[str, int] | None = None) -> None:
         """``source``: where the line was logged; the recorder's own lines name their line here."""
@@ -415,15 +411,9 @@ class EpisodeRecorder:
     def _write_state(self, state: tuple) -> None:
         log_time, sim_time, step, array = state
         self._last_state = (sim_time, step)
-        body = {
-            "sim_time": sim_time,
-            "step": step,
-            "spec": SIM_STATE_SPEC,
-            "size": int(array.size),
-            "dtype": "<f8",
-            "data": base64.b64encode(array.tobytes()).decode(),
-        }
-        self._emit_robot("/sim/state", log_time, to_json(body))
+        record = build(SimStateRecord, sim_time=sim_time, step=step, spec=SIM_STATE_SPEC, size=int(array.size), dtype="<f8",
+                       data=base64.b64encode(array.tobytes()).decode())
+        self._emit_robot("/sim/state", log_time, _json(record))
 
     def _emit(self, topic: str, log_time: int, data: bytes, sequence: int | None = None) -> None:
         """Any message but the robot's: queued robot states and the latest sim state go first."""
@@ -498,3 +488,8 @@ class EpisodeRecorder:
             self._add(f"/camera/{name}/calibration", log_time, calibration.encode(), index)
             transforms.append(transform(stamp, name, pose))
         self._add("/tf", log_time, fox.FrameTransforms(transforms=transforms).encode())
+
+
+def _json(record: Record) -> bytes:
+    """A record as the log's JSON (field aliases, non-finite floats as strings, as ``to_json``)."""
+    return to_json(record.model_dump(by_alias=True))

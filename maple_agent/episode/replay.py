@@ -178,7 +178,7 @@ def _rerun(episode: Episode, detector, perception: PerceptionRecord) -> dict:
     if not perception.query or record is None:
         entry["note"] = "no query or observation recorded for this mask: skipped"
         return entry
-    source = perception.grasps.get("source", "maplegrasp") if isinstance(perception.grasps, dict) else "maplegrasp"
+    source = perception.grasps.source or "maplegrasp"
     if source != "maplegrasp":
         entry["note"] = f"mask from the {source} source: replay re-runs MapleGrasp alone; skipped"
         return entry

@@ -183,8 +183,9 @@ class ProcessRecorder:
     def writer_pid(self) -> int:
         return self._writer.pid
 
-    def tool_call(self, step: int, name: str, args: dict, attempt: int, parent: int | None, schema: dict) -> None:
-        self._queue("tool_call", (step, name, args, attempt, parent, schema))
+    def tool_call(self, step: int, name: str, args: dict, attempt: int, parent: int | None, schema: dict,
+                  annotations: dict | None = None) -> None:
+        self._queue("tool_call", (step, name, args, attempt, parent, schema, annotations))
 
     def tool_result(self, step: int, name: str, result: dict, duration_s: float, schema: dict) -> None:
         """Hand the step over and wait until it is in the file: after this, no kill loses it."""
@@ -204,8 +205,9 @@ class ProcessRecorder:
         self._queue("observation", (observation_id, _narrow_instance_ids(observation)))
         self._send()  # now, so the writer encodes its PNGs while the step goes on
 
-    def perception(self, mask_id: str, camera: str, mask: np.ndarray, quality: np.ndarray | None, grasps: dict) -> None:
-        self._queue("perception", (mask_id, camera, mask, quality, grasps))
+    def perception(self, mask_id: str, camera: str, mask: np.ndarray, quality: np.ndarray | None, grasps: dict,
+                   query: str | None = None, observation_id: str | None = None) -> None:
+        self._queue("perception", (mask_id, camera, mask, quality, grasps, query, observation_id))
 
     def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
         """The hot path (10 calls per sim second): every number goes as one float64 buffer,

@@ -280,7 +280,7 @@ class Toolbox:
             self._robot_state()  # the exact state of what the cameras saw, logged before it, for replay
             self._record("observation", handle, value)
         elif kind == "mask":
-            self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps)
+            self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps, value.query, value.observation_id)
 
     def _robot_state(self) -> None:
         self._record("robot_state", *self.world.snapshot())
@@ -330,7 +330,8 @@ class Toolbox:
         input_schema = skill.input_schema if skill else UNKNOWN_TOOL_SCHEMA
         result_schema = skill.result_schema if skill else ERROR_RESULT_SCHEMA
         logged_args, logged_name = _logged_args(args), _logged_name(name)
-        self._record("tool_call", step, logged_name, logged_args, attempt, parent, input_schema)
+        annotations = skill.annotations.to_dict() if skill else None
+        self._record("tool_call", step, logged_name, logged_args, attempt, parent, input_schema, annotations)
         start = time.perf_counter()
         if skill is not None:
             result = skill.run(self.context, args)
