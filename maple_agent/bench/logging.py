@@ -304,10 +304,10 @@ def run_logging_bench(
         writers = {writer: _overhead(rows, writer) for writer in WRITERS}
         observation_mb = round(_observation_size(world, folder), 4)  # before the reads, as it always ran
         throughput = _throughput(rows)
+        without = [r["wall_s"] for r in rows if r["writer"] == "none"]
+        process_ratio = writers["process"]["overhead_fraction"] / max(writers["in-process"]["overhead_fraction"], 1e-9)
         figures = {
-            "benchmark": "logging",
-            "episodes": episodes,
-            "repeats": repeats,
+            "benchmark": "logging", "episodes": episodes, "repeats": repeats,
             "image_size": list(image_size),
             "objects": n_objects,
             "perception": perception,
@@ -315,10 +315,8 @@ def run_logging_bench(
             "writer": WRITERS[0],
             **writers[WRITERS[0]],
             "writers": writers,
-            "process_vs_in_process_overhead": round(writers["process"]["overhead_fraction"]
-                                                    / max(writers["in-process"]["overhead_fraction"], 1e-9), 3),
-            "episode_wall_s_without_median": round(float(np.median([r["wall_s"] for r in rows
-                                                                    if r["writer"] == "none"])), 3),
+            "process_vs_in_process_overhead": round(process_ratio, 3),
+            "episode_wall_s_without_median": round(float(np.median(without)), 3),
             "episode_sim_s": round(float(np.mean([r["sim_s"] for r in rows if r["writer"] == WRITERS[0]])), 2),
             "goal_fraction": GOAL_FRACTION,
             "mb_per_episode": throughput.pop("mb_per_episode"),

@@ -146,12 +146,10 @@ def oracle_grasps(
     tilts = [tilt, -tilt] if np.linalg.norm(center[:2]) > NEAR else [-tilt, tilt]
     grasps = []
     placed = [(closing if closing @ preferred >= 0 else -closing, width) for closing, width in zip(closings, widths)]
-    # each with the direction it may slide
-    placed = [(closing, np.cross(closing, DOWN), width) for closing, width in placed]
+    placed = [(closing, np.cross(closing, DOWN), width) for closing, width in placed]  # with the way each may slide
     shifted = [(shift, closing, along, width) for closing, along, width in placed
                for shift in _slides(obj, up_axis, along, slides)]
-    # every centre grasp before any slid one
-    for shift, closing, along, width in sorted(shifted, key=lambda item: abs(item[0])):
+    for shift, closing, along, width in sorted(shifted, key=lambda item: abs(item[0])):  # centres before slid ones
         for signed_tilt in tilts[: 2 if tilt else 1]:
             score = 1.0 - 0.05 * len(grasps)
             pose = grasp_frame(center + shift * along, closing, signed_tilt)
