@@ -8,6 +8,13 @@ as typed steps). They are imported on first use, so ``import maple_agent`` stays
 import importlib as _importlib
 import os as _os
 import sys as _sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # what type checkers and IDEs see; at run time __getattr__ imports them
+    from maple_agent.agent.runner import run_plan as run_plan
+    from maple_agent.episode.reader import read_episode as read_episode
+    from maple_agent.skills.toolbox import Toolbox as Toolbox
+    from maple_agent.world.world import World as World
 
 # Offscreen rendering needs a headless OpenGL: EGL (Mesa works on plain CPUs). MuJoCo reads
 # this when it is first imported, so it is set here, before any room imports mujoco.
