@@ -130,8 +130,8 @@ class McpToolbox:
                     time.sleep(max(0.0, (world.time - start) / pace - (time.perf_counter() - wall_start)))
                 if cancel.is_set():
                     world.command_arm(world.arm_q())  # hold where it is
-                    raise Cancelled(f"{params.name} was cancelled by the client after {world.time - start:.2f} s of "
-                                    "motion")
+                    raise Cancelled(f"{params.name} was cancelled by the client "
+                                    f"after {world.time - start:.2f} s of motion")
                 if world.time - last[0] >= PROGRESS_PERIOD:
                     last[0] = world.time
                     where = [round(float(x), 3) for x in world.tcp_pose().position]

@@ -60,8 +60,8 @@ def pipelines(compare: str, checkpoint: str | None = None) -> tuple[dict[str, De
         detector = MapleDetector(checkpoint)
         encoder = getattr(detector.reader, "encoder", None)
         if encoder is None:
-            raise ToolInputError("--compare text needs a checkpoint that reads with the pretrained encoder; this one "
-                                 "has its own word branch")
+            raise ToolInputError("--compare text needs a checkpoint that reads with the pretrained encoder; "
+                                 "this one has its own word branch")
 
         def cold(view: CameraView, query: str) -> Detection:
             encoder.forget()

@@ -92,8 +92,8 @@ def write_report(out_dir: Path, figures: dict, rows: list[dict]) -> None:
 
 def _tables(figures: dict, rows: list[dict]) -> str:
     lines = [
-        "| seed | repeat | writer | wall s | sim s | steps | on caller's thread s | writer's CPU off the thread s | MB "
-        "|",
+        "| seed | repeat | writer | wall s | sim s | steps | on caller's thread s "
+        "| writer's CPU off the thread s | MB |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -103,8 +103,8 @@ def _tables(figures: dict, rows: list[dict]) -> str:
         )
     lines += [
         "",
-        f"| writer | overhead, median of {figures['overhead_pairs']} pairs (90 % interval) | mean | on the control "
-        "loop's thread | recorder calls alone | CPU off the thread |",
+        f"| writer | overhead, median of {figures['overhead_pairs']} pairs (90 % interval) | mean "
+        "| on the control loop's thread | recorder calls alone | CPU off the thread |",
         "|---|---|---|---|---|---|",
     ]
     for name, w in figures["writers"].items():

@@ -159,14 +159,13 @@ def write_report(out: Path, figures: dict, samples: list[Sample]) -> None:
              f"| {f['episodes']}, one episode each end | {f['rss_mib_baseline']:.1f} | {f['rss_mib_end']:.1f} | "
              f"{f['rss_growth_pct']:+.2f} % | | {f['fds_first']} → {f['fds_last']} |",
              f"| {f['episodes']}, medians of {WINDOW} episodes about each | {f['rss_mib_baseline_median']:.1f} | "
-             f"{f['rss_mib_end_median']:.1f} | "
-             f"{f['rss_growth_pct_median']:+.2f} % | ≤ {GOAL_GROWTH_PCT:.0f} % "
+             f"{f['rss_mib_end_median']:.1f} | {f['rss_growth_pct_median']:+.2f} % | ≤ {GOAL_GROWTH_PCT:.0f} % "
              f"({'met' if f['meets_goal'] else 'not met'}) | max {f['fds_max']} |",
              "",
-             f"Shipped pick plan, seeded scenes of {f['n_objects']} objects (seed {f['seed']}), one process, logs "
-             "written; "
-             f"{f['successes']} picks succeeded, {f['skipped']} skipped. RSS is VmRSS after each episode, its Toolbox "
-             "let go."]
+             f"Shipped pick plan, seeded scenes of {f['n_objects']} objects (seed {f['seed']}), one process, "
+             "logs written; "
+             f"{f['successes']} picks succeeded, {f['skipped']} skipped. "
+             "RSS is VmRSS after each episode, its Toolbox let go."]
     (out / "soak.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     fig, (ax, fds) = plt.subplots(2, 1, figsize=(6.5, 4.2), sharex=True, height_ratios=(3, 1))
     episodes = [s.episode for s in samples]

@@ -122,11 +122,11 @@ class Description:
         if self.novel and (self.noun is not None or self.shape is not None):
             raise ToolInputError("a novel object has no category noun or shape word")
         if self.noun is None and self.colour is None and self.shape is None and not (self.novel and self.size):
-            raise ToolInputError("a generic head ('object') needs a colour or a shape word (a novel object's: or a "
-                                 "size)")
+            raise ToolInputError("a generic head ('object') needs a colour or a shape word "
+                                 "(a novel object's: or a size)")
         if self.size is not None and (self.size not in SIZE_WORDS or (self.noun is None and not self.novel)):
-            raise ToolInputError(f"size must be one of {SIZE_WORDS} and needs a category noun or a novel object, got "
-                                 f"{self.size!r}")
+            raise ToolInputError(f"size must be one of {SIZE_WORDS} and needs a category noun or a novel object, "
+                                 f"got {self.size!r}")
         if self.relation is not None and self.relation not in RELATIONS:
             raise ToolInputError(f"unknown relation {self.relation!r}; choose one of {', '.join(RELATIONS)}")
         wanted = 2 if self.relation == "between" else 1 if self.relation in ANCHORED else 0
