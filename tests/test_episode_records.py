@@ -59,7 +59,11 @@ def test_annotations_are_logged_with_the_schema_and_give_the_categories(v2_log):
     assert episode.format_version == 2
     assert episode.tool_annotations["execute_grasp"].moves_robot and episode.tool_annotations["verify_grasp"].reads_only
     assert {s.tool: s.category for s in episode.steps} == {
-        "observe": "perception", "detect_grasp": "perception", "execute_grasp": "motion", "verify_grasp": "perception"}
+        "observe": "perception",
+        "detect_grasp": "perception",
+        "execute_grasp": "motion",
+        "verify_grasp": "perception",
+    }
 
 
 def test_the_writer_refuses_what_is_not_a_record_and_the_log_goes_on(tmp_path):
@@ -82,7 +86,12 @@ def test_a_format_1_log_reads_as_it_did(tmp_path, capsys):
     episode = read_episode(V1_LOG)
     assert episode.format_version == 1 and episode.meta["recorder"]["version"] == 1 and not episode.malformed
     summary = episode.summary()
-    assert (summary["task"], summary["success"], summary["attempts"], summary["steps"]) == ("pick the red box", True, 2, 7)
+    assert (summary["task"], summary["success"], summary["attempts"], summary["steps"]) == (
+        "pick the red box",
+        True,
+        2,
+        7,
+    )
     # format 1's categories were name lists: verify_grasp was motion, put_back other
     assert (summary["perception_s"], summary["motion_s"], summary["other_s"]) == (0.09, 0.901, 0.3)
     first, second = episode.perceptions
@@ -104,11 +113,20 @@ def test_a_format_2_record_missing_a_field_is_left_out_and_named(tmp_path):
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start(library="maple-agent recorder v2")
-        for topic, body in (("/tool/call", {"tool": "observe", "attempt": 1, "parent": None, "args": {}}),
-                            ("/tool/result", {"step": "0", "tool": "observe", "ok": True, "result": {}, "error": None, "duration_s": 0.0})):
+        for topic, body in (
+            ("/tool/call", {"tool": "observe", "attempt": 1, "parent": None, "args": {}}),
+            (
+                "/tool/result",
+                {"step": "0", "tool": "observe", "ok": True, "result": {}, "error": None, "duration_s": 0.0},
+            ),
+        ):
             name, schema = JSON_SCHEMAS[topic]
-            channel = writer.register_channel(topic, "json", writer.register_schema(name, "jsonschema", json.dumps(schema).encode()))
-            writer.add_message(channel, log_time=1_700_000_000_000_000_000, data=json.dumps(body).encode(), publish_time=0)
+            channel = writer.register_channel(
+                topic, "json", writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            )
+            writer.add_message(
+                channel, log_time=1_700_000_000_000_000_000, data=json.dumps(body).encode(), publish_time=0
+            )
         writer.finish()
     episode = read_episode(path)
     assert episode.format_version == 2 and episode.steps == [] and len(episode.malformed) == 2

@@ -20,10 +20,13 @@ with warnings.catch_warnings():
 def record_schema(name: str, model: type[Record]) -> dict:
     """The record's JSON Schema as the log registers it: $ref-free, its docstring the description."""
     schema = inline_refs(model.model_json_schema(mode="serialization", by_alias=True))
-    return {"title": name, "description": " ".join((model.__doc__ or "").split()), **{k: v for k, v in schema.items() if k not in ("title", "description")}}
+    rest = {k: v for k, v in schema.items() if k not in ("title", "description")}
+    return {"title": name, "description": " ".join((model.__doc__ or "").split()), **rest}
 
 
-JSON_SCHEMAS: dict[str, tuple[str, dict]] = {topic: (name, record_schema(name, model)) for topic, (name, model) in CHANNELS.items()}
+JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
+    topic: (name, record_schema(name, model)) for topic, (name, model) in CHANNELS.items()
+}
 FOXGLOVE_TYPES = {
     "image": fox.CompressedImage,
     "depth": fox.RawImage,

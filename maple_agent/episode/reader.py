@@ -35,13 +35,15 @@ def _plain(value: Any) -> Any:
 
 
 def _observation(record: records.ObservationRecord, log_time: int) -> ObservationRecord:
-    return ObservationRecord(record.observation_id, record.index, record.step, float(record.time), tuple(record.cameras), _plain(record.poses),
-                             _plain(record.intrinsics), tuple(float(v) for v in record.joint_positions), float(record.jaw_width), log_time)
+    r = record
+    joints = tuple(float(v) for v in r.joint_positions)
+    return ObservationRecord(r.observation_id, r.index, r.step, float(r.time), tuple(r.cameras), _plain(r.poses),
+                             _plain(r.intrinsics), joints, float(r.jaw_width), log_time)
 
 
-def _perception(record: records.PerceptionRecord, log_time: int) -> PerceptionRecord:
-    return PerceptionRecord(record.mask_id, record.index, record.camera, record.step, record.observation_id, record.query, record.has_quality,
-                            record.grasps, log_time)
+def _perception(r: records.PerceptionRecord, log_time: int) -> PerceptionRecord:
+    return PerceptionRecord(r.mask_id, r.index, r.camera, r.step, r.observation_id, r.query, r.has_quality, r.grasps,
+                            log_time)
 
 
 def _sim_state(record: records.SimStateRecord, log_time: int) -> SimState:

@@ -43,11 +43,11 @@ import cv2
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from maple_agent.episode import records as rec
 from maple_agent.episode.channels import FOXGLOVE_TYPES, JSON_SCHEMAS
 from maple_agent.episode.encoding import fox_stamp, inline_refs, mask_to_mono8, pose_values, raw_image, to_json, transform, transform_values, view_dict
 from maple_agent.episode.feeding import caller_source, claim_log_file
-from maple_agent.episode.records import FORMAT_VERSION, EpisodeMeta, ObservationRecord, PerceptionRecord, Record, RecordError, SimStateRecord
-from maple_agent.episode.records import ToolCall, ToolResult, ToolSchema, build
+from maple_agent.episode.records import FORMAT_VERSION, Record, RecordError, build
 from maple_agent.errors import MapleAgentError, ToolInputError
 from maple_agent.types import Observation, Pose
 
@@ -146,7 +146,8 @@ class EpisodeRecorder:
         """``annotations``: the tool's (``Annotations.to_dict()``), logged with its schema."""
         with self._guard():
             now = self._now()
-            record = build(ToolCall, step=int(step), tool=name, attempt=int(attempt), parent=None if parent is None else int(parent), args=args or {})
+            parent = None if parent is None else int(parent)
+            record = build(rec.ToolCall, step=int(step), tool=name, attempt=int(attempt), parent=parent, args=args or {})
             self._step = record.step
             self._tool_schema(now, name, "call", schema, annotations)
             self._emit("/tool/call", now, _json(record), record.step)
@@ -160,7 +161,8 @@ class EpisodeRecorder:
             result = dict(result or {})
             error = result.get("error") if isinstance(result.get("error"), dict) else None
             ok = bool(result.get("ok", error is None))
-            record = build(ToolResult, step=int(step), tool=name, ok=ok, result=result, error=error, duration_s=float(duration_s))
+            record = build(rec.ToolResult, step=int(step), tool=name, ok=ok, result=result, error=error,
+                           duration_s=float(duration_s))
             self._tool_schema(now, name, "result", schema)
             self._emit("/tool/result", now, _json(record), record.step)
             self._drain(block=True)
@@ -187,7 +189,7 @@ class EpisodeRecorder:
                     instances = raw_image(now, name, ids.clip(0, 65535).astype("<u2"), "16UC1")
                 views[name] = (depth, instances, view.intrinsics, view.pose)
             record = build(
-                ObservationRecord,
+                rec.ObservationRecord,
                 observation_id=str(observation_id),
                 index=index,
                 step=self._step,
@@ -209,7 +211,7 @@ class EpisodeRecorder:
         ``observation_id`` are the mask's own (``MaskRecord``), the grasps' query by default."""
         with self._guard():
             now = self._now()
-            record = build(PerceptionRecord, mask_id=str(mask_id), index=self._perceptions, camera=str(camera), step=self._step,
+            record = build(rec.PerceptionRecord, mask_id=str(mask_id), index=self._perceptions, camera=str(camera), step=self._step,
                            observation_id=observation_id, query=query if query is not None else (grasps or {}).get("query"),
                            has_quality=quality is not None, grasps=grasps or {})
             index = self._perceptions
@@ -375,7 +377,7 @@ class EpisodeRecorder:
             "compression": "zstd",
         }
         try:
-            return build(EpisodeMeta, **json.loads(to_json(meta))).model_dump()
+            return build(rec.EpisodeMeta, **json.loads(to_json(meta))).model_dump()
         except RecordError as error:
             raise RecorderError(f"the episode's meta is not an EpisodeMeta: {error}") from None
 
@@ -397,7 +399,7 @@ class EpisodeRecorder:
         encoded = to_json([inlined, annotations])
         if self._tool_schemas.get((tool, direction)) != encoded:
             self._tool_schemas[(tool, direction)] = encoded
-            record = build(ToolSchema, tool=tool, direction=direction, schema=inlined, annotations=annotations)
+            record = build(rec.ToolSchema, tool=tool, direction=direction, schema=inlined, annotations=annotations)
             self._emit("/tool/schema", now, _json(record), 0)
 
     def _log(self, log_time: int, level: str, message: str, source: tuple[str, int] | None = None) -> None:
@@ -411,7 +413,7 @@ class EpisodeRecorder:
     def _write_state(self, state: tuple) -> None:
         log_time, sim_time, step, array = state
         self._last_state = (sim_time, step)
-        record = build(SimStateRecord, sim_time=sim_time, step=step, spec=SIM_STATE_SPEC, size=int(array.size), dtype="<f8",
+        record = build(rec.SimStateRecord, sim_time=sim_time, step=step, spec=SIM_STATE_SPEC, size=int(array.size), dtype="<f8",
                        data=base64.b64encode(array.tobytes()).decode())
         self._emit_robot("/sim/state", log_time, _json(record))
 

@@ -12,8 +12,17 @@ import base64
 from typing import Any
 
 from maple_agent.episode.records import (
-    Grasp2DRow, Grasps, ObservationRecord, PerceptionRecord, Record, RecordError, SimStateRecord, ToolCall, ToolError,
-    ToolResult, ToolSchema,
+    Grasp2DRow,
+    Grasps,
+    ObservationRecord,
+    PerceptionRecord,
+    Record,
+    RecordError,
+    SimStateRecord,
+    ToolCall,
+    ToolError,
+    ToolResult,
+    ToolSchema,
 )
 
 SUCCESS_KEYS = ("success", "holding", "held", "grasped", "lifted", "verified")
@@ -53,22 +62,34 @@ def _need(body: Any, key: str, kind: type | tuple[type, ...], default: Any = ...
 
 
 def _call(body: Any) -> ToolCall:
-    return ToolCall.model_construct(step=_need(body, "step", int), tool=_need(body, "tool", str), attempt=_need(body, "attempt", int, 1),
-                                    parent=_need(body, "parent", _OPTIONAL_INT, None), args=_need(body, "args", dict, {}))
+    return ToolCall.model_construct(
+        step=_need(body, "step", int),
+        tool=_need(body, "tool", str),
+        attempt=_need(body, "attempt", int, 1),
+        parent=_need(body, "parent", _OPTIONAL_INT, None),
+        args=_need(body, "args", dict, {}),
+    )
 
 
 def _error(error: dict | None) -> ToolError | None:
     if error is None:
         return None
     text = {k: str(error[k]) for k in ("kind", "message", "hint") if k in error}
-    return ToolError.model_construct(kind=text.get("kind", "?"), message=text.get("message", ""), hint=text.get("hint"),
-                                     details=error.get("details") if isinstance(error.get("details"), dict) else None)
+    return ToolError.model_construct(
+        kind=text.get("kind", "?"),
+        message=text.get("message", ""),
+        hint=text.get("hint"),
+        details=error.get("details") if isinstance(error.get("details"), dict) else None,
+    )
 
 
 def _result(body: Any) -> ToolResult:
     return ToolResult.model_construct(
-        step=_need(body, "step", int), tool=body.get("tool") if isinstance(body.get("tool"), str) else "", ok=_need(body, "ok", bool),
-        result=_need(body, "result", (dict, type(None)), None), error=_error(_need(body, "error", (dict, type(None)), None)),
+        step=_need(body, "step", int),
+        tool=body.get("tool") if isinstance(body.get("tool"), str) else "",
+        ok=_need(body, "ok", bool),
+        result=_need(body, "result", (dict, type(None)), None),
+        error=_error(_need(body, "error", (dict, type(None)), None)),
         duration_s=_need(body, "duration_s", (*_NUMBER, type(None)), None),
     )
 
@@ -78,9 +99,15 @@ def _observation(body: Any) -> ObservationRecord:
     if not all(isinstance(c, str) for c in cameras):
         raise RecordError("its 'cameras' are not all strings")
     return ObservationRecord.model_construct(
-        observation_id=_need(body, "observation_id", str), index=_need(body, "index", int), step=_need(body, "step", _OPTIONAL_INT, None),
-        time=float(_need(body, "time", _NUMBER)), cameras=cameras, poses=_need(body, "poses", dict), intrinsics=_need(body, "intrinsics", dict),
-        joint_positions=[float(v) for v in _need(body, "joint_positions", list)], jaw_width=float(_need(body, "jaw_width", _NUMBER)),
+        observation_id=_need(body, "observation_id", str),
+        index=_need(body, "index", int),
+        step=_need(body, "step", _OPTIONAL_INT, None),
+        time=float(_need(body, "time", _NUMBER)),
+        cameras=cameras,
+        poses=_need(body, "poses", dict),
+        intrinsics=_need(body, "intrinsics", dict),
+        joint_positions=[float(v) for v in _need(body, "joint_positions", list)],
+        jaw_width=float(_need(body, "jaw_width", _NUMBER)),
     )
 
 
@@ -95,7 +122,11 @@ def _rows(items: Any) -> list[Grasp2DRow] | None:
             out.append(Grasp2DRow.model_construct(rank=None, **values, quality=float(item.get("quality", 1.0))))
         elif isinstance(item, (list, tuple)) and len(item) >= 5 and all(isinstance(x, (int, float)) for x in item[:6]):
             row = [float(x) for x in item[:6]] + [1.0] * (6 - len(item[:6]))
-            out.append(Grasp2DRow.model_construct(rank=None, **dict(zip(("u", "v", "theta", "width", "height", "quality"), row))))
+            out.append(
+                Grasp2DRow.model_construct(
+                    rank=None, **dict(zip(("u", "v", "theta", "width", "height", "quality"), row))
+                )
+            )
         else:
             return None
     return out
@@ -123,15 +154,20 @@ def _grasps(grasps: Any) -> Grasps:
         query=fields.get("query") if isinstance(fields.get("query"), str) else None,
         confidence=float(fields["confidence"]) if isinstance(fields.get("confidence"), _NUMBER) else None,
         source=fields.get("source") if isinstance(fields.get("source"), str) else None,
-        ranked_2d=_ranked_2d(grasps), grasps_6d=[g for g in six if isinstance(g, dict)] if isinstance(six, list) else [],
+        ranked_2d=_ranked_2d(grasps),
+        grasps_6d=[g for g in six if isinstance(g, dict)] if isinstance(six, list) else [],
     )
 
 
 def _perception(body: Any) -> PerceptionRecord:
     return PerceptionRecord.model_construct(
-        mask_id=_need(body, "mask_id", str), index=_need(body, "index", int), camera=_need(body, "camera", str),
-        step=_need(body, "step", _OPTIONAL_INT, None), observation_id=_need(body, "observation_id", _OPTIONAL_STR, None),
-        query=_need(body, "query", _OPTIONAL_STR, None), has_quality=_need(body, "has_quality", bool),
+        mask_id=_need(body, "mask_id", str),
+        index=_need(body, "index", int),
+        camera=_need(body, "camera", str),
+        step=_need(body, "step", _OPTIONAL_INT, None),
+        observation_id=_need(body, "observation_id", _OPTIONAL_STR, None),
+        query=_need(body, "query", _OPTIONAL_STR, None),
+        has_quality=_need(body, "has_quality", bool),
         grasps=_grasps(_need(body, "grasps", (dict, list))),
     )
 
@@ -139,17 +175,33 @@ def _perception(body: Any) -> PerceptionRecord:
 def _sim_state(body: Any) -> SimStateRecord:
     data = _need(body, "data", str)
     base64.b64decode(data, validate=True)  # binascii.Error (a ValueError) when it is not base64
-    return SimStateRecord.model_construct(sim_time=float(_need(body, "sim_time", _NUMBER)), step=_need(body, "step", _OPTIONAL_INT, None),
-                                          spec=_need(body, "spec", str), size=0, dtype=_need(body, "dtype", str, "<f8"), data=data)
+    return SimStateRecord.model_construct(
+        sim_time=float(_need(body, "sim_time", _NUMBER)),
+        step=_need(body, "step", _OPTIONAL_INT, None),
+        spec=_need(body, "spec", str),
+        size=0,
+        dtype=_need(body, "dtype", str, "<f8"),
+        data=data,
+    )
 
 
 def _schema(body: Any) -> ToolSchema:
-    return ToolSchema.model_construct(tool=_need(body, "tool", str), direction=_need(body, "direction", str), schema_=_need(body, "schema", dict),
-                                      annotations=None)
+    return ToolSchema.model_construct(
+        tool=_need(body, "tool", str),
+        direction=_need(body, "direction", str),
+        schema_=_need(body, "schema", dict),
+        annotations=None,
+    )
 
 
-PARSERS = {"/tool/schema": _schema, "/tool/call": _call, "/tool/result": _result, "/episode/observation": _observation,
-           "/perception/grasps": _perception, "/sim/state": _sim_state}
+PARSERS = {
+    "/tool/schema": _schema,
+    "/tool/call": _call,
+    "/tool/result": _result,
+    "/episode/observation": _observation,
+    "/perception/grasps": _perception,
+    "/sim/state": _sim_state,
+}
 
 
 def parse(topic: str, body: Any) -> Record | dict | None:

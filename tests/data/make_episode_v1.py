@@ -27,7 +27,9 @@ out.unlink(missing_ok=True)
 with EpisodeRecorder(out, {**META, "episode_id": "ep-v1", "started_at": "2025-01-01T00:00:00+00:00"}) as recorder:
     run_synthetic_episode(recorder)
     # the product's form of a perception (skills/perception.grasps_json): ranked_2d rows as objects
-    recorder.tool_call(5, "detect_grasp", {"observation_id": "obs-0", "query": "the blue box"}, 1, None, {"type": "object"})
+    recorder.tool_call(
+        5, "detect_grasp", {"observation_id": "obs-0", "query": "the blue box"}, 1, None, {"type": "object"}
+    )
     mask = np.zeros((120, 160), np.float32)
     mask[58:82, 100:120] = 0.9
     row = {"rank": 0, "u": 110.0, "v": 70.0, "theta": 0.5, "width": 25.0, "height": 8.0, "quality": 0.8}
