@@ -29,7 +29,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     """``pick`` / ``do``: plan the instruction (rules or an LLM) and run it, or show the plan."""
     if args.planner == "llm":
         if args.print_plan:
-            raise PlannerError("the LLM planner has no plan before it runs", hint="use --planner rules with --print-plan")
+            raise PlannerError("the LLM planner has no plan before it runs",
+                               hint="use --planner rules with --print-plan")
         return _run_llm(args)
     from maple_agent.agent.rules import plan_instruction, plan_pick
 
@@ -47,10 +48,12 @@ def _run_llm(args: argparse.Namespace) -> int:
     from maple_agent.skills.toolbox import Toolbox
     from maple_agent.world.world import World
 
-    config = LLMConfig.from_env(provider=args.provider, model=args.model, base_url=args.base_url, max_steps=args.max_steps,
+    config = LLMConfig.from_env(provider=args.provider, model=args.model, base_url=args.base_url,
+                                max_steps=args.max_steps,
                                 timeout_s=args.llm_timeout)
     config.probe()  # a wrong URL fails now, not after the scene is built
-    instruction = args.instruction if args.command == "do" else f"Pick up and lift this, then verify the hold: {args.instruction}"
+    instruction = args.instruction if args.command == "do" else ("Pick up and lift this, then verify the hold: "
+                                                                 f"{args.instruction}")
     world = World(getattr(args, "robot", None))
     try:
         world.reset(seed=args.seed or 0, split=args.split, n_objects=args.objects)
@@ -64,7 +67,8 @@ def _run_llm(args: argparse.Namespace) -> int:
                 toolbox.log("info" if outcome == "success" else "error", f"llm planner: {outcome}: {reason}")
             status = toolbox.log_status()  # after close: a log that failed at its very end counts too
             data.update(success=outcome == "success", outcome=outcome, goal_verified=verified, reason=reason,
-                        goal_checks=[c.model_dump(mode="json") for c in checks], logging=status.to_dict() if status else None)
+                        goal_checks=[c.model_dump(mode="json") for c in checks],
+                        logging=status.to_dict() if status else None)
             if args.dry_run:
                 data["dry_run"] = {"moved": moved_objects(world, target)}
         finally:

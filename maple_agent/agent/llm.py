@@ -95,7 +95,8 @@ class LLMConfig:
         given = {k: v for k, v in overrides.items() if v is not None}
         provider = given.pop("provider", env.get("MAPLE_LLM_PROVIDER", "openai"))
         if provider not in ("openai", "anthropic"):
-            raise PlannerError(f"unknown LLM provider {provider!r}; choose openai (also vLLM, Ollama, llama.cpp) or anthropic")
+            raise PlannerError(f"unknown LLM provider {provider!r}; choose openai (also vLLM, Ollama, llama.cpp) or "
+                               "anthropic")
         fallback_key = "ANTHROPIC_API_KEY" if provider == "anthropic" else "OPENAI_API_KEY"
         config = cls(
             provider=provider,
@@ -108,10 +109,13 @@ class LLMConfig:
         if not config.model:
             raise PlannerError("no model named", hint="set MAPLE_LLM_MODEL (or pass --model), e.g. qwen2.5:7b-instruct")
         if not config.api_key and not config.base_url:
-            raise PlannerError(f"no API key for {provider}", hint=f"set MAPLE_LLM_API_KEY or {fallback_key}, or MAPLE_LLM_BASE_URL for a local server")
+            raise PlannerError(f"no API key for {provider}",
+                               hint=f"set MAPLE_LLM_API_KEY or {fallback_key}, or MAPLE_LLM_BASE_URL for a local "
+                                    "server")
         if config.max_steps < 1:
             raise PlannerError(f"max_steps must be at least 1, got {config.max_steps}")
-        if not (isinstance(config.timeout_s, (int, float)) and math.isfinite(config.timeout_s) and config.timeout_s > 0):
+        if not (isinstance(config.timeout_s, (int, float)) and math.isfinite(config.timeout_s)
+                and config.timeout_s > 0):
             raise PlannerError(f"the LLM timeout must be a positive number of seconds, got {config.timeout_s!r}",
                                hint=f"set {TIMEOUT_ENV} or --llm-timeout to e.g. 300")
         return config
@@ -123,7 +127,8 @@ def _seconds(text: str | None) -> float:
     try:
         return float(text)
     except ValueError:
-        raise PlannerError(f"{TIMEOUT_ENV}={text!r} is not a number of seconds", hint=f"e.g. {TIMEOUT_ENV}=300") from None
+        raise PlannerError(f"{TIMEOUT_ENV}={text!r} is not a number of seconds",
+                           hint=f"e.g. {TIMEOUT_ENV}=300") from None
 
 
 def unreachable(config: LLMConfig, error: BaseException) -> PlannerError:
@@ -159,7 +164,8 @@ def _client_import(module: str):
     try:
         return __import__(module)
     except ImportError:
-        raise PlannerError(f"the {module} client library is not installed", hint="pip install 'maple-agent[llm]'") from None
+        raise PlannerError(f"the {module} client library is not installed",
+                           hint="pip install 'maple-agent[llm]'") from None
 
 
 class OpenAIChat:
@@ -172,7 +178,8 @@ class OpenAIChat:
                                     max_retries=0, timeout=config.timeout_s)
         self.connection_errors = (openai.APIConnectionError,)  # its timeout error is one of them
         self.tools = openai_tools(skills)
-        self.messages: list[dict] = [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": instruction}]
+        self.messages: list[dict] = [{"role": "system", "content": SYSTEM_PROMPT},
+                                     {"role": "user", "content": instruction}]
 
     def reply(self) -> Reply:
         response = self.client.chat.completions.create(
@@ -185,7 +192,8 @@ class OpenAIChat:
         calls = [ToolCall(c.id, c.function.name, c.function.arguments) for c in message.tool_calls or []]
         said: dict[str, Any] = {"role": "assistant", "content": message.content or ""}
         if calls:
-            said["tool_calls"] = [{"id": c.id, "type": "function", "function": {"name": c.name, "arguments": _as_text(c.arguments)}}
+            said["tool_calls"] = [{"id": c.id, "type": "function",
+                                   "function": {"name": c.name, "arguments": _as_text(c.arguments)}}
                                   for c in calls]
         self.messages.append(said)
         return Reply(message.content or "", calls)
@@ -215,7 +223,8 @@ class AnthropicChat:
         text = " ".join(b.text for b in response.content if b.type == "text")
         calls = [ToolCall(b.id, b.name, b.input) for b in response.content if b.type == "tool_use"]
         blocks: list[dict] = [{"type": "text", "text": text}] if text else []
-        blocks += [{"type": "tool_use", "id": c.id, "name": c.name, "input": c.arguments if isinstance(c.arguments, dict) else {}}
+        blocks += [{"type": "tool_use", "id": c.id, "name": c.name,
+                    "input": c.arguments if isinstance(c.arguments, dict) else {}}
                    for c in calls]
         self.messages.append({"role": "assistant", "content": blocks or [{"type": "text", "text": ""}]})
         return Reply(text, calls)
@@ -279,14 +288,16 @@ class LLMPlanner:
                 error = unreachable(config, failure).to_dict()
                 break
             except Exception as failure:  # the client's HTTP and protocol errors
-                error = PlannerError(f"the model at {config.endpoint} could not be asked: {type(failure).__name__}: {failure}").to_dict()
+                error = PlannerError(f"the model at {config.endpoint} could not be asked: {type(failure).__name__}: "
+                                     f"{failure}").to_dict()
                 break
             text = reply.text
             if not reply.calls:
                 break
             if used + len(reply.calls) > config.max_steps:
                 error = StepBudgetExceeded(
-                    f"the model asked for {used + len(reply.calls)} tool calls; the budget is {config.max_steps}").to_dict()
+                    f"the model asked for {used + len(reply.calls)} tool calls; the budget is "
+                    f"{config.max_steps}").to_dict()
                 break
             results = []
             for call in reply.calls:

@@ -92,7 +92,8 @@ class RetryPolicy(_Closed):
     ladder: list[Literal["next_grasp", "reobserve", "ensemble"]] = Field(default=list(RUNGS), max_length=10)
     on: list[ErrorKind] = Field(default=list(DEFAULT_RETRY_ON), description="error kinds that trigger a retry")
     recover: list[Literal["open_gripper", "move_home"]] = Field(default=["open_gripper", "move_home"])
-    grasps_from: Name | None = Field(default=None, description="saved detect_grasp result whose candidates the ladder walks; "
+    grasps_from: Name | None = Field(default=None,
+                                     description="saved detect_grasp result whose candidates the ladder walks; "
                                                               "omitted: the one the block's references use")
 
 
@@ -131,9 +132,11 @@ class ToolStep(_Closed):
     args: dict[str, Any] = Field(default_factory=dict)
     save_as: Name | None = None
     retry: RetryPolicy | None = None
-    fallback: list[Fallback] = Field(default_factory=list, max_length=5, description="tools tried in order when this one fails "
+    fallback: list[Fallback] = Field(default_factory=list, max_length=5,
+                                     description="tools tried in order when this one fails "
                                      "with a kind in fallback_on; the first that succeeds is saved as save_as")
-    fallback_on: list[ErrorKind] = Field(default=list(DEFAULT_FALLBACK_ON), description="error kinds that start the fallbacks")
+    fallback_on: list[ErrorKind] = Field(default=list(DEFAULT_FALLBACK_ON),
+                                         description="error kinds that start the fallbacks")
     note: str | None = None
 
 
@@ -286,15 +289,18 @@ def _scan(events: Any, origin: str) -> None:
         if isinstance(event, yaml.AliasEvent):
             aliases += 1
             if aliases > MAX_YAML_ALIASES:
-                raise PlanError(f"{line}: more than {MAX_YAML_ALIASES} YAML aliases (*name)", hint="Write the values out.")
-        if isinstance(event, yaml.ScalarEvent) and not event.style and len(event.value) > 100 and event.value.lstrip("+-").isdigit():
+                raise PlanError(f"{line}: more than {MAX_YAML_ALIASES} YAML aliases (*name)",
+                                hint="Write the values out.")
+        if (isinstance(event, yaml.ScalarEvent) and not event.style and len(event.value) > 100
+                and event.value.lstrip("+-").isdigit()):
             raise PlanError(f"{line}: a number of {len(event.value)} digits; no field of a plan takes more than 10")
         mapping = open_nodes[-1] if open_nodes else None
         if mapping is not None and isinstance(event, (yaml.ScalarEvent, yaml.AliasEvent, yaml.CollectionStartEvent)):
             if mapping.expects_key and isinstance(event, yaml.ScalarEvent):
                 if event.value in mapping.keys:
                     raise PlanError(f"{line}: the key {clip(event.value, 40)!r} is given twice in one mapping",
-                                    hint="A step takes one tool (or do, repeat, for_each, stop_if); split it into two steps.")
+                                    hint="A step takes one tool (or do, repeat, for_each, stop_if); split it into two "
+                                         "steps.")
                 mapping.keys.add(event.value)
             mapping.expects_key = not mapping.expects_key
         if isinstance(event, yaml.CollectionStartEvent):
@@ -322,7 +328,8 @@ def load_plan(source: str | Path | dict | Plan) -> Plan:
     if isinstance(source, (str, Path)):
         path = Path(source)
         if not path.is_file():
-            raise PlanError(f"no plan file at {path}", hint="give the path of a .yaml plan, e.g. plans/pick_and_lift.yaml")
+            raise PlanError(f"no plan file at {path}",
+                            hint="give the path of a .yaml plan, e.g. plans/pick_and_lift.yaml")
         origin = str(path)
         if path.stat().st_size > MAX_PLAN_BYTES:
             raise PlanError(f"{origin} is {path.stat().st_size} bytes; a plan may have at most {MAX_PLAN_BYTES}")
@@ -351,7 +358,9 @@ def with_vars(plan: Plan, overrides: dict[str, Any] | None) -> Plan:
 
 def with_scene(plan: Plan, **changes: Any) -> Plan:
     changes = {k: v for k, v in changes.items() if v is not None}
-    return plan.model_copy(update={"scene": SceneDefaults.model_validate({**plan.scene.model_dump(), **changes})}) if changes else plan
+    if not changes:
+        return plan
+    return plan.model_copy(update={"scene": SceneDefaults.model_validate({**plan.scene.model_dump(), **changes})})
 
 
 # -- references ------------------------------------------------------------------------------
@@ -381,7 +390,8 @@ def references(value: Any) -> list[str]:
 def lookup(scope: dict[str, Any], text: str) -> Any:
     name, parts = parse_path(text)
     if name not in scope:
-        raise PlanReferenceError(f"${{{text}}}: nothing was saved as {name!r} (saved: {', '.join(sorted(scope)) or 'none'})")
+        raise PlanReferenceError(f"${{{text}}}: nothing was saved as {name!r} (saved: "
+                                 f"{', '.join(sorted(scope)) or 'none'})")
     node, where = scope[name], name
     for part in parts:
         if isinstance(part, int):
@@ -415,7 +425,8 @@ def resolve(value: Any, scope: dict[str, Any]) -> Any:
     def substitute(match: re.Match) -> str:
         found = lookup(scope, match.group(1))
         if isinstance(found, (dict, list)):
-            raise PlanReferenceError(f"${{{match.group(1)}}} is a {type(found).__name__} and cannot be part of a string")
+            raise PlanReferenceError(f"${{{match.group(1)}}} is a {type(found).__name__} and cannot be part of a "
+                                     "string")
         return str(found)
 
     return REFERENCE.sub(substitute, value).replace("$${", "${")
@@ -494,7 +505,8 @@ class _Checker:
                 self.problems.append(f"{where}: ${{{text}}}: loop has only index and item")
         elif name not in self.known:
             saved = ", ".join(sorted(self.known)) or "nothing yet"
-            self.problems.append(f"{where}: ${{{text}}} refers to {name!r}, which no earlier step saves (saved so far: {saved})")
+            self.problems.append(f"{where}: ${{{text}}} refers to {name!r}, which no earlier step saves (saved so far: "
+                                 f"{saved})")
         elif self.known[name] is not None:
             schema = self.registry.get(self.known[name]).result_schema["anyOf"][0]
             why = _walk_schema(schema, parts)
@@ -521,7 +533,8 @@ class _Checker:
         elif isinstance(step, (RepeatStep, ForEachStep)):
             if isinstance(step, ForEachStep):
                 if isinstance(step.for_each, str) and not REFERENCE.fullmatch(step.for_each):
-                    self.problems.append(f"{where}.for_each: give a list or one reference to a list, got {step.for_each!r}")
+                    self.problems.append(f"{where}.for_each: give a list or one reference to a list, got "
+                                         f"{step.for_each!r}")
                 items = resolve_vars(step.for_each, self.plan.vars)
                 if isinstance(items, list) and len(items) > MAX_LOOP_ITEMS:
                     self.problems.append(f"{where}.for_each: {len(items)} items; a loop runs at most {MAX_LOOP_ITEMS}")
@@ -561,7 +574,8 @@ class _Checker:
     def policy(self, policy: RetryPolicy, block: list, where: str) -> None:
         if policy.grasps_from is not None:
             if policy.grasps_from not in self.known:
-                self.problems.append(f"{where}.retry.grasps_from: {policy.grasps_from!r} is not saved before this block")
+                self.problems.append(f"{where}.retry.grasps_from: {policy.grasps_from!r} is not saved before this "
+                                     "block")
 
 
 def check_plan(plan: Plan, registry: Registry = REGISTRY, given: set[str] | frozenset[str] = frozenset()) -> Plan:
@@ -581,7 +595,8 @@ def check_plan(plan: Plan, registry: Registry = REGISTRY, given: set[str] | froz
     if checker.problems:
         count = len(checker.problems)
         shown = "; ".join(checker.problems[:8]) + (f"; and {count - 8} more" if count > 8 else "")
-        raise PlanError(f"plan {plan.name!r} refused before anything moved ({count} problem{'s' * (count > 1)}): {shown}")
+        raise PlanError(f"plan {plan.name!r} refused before anything moved ({count} problem{'s' * (count > 1)}): "
+                        f"{shown}")
     return plan
 
 

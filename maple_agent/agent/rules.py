@@ -36,7 +36,8 @@ from maple_agent.language.vocabulary import EVERY, SIZE_ALIASES, plural
 TaskKind = Literal["pick", "place", "clear"]
 
 # Surface points outside the overhead camera's view, left and right of the workspace.
-DROP_ZONES = ((0.36, 0.43, 0.0), (0.48, 0.43, 0.0), (0.60, 0.43, 0.0), (0.36, -0.43, 0.0), (0.48, -0.43, 0.0), (0.60, -0.43, 0.0))
+DROP_ZONES = ((0.36, 0.43, 0.0), (0.48, 0.43, 0.0), (0.60, 0.43, 0.0), (0.36, -0.43, 0.0), (0.48, -0.43, 0.0),
+              (0.60, -0.43, 0.0))
 MIN_CONFIDENCE = 0.5  # a clear loop ends when the mask confidence drops below this
 PICK_RETRY = {"max_attempts": 4, "ladder": ["next_grasp", "reobserve", "ensemble"]}
 CLEAR_RETRY = {"max_attempts": 3, "ladder": ["next_grasp", "reobserve"]}
@@ -55,7 +56,8 @@ VERBS: dict[tuple[str, ...], TaskKind] = {
 }
 PREPOSITIONS = (("on", "top", "of"), ("onto",), ("on",), ("into",), ("in",), ("inside",), ("atop",))
 QUANTIFIERS = (("all", "of", "the"), ("all", "the"), ("all",), ("every",), ("each",), ("any",), ("the",))
-SEQUENCE = ((",", "and", "then"), (",", "then"), ("and", "then"), ("then",), (",", "after", "that"), ("after", "that"), (";",))
+SEQUENCE = ((",", "and", "then"), (",", "then"), ("and", "then"), ("then",), (",", "after", "that"), ("after", "that"),
+            (";",))
 # Words a misread phrase's word may have been meant as ("blok": block).
 KNOWN_WORDS = (*(c.name for c in COLOURS), *SIZE_ALIASES, *EVERY.shapes, *EVERY.spoken)
 
@@ -161,9 +163,11 @@ def _checked(phrase: NounPhrase, many: bool, before: list[str]) -> ObjectPhrase:
     if phrase.noun is None and not phrase.generic:
         raise _Unread(understood, "no object noun (e.g. can, block, mug, object)")
     if phrase.plural and not many:
-        raise _Unread(understood, f"{plural(phrase.noun or 'object')!r} is plural; name one object, or say 'clear all the ...'")
+        raise _Unread(understood,
+                      f"{plural(phrase.noun or 'object')!r} is plural; name one object, or say 'clear all the ...'")
     if phrase.noun is None and phrase.colour is None and phrase.shape is None:
-        raise _Unread(understood, f"{'objects' if phrase.plural else 'object'!r} alone names nothing; add a colour or a shape")
+        raise _Unread(understood,
+                      f"{'objects' if phrase.plural else 'object'!r} alone names nothing; add a colour or a shape")
     return ObjectPhrase(noun=phrase.noun, **found)
 
 
@@ -274,7 +278,8 @@ def parse_instruction(text: str) -> list[Task]:
             said = " ".join(clause)
             where = f" (step {number}: {said!r})" if number > 1 or said != " ".join(words) else ""
             seen = ", ".join(error.understood) if error.understood else "nothing"
-            raise InstructionError(f"cannot read {text.strip()!r}{where}: understood {seen}; then {error.problem}") from None
+            raise InstructionError(f"cannot read {text.strip()!r}{where}: understood {seen}; then "
+                                   f"{error.problem}") from None
         for task, verb in parsed:
             tasks.append(_resolve_it(task, tasks, text))
     return _merge_it(tasks)
@@ -322,12 +327,14 @@ def _steps_for(n: int, task: Task, zones: list[list[float]], set_aside: bool) ->
         if set_aside:
             if not zones:
                 raise InstructionError("too many objects to set aside: every drop zone is taken")
-            steps += [{"tool": "place", "args": {"position": zones.pop(0)}, "note": "set aside: the hand is needed next"},
+            steps += [{"tool": "place", "args": {"position": zones.pop(0)},
+                       "note": "set aside: the hand is needed next"},
                       {"tool": "move_home"}]
         return steps
     if task.kind == "place":
         steps = [observe,
-                 {"tool": "segment_target", "args": {"query": task.destination.query, "observation_id": f"${{obs{n}.observation_id}}"},
+                 {"tool": "segment_target",
+                  "args": {"query": task.destination.query, "observation_id": f"${{obs{n}.observation_id}}"},
                   "save_as": f"destination{n}"}]
         steps += _pick_steps(n, task.target)
         return steps + [{"tool": "place", "args": {"mask_id": f"${{destination{n}.mask_id}}", "clearance_m": 0.015}},
@@ -338,7 +345,8 @@ def _steps_for(n: int, task: Task, zones: list[list[float]], set_aside: bool) ->
         observe,
         {"tool": "detect_grasp", "args": {"query": task.target.query, "observation_id": f"${{obs{n}.observation_id}}"},
          "save_as": f"target{n}"},
-        {"stop_if": {"value": f"${{target{n}.confidence}}", "lt": MIN_CONFIDENCE}, "note": f"no {task.target.text} is left"},
+        {"stop_if": {"value": f"${{target{n}.confidence}}", "lt": MIN_CONFIDENCE},
+         "note": f"no {task.target.text} is left"},
         {"retry": CLEAR_RETRY, "do": [
             {"tool": "execute_grasp", "args": {"grasp_id": f"${{target{n}.grasps[0].grasp_id}}"}},
             {"tool": "lift", "args": {"height_m": 0.15}},
