@@ -39,7 +39,8 @@ def _validation_failures(episode: Episode) -> tuple[int, list[str]]:
     return checked + tool_checked, failures + tool_failures + episode.malformed
 
 
-def _message_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message, validators: dict) -> str | None:
+def _message_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message,
+                     validators: dict) -> str | None:
     """Why ``message`` does not validate against its channel's schema (None when it does)."""
     if channel.message_encoding == "json":
         return _json_failure(channel, schema, message, validators)
@@ -56,7 +57,8 @@ def _message_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | 
     return None
 
 
-def _json_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message, validators: dict) -> str | None:
+def _json_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | None, message: mcap_format.Message,
+                  validators: dict) -> str | None:
     import jsonschema
 
     try:
@@ -70,7 +72,8 @@ def _json_failure(channel: mcap_format.Channel, schema: mcap_format.Schema | Non
             validators[channel.id] = _validator(json.loads(schema.data))
         except (ValueError, TypeError, LookupError, RecursionError, jsonschema.exceptions.SchemaError) as bad:
             validators[channel.id] = None  # said once for the channel
-            return f"{channel.topic}: its registered schema {schema.name!r} is not a usable JSON Schema ({type(bad).__name__})"
+            return (f"{channel.topic}: its registered schema {schema.name!r} is not a usable JSON Schema "
+                    f"({type(bad).__name__})")
     if validators[channel.id] is None:
         return None
     error = jsonschema.exceptions.best_match(validators[channel.id].iter_errors(body))
@@ -94,7 +97,8 @@ def _tool_payload_failures(episode: Episode) -> tuple[int, list[str]]:
             try:
                 error = jsonschema.exceptions.best_match(_validator(schema).iter_errors(payload))
             except (ValueError, TypeError, LookupError, RecursionError, jsonschema.exceptions.SchemaError) as bad:
-                failures.append(f"step {step.step} {step.tool}: its {direction} schema is not a usable JSON Schema ({type(bad).__name__})")
+                failures.append(f"step {step.step} {step.tool}: its {direction} schema is not a usable JSON Schema "
+                                f"({type(bad).__name__})")
                 continue
             if error is not None:
                 failures.append(f"step {step.step} {step.tool} {direction}: {error.message}")
@@ -146,7 +150,8 @@ def run_checks(episode: Episode, checkpoint: str | Path | None = None) -> list[d
     """The audit's checks, each ``{"name", "ok" (True, False or None when skipped), "detail"}``."""
     checks = []
     scan = episode.scan
-    checks.append(_check("log file is whole", scan.ok, "; ".join(scan.problems) or f"{scan.chunks} chunks, CRCs and summary check"))
+    checks.append(_check("log file is whole", scan.ok,
+                         "; ".join(scan.problems) or f"{scan.chunks} chunks, CRCs and summary check"))
     unfinished = [s.step for s in episode.steps if not s.finished]
     detail = "all {} calls have results".format(len(episode.steps))
     if unfinished or episode.orphan_results or episode.duplicate_steps:
@@ -158,30 +163,37 @@ def run_checks(episode: Episode, checkpoint: str | Path | None = None) -> list[d
         if episode.duplicate_steps:
             parts.append(f"step numbers used twice: {episode.duplicate_steps}")
         detail = "; ".join(parts)
-    checks.append(_check("every call has a result", not (unfinished or episode.orphan_results or episode.duplicate_steps), detail))
+    checks.append(_check("every call has a result",
+                         not (unfinished or episode.orphan_results or episode.duplicate_steps), detail))
     checked, failures = _validation_failures(episode)
     checks.append(
         _check(
             "messages validate against their recorded schemas",
             not failures,
-            f"{checked} messages and tool payloads validated" if not failures else f"{len(failures)} failures: " + "; ".join(failures[:5]),
+            f"{checked} messages and tool payloads validated" if not failures
+            else f"{len(failures)} failures: " + "; ".join(failures[:5]),
         )
     )
     failures = _monotonic_failures(episode)
-    checks.append(_check("timestamps are monotonic", not failures, "log times, step order and sim time never go back" if not failures else "; ".join(failures[:5])))
+    checks.append(_check("timestamps are monotonic", not failures,
+                         "log times, step order and sim time never go back" if not failures
+                         else "; ".join(failures[:5])))
     logged = episode.meta.get("checkpoint_sha256")
     path = Path(checkpoint) if checkpoint else installed_checkpoint()
     if not logged:
-        checks.append(_check("checkpoint hash matches the installed model", None, "the episode logged no checkpoint hash"))
+        checks.append(_check("checkpoint hash matches the installed model", None,
+                             "the episode logged no checkpoint hash"))
     elif path is None or not path.is_file():
-        checks.append(_check("checkpoint hash matches the installed model", None, "no installed checkpoint to compare with"))
+        checks.append(_check("checkpoint hash matches the installed model", None,
+                             "no installed checkpoint to compare with"))
     else:
         actual = hashlib.sha256(path.read_bytes()).hexdigest()
         checks.append(
             _check(
                 "checkpoint hash matches the installed model",
                 actual == logged,
-                f"{path.name} sha256 {actual[:12]}… {'matches' if actual == logged else 'differs from'} the logged {logged[:12]}…",
+                f"{path.name} sha256 {actual[:12]}… {'matches' if actual == logged else 'differs from'} the logged "
+                f"{logged[:12]}…",
             )
         )
     return checks

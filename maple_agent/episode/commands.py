@@ -77,7 +77,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
         raise ToolInputError("--in-place and --out exclude each other", hint="Pass one of them.")
     before = mcap_scan.scan(target)
     if before.complete and not before.problems:
-        outcome = {"recovered": False, "file": str(target), "detail": "the log is complete and whole; nothing to recover"}
+        outcome = {"recovered": False, "file": str(target),
+                   "detail": "the log is complete and whole; nothing to recover"}
     elif args.in_place:
         result = mcap_recover.recover(target, _free_name(target, ".recovering"))
         backup = _keep_original(target)
@@ -86,7 +87,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
                    "messages": result.messages, "channels": result.channels, "lost": result.problems}
         usual = target.with_name(target.name + ".unfinished")
         if backup != usual:
-            outcome["note"] = f"{usual.name} already existed and was left as it is; the original is kept as {backup.name}"
+            outcome["note"] = (f"{usual.name} already existed and was left as it is; the original is kept as "
+                               f"{backup.name}")
     else:
         out = Path(args.out) if args.out else _free_name(target.with_suffix(""), ".recovered", ".mcap")
         result = mcap_recover.recover(target, out)

@@ -111,7 +111,8 @@ def pose_values(pose: Pose | tuple) -> list[float]:
     return values
 
 
-def transform_values(stamp: fox.Timestamp, child: str, values: list[float], parent: str = "world") -> fox.FrameTransform:
+def transform_values(stamp: fox.Timestamp, child: str, values: list[float],
+                     parent: str = "world") -> fox.FrameTransform:
     px, py, pz, w, x, y, z = values
     return fox.FrameTransform(
         timestamp=stamp,

@@ -35,7 +35,8 @@ def draw_perception(rgb: np.ndarray, mask: np.ndarray | None, grasps: list[Grasp
         cv2.polylines(image, [corners.reshape(-1, 1, 2)], True, colour, 1, cv2.LINE_AA)
         cv2.line(image, tuple(corners[0]), tuple(corners[3]), colour, 2, cv2.LINE_AA)  # jaw plates
         cv2.line(image, tuple(corners[1]), tuple(corners[2]), colour, 2, cv2.LINE_AA)
-        cv2.putText(image, str(rank + 1), tuple(corners[0] + [2, -2]), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1, cv2.LINE_AA)
+        cv2.putText(image, str(rank + 1), tuple(corners[0] + [2, -2]), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1,
+                    cv2.LINE_AA)
     return image
 
 
@@ -89,7 +90,8 @@ def export_frames(episode: Episode, out_dir: str | Path, columns: int = 4, thumb
                 skipped.append(f"{record.observation_id} / {camera}: {error.message}")
                 continue
             tool = steps[record.step].tool if record.step in steps else "?"
-            image = _caption(cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR), f"step {record.step} {tool}: {record.observation_id} / {camera}")
+            image = _caption(cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR),
+                             f"step {record.step} {tool}: {record.observation_id} / {camera}")
             frames.append((record.log_time, f"obs{record.index:02d}-{_file_stem(camera)}", image))
     for perception in episode.perceptions:
         record = episode.observation_of(perception)
@@ -109,13 +111,15 @@ def export_frames(episode: Episode, out_dir: str | Path, columns: int = 4, thumb
         image = _caption(image, f"step {perception.step} {tool}:{query} {perception.mask_id}, {len(ranked)} grasps")
         frames.append((perception.log_time, f"mask{perception.index:02d}-{_file_stem(perception.camera)}", image))
     frames.sort(key=lambda item: item[0])
-    written = [_write_png(out / f"frame-{number:03d}-{stem}.png", image) for number, (_, stem, image) in enumerate(frames)]
+    written = [_write_png(out / f"frame-{number:03d}-{stem}.png", image)
+               for number, (_, stem, image) in enumerate(frames)]
     sheet_path = None
     if frames:
         sheet = _contact_sheet([image for _, _, image in frames], columns, thumb_width)
         sheet = _caption(sheet, f"{episode.episode_id}: {episode.task or ''}  success={episode.success}")
         sheet_path = _write_png(out / "contact-sheet.png", sheet)
-    return {"frames": [str(p) for p in written], "contact_sheet": str(sheet_path) if sheet_path else None, "skipped": skipped}
+    return {"frames": [str(p) for p in written], "contact_sheet": str(sheet_path) if sheet_path else None,
+            "skipped": skipped}
 
 
 def _contact_sheet(images: list[np.ndarray], columns: int, thumb_width: int) -> np.ndarray:
@@ -123,7 +127,8 @@ def _contact_sheet(images: list[np.ndarray], columns: int, thumb_width: int) -> 
     thumbs = []
     for image in images:
         scale = thumb_width / image.shape[1]
-        thumbs.append(cv2.resize(image, (thumb_width, int(round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA))
+        thumbs.append(cv2.resize(image, (thumb_width, int(round(image.shape[0] * scale))),
+                                 interpolation=cv2.INTER_AREA))
     height = max(t.shape[0] for t in thumbs)
     rows = []
     for start in range(0, len(thumbs), columns):

@@ -69,7 +69,8 @@ def package_versions() -> dict[str, str]:
     """Versions of the packages an episode depends on (for ``/episode/meta``)."""
     from importlib.metadata import PackageNotFoundError, version
 
-    names = ("maple-agent", "mujoco", "mink", "torch", "numpy", "pydantic", "jsonschema", "opencv-python-headless", "mcap", "foxglove-sdk")
+    names = ("maple-agent", "mujoco", "mink", "torch", "numpy", "pydantic", "jsonschema", "opencv-python-headless",
+             "mcap", "foxglove-sdk")
     out = {}
     for name in names:
         try:

@@ -65,7 +65,8 @@ def log_status(path: str | Path | None, steps: int, error: str | None) -> LogSta
     """The log's state after ``steps`` calls; the file is read only when logging failed."""
     if error is None:
         return LogStatus(None if path is None else str(path), True, steps, steps, None)
-    return LogStatus(None if path is None else str(path), False, steps, 0 if path is None else logged_steps(path), error)
+    return LogStatus(None if path is None else str(path), False, steps, 0 if path is None else logged_steps(path),
+                     error)
 
 
 def exit_code(outcome_code: int, status: LogStatus | None) -> int:

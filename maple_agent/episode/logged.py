@@ -213,7 +213,8 @@ class Episode:
                 why = f"step {cause.step} {cause.tool}: {cause.error.get('kind')}: {cause.error.get('message')}"
             elif cause is not None and cause.ok is False:
                 why = f"step {cause.step} {cause.tool} failed"
-            out.append({"step": step.step, "tool": step.tool, "attempt": step.attempt, "after_step": cause.step if cause else None, "why": why})
+            out.append({"step": step.step, "tool": step.tool, "attempt": step.attempt,
+                        "after_step": cause.step if cause else None, "why": why})
         return out
 
     # -- reports ------------------------------------------------------------------------------
@@ -269,23 +270,27 @@ class Episode:
         try:
             return decode_protobuf(schema, found.data)
         except Exception as error:  # noqa: BLE001 - protobuf's DecodeError and descriptor errors alike
-            raise ToolInputError(f"the log's {topic} message #{sequence} does not decode as {schema.name} ({type(error).__name__})") from None
+            raise ToolInputError(f"the log's {topic} message #{sequence} does not decode as {schema.name} "
+                                 f"({type(error).__name__})") from None
 
     def observation_record(self, observation_id: str) -> ObservationRecord:
         for record in self.observations:
             if record.observation_id == observation_id:
                 return record
-        raise ToolInputError(f"no observation {observation_id!r} in {self.path.name}; have {[o.observation_id for o in self.observations]}")
+        raise ToolInputError(f"no observation {observation_id!r} in {self.path.name}; have "
+                             f"{[o.observation_id for o in self.observations]}")
 
     def view(self, observation_id: str, camera: str = "overhead") -> CameraView:
         """One camera of a logged observation; ``ToolInputError`` when the log cannot give it whole."""
         record = self.observation_record(observation_id)
         if camera not in record.cameras:
-            raise ToolInputError(f"observation {observation_id!r} has no camera {camera!r}; have {list(record.cameras)}")
+            raise ToolInputError(f"observation {observation_id!r} has no camera {camera!r}; have "
+                                 f"{list(record.cameras)}")
         image = self._message(f"/camera/{camera}/image", record.index)
         bgr = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
-            raise ToolInputError(f"observation {observation_id!r} / {camera}: the logged image does not decode as {image.format or 'an image'}")
+            raise ToolInputError(f"observation {observation_id!r} / {camera}: the logged image does not decode as "
+                                 f"{image.format or 'an image'}")
         try:
             depth = raw_image_array(self._message(f"/camera/{camera}/depth", record.index)).astype(np.float32)
             try:
@@ -293,11 +298,14 @@ class Episode:
             except ToolInputError:
                 ids = np.zeros(depth.shape, np.int32)
             pose = record.poses[camera]
-            intrinsics = CameraIntrinsics(**{k: (int(v) if k in ("width", "height") else float(v)) for k, v in record.intrinsics[camera].items()})
+            intrinsics = CameraIntrinsics(**{k: (int(v) if k in ("width", "height") else float(v))
+                                             for k, v in record.intrinsics[camera].items()})
             pose = Pose(np.asarray(pose["position"], float), np.asarray(pose["quat_wxyz"], float))
         except (KeyError, TypeError, ValueError) as error:
-            raise ToolInputError(f"observation {observation_id!r} / {camera}: its depth, pose or intrinsics in the log are not usable ({error!r})") from None
-        return CameraView(name=camera, rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth=depth, instance_ids=ids, intrinsics=intrinsics, pose=pose)
+            raise ToolInputError(f"observation {observation_id!r} / {camera}: its depth, pose or intrinsics in the log "
+                                 f"are not usable ({error!r})") from None
+        return CameraView(name=camera, rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth=depth, instance_ids=ids,
+                          intrinsics=intrinsics, pose=pose)
 
     def observation(self, observation_id: str) -> Observation:
         record = self.observation_record(observation_id)

@@ -34,7 +34,8 @@ def recover(path: str | Path, out: str | Path) -> RecoverReport:
     if out.resolve() == Path(path).resolve():
         raise ToolInputError(f"recover writes a new file; {out} is the input", hint="Pass another output path.")
     if out.exists() or out.is_symlink():
-        raise ToolInputError(f"{out} already exists; recover never overwrites a file", hint="Pass a path that does not exist yet.")
+        raise ToolInputError(f"{out} already exists; recover never overwrites a file",
+                             hint="Pass a path that does not exist yet.")
     handle, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent)
     tmp = Path(name)
     try:
@@ -42,7 +43,8 @@ def recover(path: str | Path, out: str | Path) -> RecoverReport:
             messages, channels = _rewrite(contents, stream)
         os.link(tmp, out)  # fails, rather than overwrites, if ``out`` appeared meanwhile
     except FileExistsError:
-        raise ToolInputError(f"{out} appeared while recovering; recover never overwrites a file", hint="Pass a path that does not exist yet.") from None
+        raise ToolInputError(f"{out} appeared while recovering; recover never overwrites a file",
+                             hint="Pass a path that does not exist yet.") from None
     finally:
         tmp.unlink(missing_ok=True)
     return RecoverReport(str(path), str(out), messages, channels, list(contents.report.problems))
@@ -69,7 +71,8 @@ def _rewrite(contents: McapContents, stream) -> tuple[int, int]:
                 channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0), channel.metadata
             )
         writer.add_message(
-            channel_ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence
+            channel_ids[channel.id], log_time=message.log_time, data=message.data, publish_time=message.publish_time,
+            sequence=message.sequence
         )
         written += 1
     writer.finish()

@@ -31,7 +31,19 @@ from pathlib import Path
 
 import zstandard
 
-from maple_agent.episode.mcap_format import FOOTER_SIZE, MAGIC, OPCODES, Body, Channel, Message, Schema, Truncated, chunk_length, iter_records, statistics
+from maple_agent.episode.mcap_format import (
+    FOOTER_SIZE,
+    MAGIC,
+    OPCODES,
+    Body,
+    Channel,
+    Message,
+    Schema,
+    Truncated,
+    chunk_length,
+    iter_records,
+    statistics,
+)
 from maple_agent.errors import MapleAgentError
 
 RESYNC_WINDOW = 256 * 1024 * 1024
@@ -167,11 +179,13 @@ class _Scanner:
         """The summary's schemas and channels, for ids the data section never defined, and
         only from a summary that passes its CRC (or has none to check)."""
         r = self.report
-        missing = [c for c in self.summary_channels if c not in self.channels] + [s for s in self.summary_schemas if s not in self.schemas]
+        missing = ([c for c in self.summary_channels if c not in self.channels]
+                   + [s for s in self.summary_schemas if s not in self.schemas])
         if not missing:
             return
         if r.summary_crc == "mismatch":
-            r.problems.append(f"{len(missing)} channels or schemas are defined only in the damaged summary; their messages cannot be named")
+            r.problems.append(f"{len(missing)} channels or schemas are defined only in the damaged summary; their "
+                              "messages cannot be named")
             return
         for key, schema in self.summary_schemas.items():
             self.schemas.setdefault(key, schema)
@@ -189,7 +203,8 @@ class _Scanner:
         r.messages += 1
         channel = self.channels.get(message.channel_id)
         r.messages_by_topic[channel.topic if channel else f"<channel {message.channel_id}>"] += 1
-        r.message_start_ns = message.log_time if r.message_start_ns is None else min(r.message_start_ns, message.log_time)
+        r.message_start_ns = (message.log_time if r.message_start_ns is None
+                              else min(r.message_start_ns, message.log_time))
         r.message_end_ns = message.log_time if r.message_end_ns is None else max(r.message_end_ns, message.log_time)
 
     def _chunk_records(self, records: bytes, offset: int, salvage: bool = False) -> int:
@@ -245,12 +260,15 @@ class _Scanner:
             r.chunks_crc_checked += 1
             actual = zlib.crc32(records)
             if actual != crc:
-                self._damaged(offset, f"{where} fails its CRC (stored {crc:#010x}, computed {actual:#010x}); its messages are lost")
+                self._damaged(offset,
+                              f"{where} fails its CRC (stored {crc:#010x}, computed {actual:#010x}); its messages are "
+                              "lost")
                 return False
         try:
             self._chunk_records(records, offset)
         except (Truncated, struct.error, UnicodeDecodeError) as error:
-            self._damaged(offset, f"{where} has malformed records inside ({type(error).__name__}); the rest of it is lost")
+            self._damaged(offset,
+                          f"{where} has malformed records inside ({type(error).__name__}); the rest of it is lost")
             return False
         return True
 
@@ -291,7 +309,8 @@ class _Scanner:
             size, crc = body.u64(), body.u32()
             compression = body.string()
             payload = bytes(body.take(body.u64()))
-            return compression in ("", "zstd", "lz4") and bool(crc) and zlib.crc32(self._decompress(compression, payload, size)) == crc
+            return (compression in ("", "zstd", "lz4") and bool(crc)
+                    and zlib.crc32(self._decompress(compression, payload, size)) == crc)
         except Exception:  # noqa: BLE001 - a false candidate
             return False
 
@@ -359,7 +378,8 @@ class _Scanner:
             raise NotMcapError(f"{self.path} is empty, not an MCAP log")
         if len(buf) < 8 or bytes(buf[:8]) != MAGIC:
             head = bytes(buf[:8])
-            raise NotMcapError(f"{self.path} is not an MCAP log (it starts with {head!r}, MCAP files start with {MAGIC!r})")
+            raise NotMcapError(f"{self.path} is not an MCAP log (it starts with {head!r}, MCAP files start with "
+                               f"{MAGIC!r})")
         self._read_footer()
         pos: int | None = 8
         while pos is not None and pos < len(buf):
@@ -401,7 +421,8 @@ class _Scanner:
                 declared = struct.unpack_from("<Q", buf, offset + 1)[0]
                 if declared != body.end - body.pos:
                     r.problems.append(
-                        f"the chunk at byte {offset} has a damaged length field ({declared}; its contents are {body.end - body.pos} bytes); read by its contents"
+                        f"the chunk at byte {offset} has a damaged length field ({declared}; its contents are "
+                        f"{body.end - body.pos} bytes); read by its contents"
                     )
                 self._chunk(body, offset)
             elif opcode == 0x0F:
@@ -412,7 +433,8 @@ class _Scanner:
                     actual = zlib.crc32(buf[:offset])
                     r.data_crc = "ok" if actual == stored else "mismatch"
                     if actual != stored:
-                        r.problems.append(f"the data section fails its CRC (stored {stored:#010x}, computed {actual:#010x})")
+                        r.problems.append(f"the data section fails its CRC (stored {stored:#010x}, computed "
+                                          f"{actual:#010x})")
             elif opcode not in OPCODES:
                 r.problems.append(f"unknown record opcode {opcode:#04x} at byte {offset} skipped")
         except (Truncated, struct.error):
@@ -427,18 +449,21 @@ class _Scanner:
         if resume is None and plausible:
             r.truncated_at = offset
             what = OPCODES.get(opcode, "record")
-            text = f"the file ends at byte {size} inside a {what} record starting at byte {offset} ({size - offset} of {needed} bytes)"
+            text = (f"the file ends at byte {size} inside a {what} record starting at byte {offset} ({size - offset} "
+                    f"of {needed} bytes)")
             if opcode == 0x06:
                 self._salvage_truncated_chunk(offset)
                 text += f"; {r.salvaged_messages} whole messages salvaged from it, the rest of it is lost"
             r.problems.append(text)
             return None
         if resume is None:
-            r.problems.append(f"broken record framing at byte {offset}; nothing after it could be read ({size - offset} bytes lost)")
+            r.problems.append(f"broken record framing at byte {offset}; nothing after it could be read "
+                              f"({size - offset} bytes lost)")
             r.truncated_at = offset
             return None
         r.skipped_bytes += resume - offset
-        r.problems.append(f"broken record framing at byte {offset}; skipped {resume - offset} bytes to the next whole chunk at byte {resume}")
+        r.problems.append(f"broken record framing at byte {offset}; skipped {resume - offset} bytes to the next whole "
+                          f"chunk at byte {resume}")
         return resume
 
     def _note_unclosed(self) -> None:
@@ -447,7 +472,8 @@ class _Scanner:
             last = r.message_end_ns
             when = f"; the last whole message is from {_when(last)}" if last else ""
             r.problems.append(
-                f"no data-end record, summary or footer: the log was never closed (a killed process or one still writing){when}; "
+                "no data-end record, summary or footer: the log was never closed (a killed process or one still "
+                f"writing){when}; "
                 "`maple-agent audit --recover` rewrites it into an indexed file"
             )
         elif not r.footer:
@@ -466,13 +492,15 @@ class _Scanner:
         for channel, count in sorted(stats["channel_message_counts"].items()):
             if counted.get(channel, 0) != count:
                 topic = self.channels[channel].topic if channel in self.channels else f"channel {channel}"
-                mismatches.append(f"summary counts {count} messages on {topic}, the data section holds {counted.get(channel, 0)}")
+                mismatches.append(f"summary counts {count} messages on {topic}, the data section holds "
+                                  f"{counted.get(channel, 0)}")
         if stats["channel_count"] != len(self.channels):
             mismatches.append(f"summary counts {stats['channel_count']} channels, found {len(self.channels)}")
         indexed = {c["offset"] for c in self.summary_chunks}
         if self.summary_chunks and indexed != set(self.chunk_offsets):
             missing = sorted(indexed - set(self.chunk_offsets))
-            mismatches.append(f"{len(missing)} indexed chunks were not found where the index says (bytes {missing[:5]})")
+            mismatches.append(f"{len(missing)} indexed chunks were not found where the index says (bytes "
+                              f"{missing[:5]})")
         r.summary_mismatches = mismatches
         r.problems += mismatches
 

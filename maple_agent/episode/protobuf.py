@@ -48,7 +48,8 @@ def decode_protobuf(schema: Schema, data: bytes):
 
 def raw_image_array(message) -> np.ndarray:
     """A foxglove.RawImage's pixels as an array of the encoding's dtype."""
-    dtypes = {"32FC1": ("<f4", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1), "16UC1": ("<u2", 1), "mono16": ("<u2", 1), "rgb8": ("u1", 3), "bgr8": ("u1", 3)}
+    dtypes = {"32FC1": ("<f4", 1), "mono8": ("u1", 1), "8UC1": ("u1", 1), "16UC1": ("<u2", 1), "mono16": ("<u2", 1),
+              "rgb8": ("u1", 3), "bgr8": ("u1", 3)}
     if message.encoding not in dtypes:
         raise MapleAgentError(f"raw image encoding {message.encoding!r} is not supported here")
     dtype, channels = dtypes[message.encoding]

@@ -45,7 +45,17 @@ from mcap.writer import CompressionType, Writer
 
 from maple_agent.episode import records as rec
 from maple_agent.episode.channels import FOXGLOVE_TYPES, JSON_SCHEMAS
-from maple_agent.episode.encoding import fox_stamp, inline_refs, mask_to_mono8, pose_values, raw_image, to_json, transform, transform_values, view_dict
+from maple_agent.episode.encoding import (
+    fox_stamp,
+    inline_refs,
+    mask_to_mono8,
+    pose_values,
+    raw_image,
+    to_json,
+    transform,
+    transform_values,
+    view_dict,
+)
 from maple_agent.episode.feeding import caller_source, claim_log_file
 from maple_agent.episode.records import FORMAT_VERSION, Record, RecordError, build
 from maple_agent.errors import MapleAgentError, ToolInputError
@@ -68,7 +78,8 @@ ROBOT_BATCH = 256  # robot states serialised in one go at the latest
 FRAME_TOLERANCE = 1e-5  # m and quaternion units: a frame that moved less is not sent again on /tf
 SIM_STATE_PERIOD = 0.25  # s of sim time between full sim states during a motion
 SIM_STATE_SPEC = "mjSTATE_INTEGRATION"
-LOG_LEVELS = {"debug": fox.LogLevel.Debug, "info": fox.LogLevel.Info, "warning": fox.LogLevel.Warning, "error": fox.LogLevel.Error}
+LOG_LEVELS = {"debug": fox.LogLevel.Debug, "info": fox.LogLevel.Info, "warning": fox.LogLevel.Warning,
+              "error": fox.LogLevel.Error}
 
 
 class RecorderError(MapleAgentError):
@@ -111,7 +122,8 @@ class EpisodeRecorder:
         else:
             self._file = claim_log_file(self.path)
         self._lock = threading.RLock()
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(profile="", library=f"maple-agent recorder v{RECORDER_VERSION}")
         self._encoder = ThreadPoolExecutor(max_workers=2, thread_name_prefix="episode-png")
         self._backlog: deque = deque()  # messages waiting behind an observation still being encoded
@@ -135,7 +147,8 @@ class EpisodeRecorder:
         self.bytes_written = 0
         self.meta = self._full_meta(meta)
         with self._guard():
-            self._writer.add_metadata("episode", {k: str(self.meta.get(k)) for k in ("episode_id", "seed", "checkpoint_sha256", "started_at")})
+            keys = ("episode_id", "seed", "checkpoint_sha256", "started_at")
+            self._writer.add_metadata("episode", {k: str(self.meta.get(k)) for k in keys})
             self._emit("/episode/meta", self._now(), to_json(self.meta), 0)
             self._writer.flush()
         _OPEN.add(self)
@@ -147,7 +160,8 @@ class EpisodeRecorder:
         with self._guard():
             now = self._now()
             parent = None if parent is None else int(parent)
-            record = build(rec.ToolCall, step=int(step), tool=name, attempt=int(attempt), parent=parent, args=args or {})
+            record = build(rec.ToolCall, step=int(step), tool=name, attempt=int(attempt), parent=parent,
+                           args=args or {})
             self._step = record.step
             self._tool_schema(now, name, "call", schema, annotations)
             self._emit("/tool/call", now, _json(record), record.step)
@@ -211,33 +225,39 @@ class EpisodeRecorder:
         ``observation_id`` are the mask's own (``MaskRecord``), the grasps' query by default."""
         with self._guard():
             now = self._now()
-            record = build(rec.PerceptionRecord, mask_id=str(mask_id), index=self._perceptions, camera=str(camera), step=self._step,
-                           observation_id=observation_id, query=query if query is not None else (grasps or {}).get("query"),
+            record = build(rec.PerceptionRecord, mask_id=str(mask_id), index=self._perceptions, camera=str(camera),
+                           step=self._step,
+                           observation_id=observation_id,
+                           query=query if query is not None else (grasps or {}).get("query"),
                            has_quality=quality is not None, grasps=grasps or {})
             index = self._perceptions
             self._perceptions += 1
             self._emit("/perception/mask", now, raw_image(now, str(camera), mask_to_mono8(mask), "mono8"), index)
             if quality is not None:
-                self._emit("/perception/quality", now, raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
+                self._emit("/perception/quality", now,
+                           raw_image(now, str(camera), np.asarray(quality, dtype="<f4"), "32FC1"), index)
             self._emit("/perception/grasps", now, _json(record), index)
 
-    def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
+    def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose],
+                    sim_state: np.ndarray) -> None:
         """Joint positions, frames (``Pose``, or ``(position, quat_wxyz)``, cheaper to build)
         and the full sim state (``mj_getState``).
 
         The hot path (one call per ``ROBOT_STATE_PERIOD`` of sim time inside the control loop): the values are
         copied and queued, and serialised in one warm batch before the next other message
         (at the latest the step's result). ``/robot/joints`` gets every call, ``/tf`` the
-        frames that moved since they were last sent; ``/sim/state`` gets one every ``sim_state_period`` s of sim time, the first of each
-        step, and the last before any other message, so the end of every step and every
-        observation has its exact state in the log.
+        frames that moved since they were last sent; ``/sim/state`` gets one every
+        ``sim_state_period`` s of sim time, the first of each step, and the last before any
+        other message, so the end of every step and every observation has its exact state in
+        the log.
         """
         start = time.perf_counter()
         with self._lock:
             self._refuse_if_unusable()
             try:
                 flat = [(name, pose_values(pose)) for name, pose in frames.items()]
-                self._robots.append((self._now(), float(sim_time), self._step, list(joints.items()), flat, np.array(sim_state, dtype="<f8", copy=True)))
+                self._robots.append((self._now(), float(sim_time), self._step, list(joints.items()), flat,
+                                     np.array(sim_state, dtype="<f8", copy=True)))
                 if len(self._robots) >= ROBOT_BATCH:
                     self._serialize_robots()
             except OSError as error:
@@ -276,7 +296,8 @@ class EpisodeRecorder:
         """``{"sim_time", "step", "joints"}`` formatted by hand (3x faster than json.dumps)."""
         values = [float(v) for _, v in joints]
         if not (math.isfinite(sim_time) and all(map(math.isfinite, values))):
-            return to_json({"sim_time": sim_time, "step": step, "joints": {name: v for (name, _), v in zip(joints, values)}})
+            return to_json({"sim_time": sim_time, "step": step,
+                            "joints": {name: v for (name, _), v in zip(joints, values)}})
         keys = self._json_keys
         parts = []
         for (name, _), value in zip(joints, values):
@@ -394,7 +415,8 @@ class EpisodeRecorder:
             raise RecorderError("PNG encoding failed")
         return png.tobytes()
 
-    def _tool_schema(self, now: int, tool: str, direction: str, schema: dict | None, annotations: dict | None = None) -> None:
+    def _tool_schema(self, now: int, tool: str, direction: str, schema: dict | None,
+                     annotations: dict | None = None) -> None:
         inlined = inline_refs(schema or {})
         encoded = to_json([inlined, annotations])
         if self._tool_schemas.get((tool, direction)) != encoded:
@@ -406,14 +428,16 @@ class EpisodeRecorder:
         """``source``: where the line was logged; the recorder's own lines name their line here."""
         file, line = source or caller_source()
         data = fox.Log(
-            timestamp=fox_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent", file=os.path.basename(file), line=int(line)
+            timestamp=fox_stamp(log_time), level=LOG_LEVELS[level], message=message, name="maple_agent",
+            file=os.path.basename(file), line=int(line)
         ).encode()
         self._emit("/log", log_time, data)
 
     def _write_state(self, state: tuple) -> None:
         log_time, sim_time, step, array = state
         self._last_state = (sim_time, step)
-        record = build(rec.SimStateRecord, sim_time=sim_time, step=step, spec=SIM_STATE_SPEC, size=int(array.size), dtype="<f8",
+        record = build(rec.SimStateRecord, sim_time=sim_time, step=step, spec=SIM_STATE_SPEC, size=int(array.size),
+                       dtype="<f8",
                        data=base64.b64encode(array.tobytes()).decode())
         self._emit_robot("/sim/state", log_time, _json(record))
 
@@ -465,7 +489,8 @@ class EpisodeRecorder:
         if sequence is None:
             sequence = self._sequences.get(topic, 0)
             self._sequences[topic] = sequence + 1
-        self._writer.add_message(self._channel(topic), log_time=log_time, data=data, publish_time=log_time, sequence=sequence)
+        self._writer.add_message(self._channel(topic), log_time=log_time, data=data, publish_time=log_time,
+                                 sequence=sequence)
 
     def _write_observation(self, log_time: int, index: int, views: dict, pngs: dict[str, bytes]) -> None:
         transforms = []

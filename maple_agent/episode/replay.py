@@ -20,7 +20,8 @@ DEPTH_TOLERANCE_M = 1e-3
 PIXELS_SAME = 0.995  # fraction of pixels within tolerance for a replayed frame to match
 
 
-def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool = True, threads: int | None = 1) -> dict:
+def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool = True,
+           threads: int | None = 1) -> dict:
     """Rebuild the scene from the logged seed and scene spec, restore the logged sim states
     and re-render each observation, and re-run perception on the logged frames.
 
@@ -30,11 +31,13 @@ def replay(episode: Episode, checkpoint: str | Path | None = None, render: bool 
     ``states_needed``; ``unrestored`` names them). ``notes`` says what was compared and how.
     """
     verdicts: list[bool] = []
-    report: dict = {"states": [], "perception": [], "notes": [], "states_needed": len(episode.observations), "states_restored": 0, "unrestored": []}
+    report: dict = {"states": [], "perception": [], "notes": [], "states_needed": len(episode.observations),
+                    "states_restored": 0, "unrestored": []}
     _replay_states(episode, render, report, verdicts)
     unrestored = report["unrestored"]
     if unrestored:
-        report["notes"].append(f"could not restore the state {len(unrestored)} of {len(episode.observations)} observations were taken in "
+        report["notes"].append(f"could not restore the state {len(unrestored)} of {len(episode.observations)} "
+                               "observations were taken in "
                                f"({', '.join(unrestored[:10])}): replay cannot show what perception saw there")
     _replay_perception(episode, checkpoint, threads, report, verdicts)
     if not verdicts or (all(verdicts) and unrestored):
@@ -97,20 +100,24 @@ def _state_at(episode: Episode, log_time: int) -> SimState | None:
     return earlier[-1] if earlier else None
 
 
-def _restore(episode: Episode, world, record: ObservationRecord, expected: int, render: bool, verdicts: list[bool]) -> dict:
+def _restore(episode: Episode, world, record: ObservationRecord, expected: int, render: bool,
+             verdicts: list[bool]) -> dict:
     """One observation's entry: its state restored (a ``note`` says why not, or not exactly) and re-rendered."""
     state = _state_at(episode, record.log_time)
-    entry: dict = {"observation_id": record.observation_id, "state_sim_time": None if state is None else state.sim_time, "obs_sim_time": record.time}
+    entry: dict = {"observation_id": record.observation_id, "state_sim_time": None if state is None else state.sim_time,
+                   "obs_sim_time": record.time}
     if state is None:
         entry["note"] = "no sim state logged before this observation"
         return entry
     if state.state.size != expected:
-        entry["note"] = f"logged state has {state.state.size} numbers, this model needs {expected} (another scene or MuJoCo version)"
+        entry["note"] = (f"logged state has {state.state.size} numbers, this model needs {expected} (another scene or "
+                         "MuJoCo version)")
         verdicts.append(False)
         return entry
     world.restore_state(state.state)
     if abs(state.sim_time - record.time) > 1e-9:
-        entry["note"] = f"nearest logged state is at sim time {state.sim_time:.3f} s, the observation at {record.time:.3f} s"
+        entry["note"] = (f"nearest logged state is at sim time {state.sim_time:.3f} s, the observation at "
+                         f"{record.time:.3f} s")
     if render:
         rendered = world.observe(tuple(record.cameras))
         for camera in record.cameras:
@@ -123,22 +130,28 @@ def _restore(episode: Episode, world, record: ObservationRecord, expected: int, 
                 "depth_pixels_same": round(float((depth_gap <= DEPTH_TOLERANCE_M).mean()), 6),
             }
             if "note" not in entry:
-                verdicts.append(min(entry[camera]["rgb_pixels_same"], entry[camera]["depth_pixels_same"]) >= PIXELS_SAME)
+                pixels_same = min(entry[camera]["rgb_pixels_same"], entry[camera]["depth_pixels_same"])
+                verdicts.append(pixels_same >= PIXELS_SAME)
     return entry
 
 
 def _note_rendering(report: dict, observations: int) -> None:
-    same = [min(v["rgb_pixels_same"], v["depth_pixels_same"]) for e in report["states"] if "note" not in e for v in e.values() if isinstance(v, dict)]
+    same = [min(v["rgb_pixels_same"], v["depth_pixels_same"])
+            for e in report["states"] if "note" not in e for v in e.values() if isinstance(v, dict)]
     if same:
         report["notes"].append(
-            f"restored {report['states_restored']} of {observations} observations' logged states and re-rendered: at worst "
-            f"{min(same) * 100:.3f} % of pixels within {RGB_TOLERANCE} RGB levels and {DEPTH_TOLERANCE_M * 1000:.0f} mm (a frame shows "
-            "the kinematics of the start of MuJoCo's last step, a restored state its end: moving edges may shift a pixel)"
+            f"restored {report['states_restored']} of {observations} observations' logged states and re-rendered: at "
+            "worst "
+            f"{min(same) * 100:.3f} % of pixels within {RGB_TOLERANCE} RGB levels and {DEPTH_TOLERANCE_M * 1000:.0f} "
+            "mm (a frame shows "
+            "the kinematics of the start of MuJoCo's last step, a restored state its end: moving edges may shift a "
+            "pixel)"
         )
 
 
 # -- perception ----------------------------------------------------------------------------------
-def _replay_perception(episode: Episode, checkpoint: str | Path | None, threads: int | None, report: dict, verdicts: list[bool]) -> None:
+def _replay_perception(episode: Episode, checkpoint: str | Path | None, threads: int | None, report: dict,
+                       verdicts: list[bool]) -> None:
     """Re-run MapleGrasp on every logged frame it saw and compare masks and top grasps."""
     notes = report["notes"]
     path = Path(checkpoint) if checkpoint else installed_checkpoint()
@@ -157,17 +170,20 @@ def _replay_perception(episode: Episode, checkpoint: str | Path | None, threads:
     detector = MapleDetector(path)
     logged_sha = episode.meta.get("checkpoint_sha256")
     if logged_sha and logged_sha != detector.sha256:
-        notes.append(f"warning: replaying with {path.name} ({detector.sha256[:12]}…), the episode ran {logged_sha[:12]}…")
+        notes.append(f"warning: replaying with {path.name} ({detector.sha256[:12]}…), the episode ran "
+                     f"{logged_sha[:12]}…")
     for perception in episode.perceptions:
         entry = _rerun(episode, detector, perception)
         if "match" in entry:
             verdicts.append(entry["match"])
         report["perception"].append(entry)
     compared = [e for e in report["perception"] if "match" in e]
-    notes.append(f"re-ran perception on {len(compared)} logged frames with {path.name}: {sum(e['match'] for e in compared)} match")
+    notes.append(f"re-ran perception on {len(compared)} logged frames with {path.name}: "
+                 f"{sum(e['match'] for e in compared)} match")
     for e in compared:
         if not e["match"]:
-            moved = f", top grasp moved {e['top_grasp_shift_px']} px / {e['top_grasp_turn_rad']} rad" if "top_grasp_shift_px" in e else ""
+            moved = (f", top grasp moved {e['top_grasp_shift_px']} px / {e['top_grasp_turn_rad']} rad"
+                     if "top_grasp_shift_px" in e else "")
             notes.append(f"  {e['mask_id']} (step {e['step']}, '{e['query']}'): mask IoU {e['mask_iou']}{moved}")
 
 

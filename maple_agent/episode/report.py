@@ -19,7 +19,8 @@ def folder_table(folder: str | Path) -> list[dict]:
         try:
             episode = read_episode(path)
         except MapleAgentError as error:
-            rows.append({"file": path.name, "episode_id": path.stem, "started_at": None, "task": None, "success": None, "attempts": None, "duration_s": None, "problem": error.message})
+            rows.append({"file": path.name, "episode_id": path.stem, "started_at": None, "task": None, "success": None,
+                         "attempts": None, "duration_s": None, "problem": error.message})
             continue
         rows.append(
             {
@@ -71,16 +72,19 @@ def format_report(report: dict) -> str:
     for row in report["timeline"]:
         ok = {True: "ok", False: "ERR", None: "…"}[row["ok"]]
         duration = "" if row["duration_s"] is None else f"{row['duration_s']:.3f} s"
-        lines.append(f"{row['step']:>4d}  {row['tool'][:16]:16s} {row['attempt']:>3d}  {ok:3s} {duration:>9s}  {row['key']}")
+        lines.append(f"{row['step']:>4d}  {row['tool'][:16]:16s} {row['attempt']:>3d}  {ok:3s} {duration:>9s}  "
+                     f"{row['key']}")
     success = {True: "yes", False: "no", None: "?"}[s["success"]]
     lines += [
         "",
         f"success: {success}   attempts: {s['attempts']}   steps: {s['steps']} ({s['failed_steps']} failed)",
-        f"time: perception {s['perception_s']:.2f} s, motion {s['motion_s']:.2f} s, other {s['other_s']:.2f} s, wall {s['wall_s']:.2f} s",
+        f"time: perception {s['perception_s']:.2f} s, motion {s['motion_s']:.2f} s, other {s['other_s']:.2f} s, wall "
+        f"{s['wall_s']:.2f} s",
         f"logged: {s['observations']} observations, {s['perceptions']} masks, {s['robot_states']} sim states",
     ]
     for retry in s["retries"]:
-        lines.append(f"retry: step {retry['step']} {retry['tool']} attempt {retry['attempt']} because {retry['why'] or 'no failure recorded'}")
+        lines.append(f"retry: step {retry['step']} {retry['tool']} attempt {retry['attempt']} because "
+                     f"{retry['why'] or 'no failure recorded'}")
     for log in report["logs"]:
         lines.append(f"{log['level']}: {log['message']}")
     lines.append("")

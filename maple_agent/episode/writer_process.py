@@ -12,8 +12,9 @@ or of the writer loses no step whose call returned. The writer runs in a session
 own, so a terminal hang-up, ``timeout``, Ctrl-C or a service stop that signals the
 caller's group leaves it running: it reads the pipe to its end, writes it all, adds a
 ``/log`` error line and leaves the log unfinished (no footer) for ``maple-agent audit
---recover``, as a killed in-process recorder does. A writer that fails (a full disk) or dies says so, and the caller raises ``RecorderError`` at that
-step's result or at ``close``; a writer that died is restarted for the next log.
+--recover``, as a killed in-process recorder does. A writer that fails (a full disk) or
+dies says so, and the caller raises ``RecorderError`` at that step's result or at
+``close``; a writer that died is restarted for the next log.
 
 It is started as ``python -P -c`` with this package's own folder first on its path, so
 a stray ``maple_agent/`` in the current folder cannot run inside it.
@@ -55,7 +56,8 @@ CLOSE_TIMEOUT_S = 120.0
 STEP_TIMEOUT_S = 60.0  # a writer that has not confirmed a step by then is reported as failed
 PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the folder holding the maple_agent the caller runs
 # The writer's entry point: this package's folder first on its path, never the current folder (-P).
-BOOT = "import sys; sys.path.insert(0, sys.argv[1]); from maple_agent.episode.writer_process import main; sys.exit(main())"
+BOOT = ("import sys; sys.path.insert(0, sys.argv[1]); from maple_agent.episode.writer_process import main; "
+        "sys.exit(main())")
 
 
 class WriterProcess:
@@ -100,7 +102,8 @@ class WriterProcess:
                 while data:
                     data = data[os.write(self._out, data):]
             except OSError as error:
-                raise RecorderError(f"the episode writer process (pid {self.pid}) is gone: {error}", hint=self._exit_hint()) from error
+                raise RecorderError(f"the episode writer process (pid {self.pid}) is gone: {error}",
+                                    hint=self._exit_hint()) from error
 
     def replies(self, recorder_id: int, until: tuple[str, ...] = (), timeout_s: float = CLOSE_TIMEOUT_S) -> list[tuple]:
         """The replies that have come for ``recorder_id``; with ``until``, wait for one of those kinds."""
@@ -111,7 +114,8 @@ class WriterProcess:
                 wait = max(deadline - time.monotonic(), 0.0) if waiting else 0.0
                 if not select.select([self._in], [], [], wait)[0]:
                     if waiting:
-                        raise RecorderError(f"the episode writer process (pid {self.pid}) did not answer in {timeout_s:.0f} s", hint=self._exit_hint())
+                        raise RecorderError(f"the episode writer process (pid {self.pid}) did not answer in "
+                                            f"{timeout_s:.0f} s", hint=self._exit_hint())
                     break
                 reply = self._read_reply()
                 self._replies.setdefault(reply[1], []).append(reply)
@@ -209,7 +213,8 @@ class ProcessRecorder:
                    query: str | None = None, observation_id: str | None = None) -> None:
         self._queue("perception", (mask_id, camera, mask, quality, grasps, query, observation_id))
 
-    def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose], sim_state: np.ndarray) -> None:
+    def robot_state(self, sim_time: float, joints: dict[str, float], frames: dict[str, Pose],
+                    sim_state: np.ndarray) -> None:
         """The hot path (10 calls per sim second): every number goes as one float64 buffer,
         which pickles 10x faster than the dict of small arrays (measured: 6 µs against 67 µs
         a call with the default scene's 6 frames)."""
@@ -305,7 +310,8 @@ def _narrow_instance_ids(observation: Observation) -> Observation:
 
 
 # -- the writer process -------------------------------------------------------------------------
-def _unpack_robot_state(recorder: EpisodeRecorder, sim_time: float, joint_names: tuple, frame_names: tuple, packed: bytes) -> None:
+def _unpack_robot_state(recorder: EpisodeRecorder, sim_time: float, joint_names: tuple, frame_names: tuple,
+                        packed: bytes) -> None:
     values = np.frombuffer(packed, "<f8")
     n, m = len(joint_names), 7 * len(frame_names)
     rows = values[n : n + m].reshape(-1, 7)
@@ -384,7 +390,8 @@ def serve(stream, reply) -> None:
 def main() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the caller's to handle; its logs are ours to finish
     try:
-        os.nice(10)  # the log may wait; the control loop, whose core it shares when torch or rendering take both, may not
+        # the log may wait; the control loop, whose core it shares when torch or rendering take both, may not
+        os.nice(10)
     except OSError:
         pass
     sys.setswitchinterval(0.0005)  # the pipe's reader gets the GIL soon, so the caller's writes never wait long
