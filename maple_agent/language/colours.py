@@ -70,5 +70,6 @@ def colour_name(name: str) -> ColourName:
     """The lexicon's entry for ``name``; a typed error for a word that names no colour."""
     word = lexicon().get(normalise(name))
     if word is None:
-        raise ToolInputError(f"unknown colour name {name!r}", hint="use a common colour word, e.g. 'red', 'navy', 'teal'")
+        raise ToolInputError(f"unknown colour name {name!r}",
+                             hint="use a common colour word, e.g. 'red', 'navy', 'teal'")
     return word

@@ -77,7 +77,8 @@ class Phrasing:
     plain: float = 1.0
 
     def __post_init__(self) -> None:
-        tables = {"relations": self.relations, "nouns": self.nouns, "colours": self.colours, "sizes": self.sizes, "shapes": self.shapes}
+        tables = {"relations": self.relations, "nouns": self.nouns, "colours": self.colours, "sizes": self.sizes,
+                  "shapes": self.shapes}
         for name, table in tables.items():
             for key, said in table.items():
                 if not isinstance(said, tuple) or not all(isinstance(p, str) for p in said):
@@ -159,17 +160,23 @@ FREE = Phrasing(
         "I want the {np}.",
     ),
     relations={
-        "leftmost": ("{np} furthest to the left", "{np} at the far left", "{np} furthest left", "{np} on the very left"),
-        "rightmost": ("{np} furthest to the right", "{np} at the far right", "{np} furthest right", "{np} on the very right"),
-        "nearest": ("{np} closest to the robot", "closest {np}", "{np} nearest to you", "{np} closest to me", "{np} nearest the robot"),
+        "leftmost": ("{np} furthest to the left", "{np} at the far left", "{np} furthest left",
+                     "{np} on the very left"),
+        "rightmost": ("{np} furthest to the right", "{np} at the far right", "{np} furthest right",
+                      "{np} on the very right"),
+        "nearest": ("{np} closest to the robot", "closest {np}", "{np} nearest to you", "{np} closest to me",
+                    "{np} nearest the robot"),
         "furthest": ("{np} furthest from the robot", "farthest {np}", "{np} farthest away", "{np} farthest from me"),
         "tallest": ("highest {np}", "{np} standing tallest"),
         "shortest": ("lowest {np}",),
         "largest": ("biggest {np}",),
         "smallest": ("tiniest {np}",),
-        "left_of": ("{np} on the left side of {a}", "{np} on the left of {a}", "{np} just left of {a}", "{np} on the left-hand side of {a}"),
-        "right_of": ("{np} on the right side of {a}", "{np} on the right of {a}", "{np} just right of {a}", "{np} on the right-hand side of {a}"),
-        "behind": ("{np} in back of {a}", "{np} on the far side of {a}", "{np} at the back of {a}", "{np} just behind {a}"),
+        "left_of": ("{np} on the left side of {a}", "{np} on the left of {a}", "{np} just left of {a}",
+                    "{np} on the left-hand side of {a}"),
+        "right_of": ("{np} on the right side of {a}", "{np} on the right of {a}", "{np} just right of {a}",
+                     "{np} on the right-hand side of {a}"),
+        "behind": ("{np} in back of {a}", "{np} on the far side of {a}", "{np} at the back of {a}",
+                   "{np} just behind {a}"),
         "in_front_of": ("{np} on the near side of {a}", "{np} ahead of {a}", "{np} just in front of {a}"),
         "next_to": ("{np} by {a}", "{np} alongside {a}", "{np} close to {a}", "{np} right next to {a}"),
         "between": ("{np} in between {a} and {b}", "{np} in the middle of {a} and {b}"),
@@ -283,7 +290,8 @@ def _anchor(rng: np.random.Generator, anchor: SaidAnchor, phrasing: Phrasing) ->
 
 def noun_phrase(form: SaidForm, rng: np.random.Generator, phrasing: Phrasing = TRAIN) -> str:
     """Say a form as a noun phrase without its article ("red can left of the blue box")."""
-    head = _pick(rng, phrasing.generic_heads) if form.noun is None else _word(rng, form.noun, phrasing.nouns, phrasing.plain)
+    head = (_pick(rng, phrasing.generic_heads) if form.noun is None
+            else _word(rng, form.noun, phrasing.nouns, phrasing.plain))
     size, colour, shape = (None if value is None else _word(rng, value, table, phrasing.plain)
                            for value, table in ((form.size, phrasing.sizes), (form.colour, phrasing.colours),
                                                 (form.shape, phrasing.shapes)))

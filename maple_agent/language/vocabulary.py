@@ -61,15 +61,18 @@ OWN_SUPERLATIVES = {
 }
 OWN_ANCHORED = {
     "to the left of": "left_of", "on the left side of": "left_of", "on the left of": "left_of", "left of": "left_of",
-    "to the right of": "right_of", "on the right side of": "right_of", "on the right of": "right_of", "right of": "right_of",
+    "to the right of": "right_of", "on the right side of": "right_of", "on the right of": "right_of",
+    "right of": "right_of",
     "behind": "behind", "in back of": "behind", "in front of": "in_front_of",
     "next to": "next_to", "beside": "next_to", "near": "next_to", "by": "next_to", "between": "between",
 }
 TRAINED_SUPERLATIVES, TRAINED_ANCHORED = relation_phrases(TRAIN)
 SUPERLATIVE_PHRASES = {**OWN_SUPERLATIVES, **TRAINED_SUPERLATIVES}
 ANCHORED_PHRASES = {**OWN_ANCHORED, **TRAINED_ANCHORED}
-SIZE_ALIASES = _said({"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"}, TRAIN.sizes)
-HEADS = tuple(dict.fromkeys(("object", "thing", "item", "one", *TRAIN.generic_heads)))  # generic heads: no category said
+SIZE_ALIASES = _said({"small": "small", "little": "small", "tiny": "small", "large": "large", "big": "large"},
+                     TRAIN.sizes)
+# generic heads: no category said
+HEADS = tuple(dict.fromkeys(("object", "thing", "item", "one", *TRAIN.generic_heads)))
 # What instruction templates say before the phrase ("could you grab the"): words of a request, no part of it.
 LEADERS = tuple(sorted({w for t in TRAIN.templates for w in re.findall(r"[a-z]+", t.split("{np}")[0].lower())}))
 # What instruction templates say after the phrase ("…, please", "… for me"): never part of it.
