@@ -38,7 +38,8 @@ def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
 _RGB_TO_XYZ = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
 _WHITE = _RGB_TO_XYZ.sum(axis=1)  # D65
 _LINEAR_TO_WHITE_XYZ = _RGB_TO_XYZ / _WHITE[:, None]  # XYZ over the white point's
-_F_TO_LAB = np.array([[0.0, 116.0, 0.0, -16.0], [500.0, -500.0, 0.0, 0.0], [0.0, 200.0, -200.0, 0.0]])  # (f(X), f(Y), f(Z), 1) → Lab
+# (f(X), f(Y), f(Z), 1) → Lab
+_F_TO_LAB = np.array([[0.0, 116.0, 0.0, -16.0], [500.0, -500.0, 0.0, 0.0], [0.0, 200.0, -200.0, 0.0]])
 _LINEAR_BYTES = srgb_to_linear(np.arange(256) / 255.0)  # each 8-bit sRGB value's linear one
 
 
@@ -101,7 +102,8 @@ def patch_distances(rgb_pixels: np.ndarray, references: np.ndarray, exposure: bo
     the best ΔE over gains applied to the patch's median linear colour, plus the gain's price
     (``exposure=False``: at the camera's own exposure, which the references are calibrated to)."""
     pixels = np.asarray(rgb_pixels).reshape(-1, 3)
-    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8 else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
+    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8
+                       else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
     gains = GAINS if exposure else np.ones(1)
     labs = linear_to_lab(gains[:, None] * linear[None])  # (G, 3)
     log_gain = np.log(gains)

@@ -33,10 +33,12 @@ class Detection:
     confidence: float  # mean mask probability over the predicted region
     quality: np.ndarray | None  # (H, W) grasp quality at the view's resolution; None when grasps were not asked for
     grasps: list[Grasp2D]  # ranked, in the view's pixel coordinates
-    features: tuple | None = field(default=None, repr=False, compare=False)  # the network's (f, sentence), for pooling again
+    # the network's (f, sentence), for pooling again
+    features: tuple | None = field(default=None, repr=False, compare=False)
 
 
-def resize_view(rgb: np.ndarray, depth: np.ndarray, size: tuple[int, int] = NETWORK_SIZE) -> tuple[np.ndarray, np.ndarray]:
+def resize_view(rgb: np.ndarray, depth: np.ndarray,
+                size: tuple[int, int] = NETWORK_SIZE) -> tuple[np.ndarray, np.ndarray]:
     if rgb.shape[1::-1] == size:
         return rgb, depth
     return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
@@ -87,7 +89,8 @@ class MapleDetector:
         with torch.inference_mode():
             if features is None:
                 text = self.reader.encode([query])
-                image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None], torch.from_numpy(depth.astype(np.float32))[None])
+                image = normalise_input(torch.from_numpy(np.ascontiguousarray(rgb))[None],
+                                        torch.from_numpy(depth.astype(np.float32))[None])
                 features = self.model.features(image.contiguous(memory_format=self.memory_format), text)
             out = self.model.decode(*features, depth.shape[:2], pooling_mask=pool, grasps=grasps)
         maps = None if out.grasp_maps is None else out.grasp_maps[0].numpy()

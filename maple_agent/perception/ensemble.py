@@ -32,8 +32,8 @@ import numpy as np
 
 from maple_agent.errors import ToolInputError
 from maple_agent.language.catalog import KNOWN_TYPES
-from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.language.reference import parse
+from maple_agent.perception.detector import Detection, MapleDetector
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.proposals import Candidate, MaskSource, looks_like
 from maple_agent.perception.zero_shot import geometric_grasps
@@ -77,8 +77,10 @@ class EnsembleConfig:
         if not path.is_file():
             return cls()
         data = json.loads(path.read_text(encoding="utf-8"))
-        return cls(threshold=float(data["threshold"]), top_k=int(data["top_k"]), grasp_threshold=float(data.get("grasp_threshold", 0.0)),
-                   geometric_types=tuple(data.get("geometric_types", ())), checkpoint_sha256=data.get("checkpoint_sha256"))
+        return cls(threshold=float(data["threshold"]), top_k=int(data["top_k"]),
+                   grasp_threshold=float(data.get("grasp_threshold", 0.0)),
+                   geometric_types=tuple(data.get("geometric_types", ())),
+                   checkpoint_sha256=data.get("checkpoint_sha256"))
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,8 @@ def choose(network_mask: np.ndarray, confidence: float, candidates: list[Candida
     ious = [mask_iou(network_mask, c.mask) for c in pool]
     best = int(np.argmax(ious))
     if ious[best] > 0.0:
-        return Choice(pool[best].mask, f"candidate {best} overlaps the network's mask most (IoU {ious[best]:.2f})", pool[best], ious[best])
+        return Choice(pool[best].mask, f"candidate {best} overlaps the network's mask most (IoU {ious[best]:.2f})",
+                      pool[best], ious[best])
     return Choice(pool[0].mask, "no candidate overlaps the network's mask: the source's best", pool[0], 0.0)
 
 
@@ -141,7 +144,8 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
     returned detection's mask is the one its grasps came from. ``network``: a detection
     already made of ``query`` on ``view`` (with or without grasps); ``candidates``: the
     source's, already proposed for it."""
-    network = network or detector.detect(view, query, k=k, grasps=False)  # the grasp heads run once, on the mask the rule keeps
+    # the grasp heads run once, on the mask the rule keeps
+    network = network or detector.detect(view, query, k=k, grasps=False)
     unread = config.unknown_nouns(query)
     confident = network.confidence >= config.threshold and not force and not unread
     if not confident and candidates is None:
@@ -153,4 +157,5 @@ def ensemble_detect(detector: MapleDetector, source: MaskSource, view: CameraVie
         pooled = detector.detect(view, query, pooling_mask=choice.mask, k=k, reuse=network)
         detection = replace(pooled, mask=choice.mask.astype(np.float32), confidence=network.confidence)
     grasps, why = choose_grasps(view, detection.mask, detection.grasps, config, unread, k)
-    return replace(detection, grasps=grasps), replace(choice, geometric=grasps is not detection.grasps, grasp_reason=why)
+    return replace(detection, grasps=grasps), replace(choice, geometric=grasps is not detection.grasps,
+                                                      grasp_reason=why)

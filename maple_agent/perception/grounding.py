@@ -104,7 +104,8 @@ def _prototypes() -> tuple[list[str], np.ndarray, np.ndarray]:
             s = fitted_scale(kind, wanted)
             sx, sy, sz = (d * s for d in kind.size)
             names.append(kind.name)
-            features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz), ROUND_FILL if kind.round else SQUARE_FILL,
+            features.append([np.log(max(sx, sy)), np.log(min(sx, sy)), np.log(sz),
+                             ROUND_FILL if kind.round else SQUARE_FILL,
                              CENTRE_DROPS[kind.name], TOP_OFFSETS[kind.name]])
             scales.append(s)
     return names, np.array(features), np.array(scales)
@@ -121,8 +122,8 @@ def type_posteriors(regions: list[Region]) -> tuple[list[str], np.ndarray, np.nd
     """(types, P(type | region) of shape (R, T), each region's scale under each type (R, T))."""
     names, protos, scales = _prototypes()
     types = list(dict.fromkeys(names))
-    measured = np.array([[np.log(max(r.long_side, 1e-3)), np.log(max(r.short_side, 1e-3)), np.log(max(r.height, 1e-3)), r.fill,
-                          r.centre_drop, r.top_offset] for r in regions])
+    measured = np.array([[np.log(max(r.long_side, 1e-3)), np.log(max(r.short_side, 1e-3)), np.log(max(r.height, 1e-3)),
+                          r.fill, r.centre_drop, r.top_offset] for r in regions])
     d = measured[:, None, :] - protos[None]
     z2 = ((d[..., :3] ** 2).sum(-1) / LOG_SIGMA**2 + d[..., 3] ** 2 / FILL_SIGMA**2 + d[..., 4] ** 2 / DROP_SIGMA**2
           + d[..., 5] ** 2 / OFFSET_SIGMA**2)
@@ -284,5 +285,6 @@ def ground(query: str | Reference, regions: list[Region]) -> Grounding:
         score[chosen] *= 0.05
     score = score / max(score.max(), 1e-12)
     order = np.argsort(-score)
-    ranked = [(int(i), float(score[i]), f"{nearest_name(regions[i].rgb)} {types[int(np.argmax(posterior[i]))]}") for i in order]
+    ranked = [(int(i), float(score[i]), f"{nearest_name(regions[i].rgb)} "
+                                        f"{types[int(np.argmax(posterior[i]))]}") for i in order]
     return Grounding(ranked, misfit)

@@ -40,7 +40,8 @@ def _frame(approach: np.ndarray, closing: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cross(y, z), y, z])
 
 
-def graspable_points(view: CameraView, grasp: Grasp2D, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def graspable_points(view: CameraView, grasp: Grasp2D,
+                     mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World points inside the grasp rectangle (and mask), of the object (the mask; the
     rectangle's without one), and all points above the table."""
     cloud = view.point_cloud()
@@ -83,7 +84,8 @@ def lift_to_6dof(
     """
     target, body, obstacles = graspable_points(view, grasp, mask)
     if len(target) < 5:
-        raise GraspFailed(f"the grasp at pixel ({grasp.u:.0f}, {grasp.v:.0f}) covers no object points in the depth image")
+        raise GraspFailed(f"the grasp at pixel ({grasp.u:.0f}, {grasp.v:.0f}) covers no object points in the depth "
+                          "image")
     top = float(np.percentile(target[:, 2], 95))
     centre_xy = np.median(target[:, :2], axis=0)
     camera_depth = float(np.median((target - view.pose.position) @ view.pose.rotation[:, 2]))
@@ -105,11 +107,13 @@ def lift_to_6dof(
                         count, width = _evaluate(rotation, centre, target, body, obstacles, hand)
                         if count > best_count:
                             best_count = count
-                            best = Grasp6D(Pose.from_matrix(centre, rotation), width=width, score=float(count) / len(target))
+                            best = Grasp6D(Pose.from_matrix(centre, rotation), width=width,
+                                           score=float(count) / len(target))
         if best is not None:
             break
     if best is None:
-        raise GraspFailed("no collision-free 6-DoF grasp around this rectangle: the hand would hit a neighbour or the table")
+        raise GraspFailed("no collision-free 6-DoF grasp around this rectangle: the hand would hit a neighbour or the "
+                          "table")
     return best
 
 
@@ -130,7 +134,8 @@ def _evaluate(rotation: np.ndarray, centre: np.ndarray, target: np.ndarray, body
         return 0, 0.0
     local_body = (body - centre) @ rotation
     # The body holds every graspable point, so its section is never empty where points are held.
-    section = local_body[_in_closing_slab(local_body, hand) & (np.abs(local_body[:, 1]) < hand.max_width / 2 + hand.finger_thickness)]
+    section = local_body[_in_closing_slab(local_body, hand)
+                         & (np.abs(local_body[:, 1]) < hand.max_width / 2 + hand.finger_thickness)]
     extent = 2 * float(np.max(np.abs(section[:, 1])))
     width = min(hand.max_width, extent + hand.margin)
     if extent + 0.004 > hand.max_width:

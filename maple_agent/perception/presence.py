@@ -33,7 +33,8 @@ class PresenceModel:
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(MISFITS):
-            raise ToolInputError(f"a presence model needs {len(MISFITS)} weights ({', '.join(MISFITS)}), got {len(self.weights)}")
+            raise ToolInputError(f"a presence model needs {len(MISFITS)} weights ({', '.join(MISFITS)}), got "
+                                 f"{len(self.weights)}")
         if not 0.0 <= self.threshold <= 1.0:
             raise ToolInputError(f"presence threshold must lie in [0, 1], got {self.threshold}")
 
@@ -45,7 +46,8 @@ class PresenceModel:
     def load(cls, path: str | Path = SHIPPED) -> PresenceModel:
         path = Path(path)
         if not path.is_file():
-            raise ToolInputError(f"no presence model at {path}", hint="run `maple-agent eval presence-sweep` to fit one")
+            raise ToolInputError(f"no presence model at {path}",
+                                 hint="run `maple-agent eval presence-sweep` to fit one")
         data = json.loads(path.read_text(encoding="utf-8"))
         return cls(tuple(float(w) for w in data["weights"]), float(data["bias"]), float(data["threshold"]))
 

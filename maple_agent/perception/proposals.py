@@ -68,7 +68,8 @@ class Region:
     short_side: float
     fill: float  # region pixels / their minimum-area rectangle in the image (circle ≈ 0.79, box ≈ 1)
     centre_drop: float = 0.0  # how far its middle sits below its top, as a fraction of its height (a cup ≈ 0.9)
-    top_offset: float = 0.0  # how far its top sits from its footprint's middle, as a fraction of half its length (a wedge ≈ 0.8)
+    # how far its top sits from its footprint's middle, as a fraction of half its length (a wedge ≈ 0.8)
+    top_offset: float = 0.0
 
 
 def table_heights(view: CameraView) -> np.ndarray:
@@ -133,7 +134,8 @@ class _Pieces:
 def _window(top: int, left: int, height: int, width: int, pad: int, shape: tuple[int, ...]) -> tuple[slice, slice]:
     """A box grown by ``pad`` pixels, clipped to the image: where a local operation on a
     piece (a dilation that reaches ``pad``) can see everything it would on the whole image."""
-    return (slice(max(top - pad, 0), min(top + height + pad, shape[0])), slice(max(left - pad, 0), min(left + width + pad, shape[1])))
+    return (slice(max(top - pad, 0), min(top + height + pad, shape[0])),
+            slice(max(left - pad, 0), min(left + width + pad, shape[1])))
 
 
 def _mask_window(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
@@ -152,8 +154,9 @@ def segment(view: CameraView) -> np.ndarray:
     min_px = max(4, int(MIN_REGION_FRACTION * foreground.size))
     sizes = stats[:, cv2.CC_STAT_AREA]
     kept = [i for i in range(1, n) if sizes[i] >= min_px]
-    windows = {i: _window(*(int(stats[i, c]) for c in (cv2.CC_STAT_TOP, cv2.CC_STAT_LEFT, cv2.CC_STAT_HEIGHT, cv2.CC_STAT_WIDTH)),
-                          2, pieces.shape) for i in kept}  # 2: the 5×5 dilation's reach
+    box = (cv2.CC_STAT_TOP, cv2.CC_STAT_LEFT, cv2.CC_STAT_HEIGHT, cv2.CC_STAT_WIDTH)
+    # 2: the 5×5 dilation's reach
+    windows = {i: _window(*(int(stats[i, c]) for c in box), 2, pieces.shape) for i in kept}
     union = _Pieces(n)
     kernel = np.ones((5, 5), np.uint8)
     colours = {i: np.median(lab[windows[i]][pieces[windows[i]] == i], axis=0) for i in kept}
@@ -236,7 +239,8 @@ def top_offset(points: np.ndarray, heights: np.ndarray) -> tuple[np.ndarray, flo
 
 def describe_region(view: CameraView, mask: np.ndarray, heights: np.ndarray, points: np.ndarray) -> Region:
     """Measure one region: colour of its upper half, footprint and height, fill in the image."""
-    box = _mask_window(mask, 1)  # 1: a zero border, so the distance transform sees the outline it would on the whole image
+    # 1: a zero border, so the distance transform sees the outline it would on the whole image
+    box = _mask_window(mask, 1)
     local, heights, points = mask[box], heights[box], points[box]
     h = heights[local]
     upper = local & (heights >= _percentile(h, 50))
@@ -262,7 +266,8 @@ def looks_like(view: CameraView, mask: np.ndarray) -> str | None:
     geometry alone, the way ``grounding`` reads the source's own regions; None when too
     little of it stands above the table to measure."""
     heights = table_heights(view)
-    mask = (np.asarray(mask) > 0.5) & (np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE)  # the object, not the table it bleeds onto
+    # the object, not the table it bleeds onto
+    mask = (np.asarray(mask) > 0.5) & (np.nan_to_num(heights, nan=-1.0) > ABOVE_TABLE)
     if mask.sum() < 3:
         return None
     region = describe_region(view, mask, heights, view.point_cloud())
@@ -294,7 +299,8 @@ def regions(view: CameraView) -> list[Region]:
     heights = table_heights(view)
     points = view.point_cloud()
     labels = absorb_slivers(segment(view), points)
-    return [describe_region(view, labels == k, heights, points) for k in range(1, int(labels.max()) + 1) if (labels == k).any()]
+    return [describe_region(view, labels == k, heights, points)
+            for k in range(1, int(labels.max()) + 1) if (labels == k).any()]
 
 
 class ProposalSource:

@@ -30,7 +30,15 @@ import numpy as np
 from maple_agent.language.colours import BASIC_NAMES
 from maple_agent.language.reference import NounPhrase, parse
 from maple_agent.language.vocabulary import KNOWN, POSITIONAL
-from maple_agent.perception.colour_names import _LINEAR_BYTES, CAMERA_GAIN, CAMERA_OFFSET, colour, delta_e, linear_to_lab, srgb_to_linear
+from maple_agent.perception.colour_names import (
+    _LINEAR_BYTES,
+    CAMERA_GAIN,
+    CAMERA_OFFSET,
+    colour,
+    delta_e,
+    linear_to_lab,
+    srgb_to_linear,
+)
 from maple_agent.perception.grounding import type_posteriors
 from maple_agent.perception.proposals import Region
 
@@ -78,7 +86,8 @@ def appearance_distances(rgb_pixels: np.ndarray, names: tuple[str, ...]) -> np.n
     is still orange, not brown, on its shaded side.
     """
     pixels = np.asarray(rgb_pixels).reshape(-1, 3)
-    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8 else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
+    linear = np.median(_LINEAR_BYTES[pixels] if pixels.dtype == np.uint8
+                       else srgb_to_linear(pixels.astype(float) / 255.0), axis=0)
     patch = linear_to_lab(linear[None])[0]
     paints = np.stack([paint(n) for n in names])  # (K, 3)
     lit = np.clip(SHADING[:, None, None] * CAMERA_GAIN * paints[None] + CAMERA_OFFSET, 0.0, 1.0)  # (S, K, 3)
@@ -124,7 +133,8 @@ def check_referent(query: str, region: Region) -> ReferentCheck:
         skipped.append(f"size {target.size}: relative to the other objects")
     pixels = int(np.asarray(region.mask).sum())
     if pixels < MIN_PIXELS or len(region.rgb) < 3:
-        return ReferentCheck(True, 0.5, [], "too little of it to see", asked, [], [*skipped, f"only {pixels} pixels to read"],
+        return ReferentCheck(True, 0.5, [], "too little of it to see", asked, [],
+                             [*skipped, f"only {pixels} pixels to read"],
                              {"pixels": float(pixels)})
     seen_colour, seen_type, posterior = describe(region)
     saw = f"{'an' if seen_colour[0] in 'aeiou' else 'a'} {seen_colour} {seen_type}-like object"

@@ -18,7 +18,14 @@ import numpy as np
 from maple_agent.errors import TargetNotFound
 from maple_agent.perception.detector import Detection
 from maple_agent.perception.grasp_maps import rects_to_maps
-from maple_agent.perception.proposals import ABOVE_TABLE, Candidate, MaskSource, footprint_rect, table_heights, top_offset
+from maple_agent.perception.proposals import (
+    ABOVE_TABLE,
+    Candidate,
+    MaskSource,
+    footprint_rect,
+    table_heights,
+    top_offset,
+)
 from maple_agent.types import CameraView, Grasp2D
 
 FINGER_WIDTH = 0.02  # m, the rectangle's short side
@@ -95,7 +102,8 @@ def geometric_grasps(view: CameraView, mask: np.ndarray, k: int = 5) -> list[Gra
         t = (theta + turn + np.pi / 2) % np.pi - np.pi / 2  # into [-pi/2, pi/2)
         t = t if t > -np.pi / 2 + 1e-6 else t + np.pi
         extent = np.ptp(points @ _direction(t)) + 1.0
-        grasps.append(Grasp2D(float(middle[0]), float(middle[1]), float(t), float(extent * OPENING_MARGIN), float(finger), 1.0 / (1 + rank)))
+        grasps.append(Grasp2D(float(middle[0]), float(middle[1]), float(t), float(extent * OPENING_MARGIN),
+                              float(finger), 1.0 / (1 + rank)))
     return grasps
 
 

@@ -61,7 +61,8 @@ def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer | PretrainedReader, di
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # truncated zip, pickle with code, random bytes
-        raise CheckpointError(f"{path} is not a readable MapleGrasp checkpoint ({type(error).__name__}: {error})") from error
+        raise CheckpointError(f"{path} is not a readable MapleGrasp checkpoint ({type(error).__name__}: "
+                              f"{error})") from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
     config = dict(payload["config"])

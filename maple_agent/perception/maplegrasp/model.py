@@ -84,7 +84,8 @@ class TextFusion(nn.Module):
             else None
         )
 
-    def forward(self, x: torch.Tensor, tokens: torch.Tensor, sentence: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, tokens: torch.Tensor, sentence: torch.Tensor,
+                valid: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
         x = self.inp(_coords(x))
         seq = x.flatten(2).transpose(1, 2)
@@ -100,7 +101,8 @@ class TextFusion(nn.Module):
 @dataclass
 class MapleOutput:
     mask_logits: torch.Tensor  # (B, 1, H, W)
-    grasp_maps: torch.Tensor | None  # (B, 4, H, W): quality, cos 2θ, sin 2θ, width (clamped in eval mode); None: not asked for
+    # (B, 4, H, W): quality, cos 2θ, sin 2θ, width (clamped in eval mode); None: not asked for
+    grasp_maps: torch.Tensor | None
     confidence: torch.Tensor  # (B,) mean mask probability over the predicted region
 
     @property
@@ -157,7 +159,8 @@ class MapleGrasp(nn.Module):
         f, sentence = self.features(image, text)
         return self.decode(f, sentence, image.shape[-2:], pooling_mask)
 
-    def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int], pooling_mask: torch.Tensor | None = None,
+    def decode(self, f: torch.Tensor, sentence: torch.Tensor, size: tuple[int, int],
+               pooling_mask: torch.Tensor | None = None,
                grasps: bool = True) -> MapleOutput:
         """The mask and the grasp maps at ``size`` from ``features``' output: a small part of
         the network's cost, so pooling a second mask (ensembling) reuses the first pass's

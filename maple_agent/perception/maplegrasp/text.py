@@ -61,7 +61,8 @@ class TextEncoder(nn.Module):
     def forward(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         valid = ids != 0
         lengths = valid.sum(1).clamp(min=1)
-        packed = nn.utils.rnn.pack_padded_sequence(self.embed(ids), lengths.cpu(), batch_first=True, enforce_sorted=False)
+        packed = nn.utils.rnn.pack_padded_sequence(self.embed(ids), lengths.cpu(), batch_first=True,
+                                                   enforce_sorted=False)
         tokens, _ = self.gru(packed)
         tokens, _ = nn.utils.rnn.pad_packed_sequence(tokens, batch_first=True, total_length=ids.shape[1])
         tokens = self.out(tokens)
@@ -124,7 +125,8 @@ class PretrainedTextBranch(nn.Module):
 
     def __init__(self, dim: int = 128, encoder_dim: int = 384) -> None:
         super().__init__()
-        self.tokens = nn.Sequential(nn.LayerNorm(encoder_dim), nn.Linear(encoder_dim, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.tokens = nn.Sequential(nn.LayerNorm(encoder_dim), nn.Linear(encoder_dim, dim), nn.GELU(),
+                                    nn.Linear(dim, dim))
         self.sentence = nn.Sequential(nn.Linear(encoder_dim, dim), nn.GELU(), nn.Linear(dim, dim))
 
     def forward(self, text: PretrainedText) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
