@@ -81,7 +81,8 @@ def run_and_report(plan, args: argparse.Namespace) -> int:
             dry_run=getattr(args, "dry_run", False),
         )
     except NotAllowed as refused:  # the allowlist refused the plan whole, before anything moved
-        data = {"success": False, "outcome": "refused", "goal_verified": None, "reason": f"not allowed — {refused.message}",
+        data = {"success": False, "outcome": "refused", "goal_verified": None,
+                "reason": f"not allowed — {refused.message}",
                 "error": refused.to_dict()}
         print(json.dumps(data) if args.json else f"REFUSED: {data['reason']}")
         return EXIT_CODES["refused"]
@@ -111,7 +112,8 @@ def format_summary(data: dict) -> str:
     failed_log = status is not None and not status.ok
     lines = [
         f"plan {data['plan']}  episode {data['episode_id']}  seed {data['seed']}",
-        f"{WORDS[outcome]}{' (LOG FAILED)' if failed_log else ''}  attempts {data['attempts']}  {data['duration_s']:.1f} s"
+        f"{WORDS[outcome]}{' (LOG FAILED)' if failed_log else ''}  attempts {data['attempts']}  "
+        f"{data['duration_s']:.1f} s"
         + (f"  log {data['log_path']}" if data["log_path"] else ""),
         f"{'step':>4}  {'tool':<15} {'try':>3} {'parent':>6}  {'ok':<3} {'s':>6}  error",
     ]
@@ -121,7 +123,8 @@ def format_summary(data: dict) -> str:
             f"{'ok' if step['ok'] else '--':<3} {step['duration_s']:>6.2f}  {step['error_kind'] or ''}"
         )
     for retry in data["retries"]:
-        lines.append(f"retry after attempt {retry['attempt']} ({retry['tool']}: {retry['kind']}): {retry['rung'] or 'gave up'}")
+        lines.append(f"retry after attempt {retry['attempt']} ({retry['tool']}: {retry['kind']}): "
+                     f"{retry['rung'] or 'gave up'}")
     if data.get("reason"):  # "REFUSED: not found — nothing here matches …", "FAILED: wrong_object — …"
         lines.append(f"{WORDS[outcome]}: {data['reason']}")
         if data["error"] and data["error"].get("hint"):
@@ -140,5 +143,6 @@ def format_summary(data: dict) -> str:
 def cmd_demo(args: argparse.Namespace) -> int:
     """``maple-agent demo``: run the shipped plan pick_and_lift.yaml (package data)."""
     if not DEFAULT_PLAN.is_file():
-        raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing", hint="reinstall maple-agent; its plans are package data")
+        raise ToolInputError(f"the default plan {DEFAULT_PLAN} is missing",
+                             hint="reinstall maple-agent; its plans are package data")
     return run_and_report(DEFAULT_PLAN, args)

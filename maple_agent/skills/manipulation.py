@@ -114,7 +114,8 @@ class HandOutput(ToolOutput):
 def lift(ctx: SkillContext, args: LiftInput) -> HandOutput:
     t0 = ctx.world.time
     ctx.motions.lift(args.height_m)
-    return HandOutput(tcp_position=_vec(ctx.world.tcp_pose().position), jaw_width_m=ctx.world.jaw_width(), sim_seconds=ctx.world.time - t0)
+    return HandOutput(tcp_position=_vec(ctx.world.tcp_pose().position), jaw_width_m=ctx.world.jaw_width(),
+                      sim_seconds=ctx.world.time - t0)
 
 
 # -- verify_grasp ----------------------------------------------------------------------------------
@@ -123,21 +124,25 @@ class VerifyGraspInput(ToolInput):
 
     model_config = ToolInput.model_config | {
         "json_schema_extra": {
-            "examples": [{}, {"grasp_id": "grasp-demo-3"}, {"grasp_id": "grasp-demo-3", "look": False, "require_held": False}]
+            "examples": [{}, {"grasp_id": "grasp-demo-3"},
+                         {"grasp_id": "grasp-demo-3", "look": False, "require_held": False}]
         }
     }
     grasp_id: GraspId | None = Field(default=None, description="the grasp executed; omitted: the last one that closed")
     look: bool = Field(default=True, description="take a fresh overhead look at where the target stood")
-    require_held: bool = Field(default=True, description="fail with grasp_failed when not held (false: report held=false)")
+    require_held: bool = Field(default=True,
+                               description="fail with grasp_failed when not held (false: report held=false)")
     query: Query | None = Field(default=None, description="check what is held against this query "
                                                           "(omitted: the query of the detection that made the grasp)")
 
 
 class LookResult(ToolOutput):
     observation_id: str | None = None
-    still_there_fraction: float | None = Field(default=None, description="share of the target's pixels that still show it")
+    still_there_fraction: float | None = Field(default=None,
+                                               description="share of the target's pixels that still show it")
     target_gone: bool | None = None
-    taken_pixels: int | None = Field(default=None, description="pixels at the grasp that vanished since the grasp's observation")
+    taken_pixels: int | None = Field(default=None,
+                                     description="pixels at the grasp that vanished since the grasp's observation")
     skipped: str | None = Field(default=None, description="why no look was taken")
 
 
@@ -150,9 +155,11 @@ class ReferentResult(ToolOutput):
     saw: str | None = Field(default=None, description="what was taken looked like, e.g. 'a black tin-like object'")
     asked: str | None = Field(default=None, description="the query's target words read, e.g. 'red can'")
     checked: list[str] = Field(default_factory=list, description="the words checked, e.g. 'colour red', 'noun can'")
-    not_checkable: list[str] = Field(default_factory=list, description="words that cannot be checked after the pick (relations, sizes)")
+    not_checkable: list[str] = Field(default_factory=list,
+                                     description="words that cannot be checked after the pick (relations, sizes)")
     reasons: list[str] = Field(default_factory=list, description="why it does not match (empty when it does)")
-    measured: dict[str, float | str] = Field(default_factory=dict, description="the numbers the verdict rests on (ΔE, posteriors)")
+    measured: dict[str, float | str] = Field(default_factory=dict,
+                                             description="the numbers the verdict rests on (ΔE, posteriors)")
     skipped: str | None = Field(default=None, description="why no check was made")
 
 
@@ -218,7 +225,8 @@ def _look(ctx: SkillContext, grasp_id: str | None) -> tuple[LookResult, np.ndarr
         return LookResult(skipped=f"the grasp was seen by the moving {record.camera!r} camera"), None
     raised = ctx.world.tcp_pose().position[2] - record.grasp.pose.position[2]
     if raised < LOOK_MIN_LIFT:
-        return LookResult(skipped=f"the hand is only {raised * 100:.1f} cm above the grasp; lift first so the camera can tell"), None
+        return LookResult(skipped=f"the hand is only {raised * 100:.1f} cm above the grasp; lift first so the camera "
+                                  "can tell"), None
     before = ctx.store.view(record.observation_id, record.camera)
     heights_before = before.point_cloud()[..., 2]
     region = _grasped_region(ctx, record, before, heights_before)
@@ -251,13 +259,16 @@ def _check_taken(ctx: SkillContext, grasp_id: str, taken: np.ndarray | None, que
         return ReferentResult(skipped="no query to check against (the grasp came from outside the detection tools)")
     if taken is None or taken.sum() < MIN_LOOK_PIXELS:
         found = 0 if taken is None else int(taken.sum())
-        return ReferentResult(query=query, skipped=f"only {found} pixels at the grasp changed since its observation: nothing to read")
+        return ReferentResult(query=query,
+                              skipped=f"only {found} pixels at the grasp changed since its observation: nothing to "
+                                      "read")
     record = ctx.store.grasp(grasp_id)
     before = ctx.store.view(record.observation_id, record.camera)
     heights = table_heights(before)
     taken = taken & (np.nan_to_num(heights, nan=-1.0) > 0.0)
     if taken.sum() < MIN_LOOK_PIXELS:
-        return ReferentResult(query=query, skipped=f"only {int(taken.sum())} of the changed pixels stood above the table")
+        return ReferentResult(query=query,
+                              skipped=f"only {int(taken.sum())} of the changed pixels stood above the table")
     verdict = check_referent(query, describe_region(before, taken, heights, before.point_cloud()))
     measured = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in verdict.evidence.items()
                 if not isinstance(v, float) or np.isfinite(v)}
@@ -269,7 +280,8 @@ def _check_taken(ctx: SkillContext, grasp_id: str, taken: np.ndarray | None, que
 @skill(
     VerifyGraspInput,
     VerifyGraspOutput,
-    "Judge the hold from jaw width, finger contacts and a fresh look (target gone from where it stood), and check that what "
+    "Judge the hold from jaw width, finger contacts and a fresh look (target gone from where it stood), and check that "
+    "what "
     "was taken fits the query (colour, shape); fails with grasp_failed, or wrong_object; lift first.",
     reads_only=True,
 )
@@ -302,14 +314,17 @@ def verify_grasp(ctx: SkillContext, args: VerifyGraspInput) -> VerifyGraspOutput
     else:
         referent = _check_taken(ctx, grasp_id, taken, query)
     if look.target_gone is False:
-        reasons.append(f"the target still stands where it was ({look.still_there_fraction:.0%} of its pixels unchanged)")
+        reasons.append(f"the target still stands where it was ({look.still_there_fraction:.0%} of its pixels "
+                       "unchanged)")
     if referent.matches is False:
-        reasons.append(f"it took {referent.saw}, but the query asked for the {referent.asked}: " + "; ".join(referent.reasons))
+        reasons.append(f"it took {referent.saw}, but the query asked for the {referent.asked}: "
+                       + "; ".join(referent.reasons))
     held = not reasons
     if not held and args.require_held:
         if referent.matches is False:
             raise WrongObject(f"{grasp_id} holds the wrong object: " + "; ".join(reasons),
-                              details={"grasp_id": grasp_id, "held": referent.saw, "asked": query, "reasons": referent.reasons})
+                              details={"grasp_id": grasp_id, "held": referent.saw, "asked": query,
+                                       "reasons": referent.reasons})
         raise GraspFailed(f"{grasp_id} does not hold the target: " + "; ".join(reasons))
     return VerifyGraspOutput(
         held=held,
@@ -342,7 +357,8 @@ class PlaceInput(ToolInput):
     }
     position: Point | None = Field(default=None, description="where the object's base goes (surface point, m)")
     mask_id: MaskId | None = Field(default=None, description="put it on top of this segmented object")
-    on_query: Query | None = Field(default=None, description="put it on top of the object this query names (a fresh look)")
+    on_query: Query | None = Field(default=None,
+                                   description="put it on top of the object this query names (a fresh look)")
     observation_id: ObservationId | None = Field(default=None, description="with on_query: observation to segment in")
     camera: Camera = "overhead"
     clearance_m: float = Field(default=0.01, ge=0.0, le=0.1, description="release this far above the surface (m)")
@@ -361,9 +377,11 @@ class PlaceCheck(ToolOutput):
     """Whether the object was let go where it was asked to go, by what the hand sensed."""
 
     verified: bool = Field(description="held until the release point, let go there, and not carried away")
-    held_at_release: bool = Field(description="the jaw still held something (open, both fingers in contact) before opening")
+    held_at_release: bool = Field(description="the jaw still held something (open, both fingers in contact) before "
+                                              "opening")
     touched_down: bool = Field(description="the object met the surface before the planned release height")
-    release_error_m: float = Field(description="distance on the table between the planned release point and where the hand opened")
+    release_error_m: float = Field(description="distance on the table between the planned release point and where the "
+                                               "hand opened")
     height_above_release_m: float = Field(description="how far above the planned release the hand opened")
     released: bool = Field(description="after retreating, no finger touches anything")
     reasons: list[str] = Field(default_factory=list, description="why it is not verified (empty when it is)")
@@ -438,7 +456,8 @@ def _put_down(ctx: SkillContext, release: np.ndarray) -> PlaceCheck:
                       height_above_release_m=height, released=not any(after), reasons=reasons)
 
 
-@skill(PlaceInput, PlaceOutput, "Put the held object down at a point or on an object named by a mask or a query, then open.",
+@skill(PlaceInput, PlaceOutput,
+       "Put the held object down at a point or on an object named by a mask or a query, then open.",
        moves_robot=True, changes_world=True)
 def place(ctx: SkillContext, args: PlaceInput) -> PlaceOutput:
     mask_id, observation_id = args.mask_id, None
@@ -493,7 +512,8 @@ class PutBackInput(ToolInput):
 
 
 class PutBackOutput(ToolOutput):
-    put_down: bool = Field(description="something was in the hand and was put down (false: the hand was empty and just opened)")
+    put_down: bool = Field(description="something was in the hand and was put down (false: the hand was empty and just "
+                                       "opened)")
     grasp_id: str | None = Field(default=None, description="the grasp whose object was put back")
     tcp_release: list[float] | None = Field(default=None, description="TCP position when the hand opened (m)")
     placed: PlaceCheck | None = None
@@ -503,7 +523,8 @@ class PutBackOutput(ToolOutput):
 
 
 @skill(PutBackInput, PutBackOutput,
-       "Put what the hand holds back where its grasp took it from (undo a wrong pick), then open; an empty hand just opens.",
+       "Put what the hand holds back where its grasp took it from (undo a wrong pick), then open; an empty hand just "
+       "opens.",
        moves_robot=True, changes_world=True)
 def put_back(ctx: SkillContext, args: PutBackInput) -> PutBackOutput:
     held, world = ctx.store.held, ctx.world
@@ -516,12 +537,14 @@ def put_back(ctx: SkillContext, args: PutBackInput) -> PutBackOutput:
         return PutBackOutput(put_down=False, jaw_width_m=world.jaw_width(), sim_seconds=world.time - t0,
                              note=f"{why}; opened it")
     grasp = ctx.store.grasp(held.grasp_id).grasp
-    release = np.asarray(grasp.pose.position, float) + [0.0, 0.0, PUT_BACK_CLEARANCE]  # the TCP where it closed on the object
+    # the TCP where it closed on the object
+    release = np.asarray(grasp.pose.position, float) + [0.0, 0.0, PUT_BACK_CLEARANCE]
     placed = _put_down(ctx, release)
     ctx.store.held = None
     return PutBackOutput(put_down=True, grasp_id=held.grasp_id, tcp_release=_vec(release), placed=placed,
                          jaw_width_m=world.jaw_width(), sim_seconds=world.time - t0,
-                         note=f"put back where {held.grasp_id} took it from" + ("" if placed.verified else ": " + "; ".join(placed.reasons)))
+                         note=f"put back where {held.grasp_id} took it from"
+                         + ("" if placed.verified else ": " + "; ".join(placed.reasons)))
 
 
 # -- open_gripper, move_home ---------------------------------------------------------------------------
@@ -536,7 +559,8 @@ class OpenGripperOutput(ToolOutput):
     jaw_width_m: float
 
 
-@skill(OpenGripperInput, OpenGripperOutput, "Open the jaw to width_m, releasing whatever it holds.", moves_robot=True, changes_world=True)
+@skill(OpenGripperInput, OpenGripperOutput, "Open the jaw to width_m, releasing whatever it holds.", moves_robot=True,
+       changes_world=True)
 def open_gripper(ctx: SkillContext, args: OpenGripperInput) -> OpenGripperOutput:
     width = min(args.width_m, ctx.world.robot.max_width)
     reached = ctx.motions.set_jaw(width)
@@ -550,8 +574,10 @@ class MoveHomeInput(ToolInput):
     model_config = ToolInput.model_config | {"json_schema_extra": {"examples": [{}]}}
 
 
-@skill(MoveHomeInput, HandOutput, "Move the arm home, out of the overhead camera's view.", moves_robot=True, changes_world=True)
+@skill(MoveHomeInput, HandOutput, "Move the arm home, out of the overhead camera's view.", moves_robot=True,
+       changes_world=True)
 def move_home(ctx: SkillContext, args: MoveHomeInput) -> HandOutput:
     t0 = ctx.world.time
     ctx.motions.home()
-    return HandOutput(tcp_position=_vec(ctx.world.tcp_pose().position), jaw_width_m=ctx.world.jaw_width(), sim_seconds=ctx.world.time - t0)
+    return HandOutput(tcp_position=_vec(ctx.world.tcp_pose().position), jaw_width_m=ctx.world.jaw_width(),
+                      sim_seconds=ctx.world.time - t0)

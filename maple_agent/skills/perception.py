@@ -27,7 +27,8 @@ from maple_agent.types import CameraView, Grasp2D, Grasp6D
 Camera = Literal["overhead", "wrist"]
 Query = Annotated[
     str,
-    Field(min_length=1, max_length=300, pattern=r"\S", description="a referring expression, e.g. 'the red can on the left'"),
+    Field(min_length=1, max_length=300, pattern=r"\S",
+          description="a referring expression, e.g. 'the red can on the left'"),
 ]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z in metres (world frame)")]
 Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="unit quaternion w, x, y, z")]
@@ -117,7 +118,8 @@ def grasps_json(query: str | None, confidence: float, ranked: list[Grasp2D], lif
         "query": query,
         "confidence": confidence,
         "ranked_2d": [
-            {"rank": i, "u": g.u, "v": g.v, "theta": g.theta, "width": g.width, "height": g.height, "quality": g.quality}
+            {"rank": i, "u": g.u, "v": g.v, "theta": g.theta, "width": g.width, "height": g.height,
+             "quality": g.quality}
             for i, g in enumerate(ranked)
         ],
         "grasps_6d": [c.model_dump(mode="json") for c in lifted],
@@ -143,7 +145,8 @@ class ObserveOutput(ToolOutput):
     joint_positions: list[float] = Field(description="the arm's 7 joint angles (rad)")
 
 
-@skill(ObserveInput, ObserveOutput, "Take RGB-D frames from the cameras; returns an observation handle.", reads_only=True)
+@skill(ObserveInput, ObserveOutput, "Take RGB-D frames from the cameras; returns an observation handle.",
+       reads_only=True)
 def observe(ctx: SkillContext, args: ObserveInput) -> ObserveOutput:
     cameras = tuple(dict.fromkeys(args.cameras))
     observation = ctx.world.observe(cameras)
@@ -173,7 +176,8 @@ class SegmentInput(ToolInput):
         }
     }
     query: Query
-    observation_id: ObservationId | None = Field(default=None, description="observation to use; omitted: a fresh one is taken")
+    observation_id: ObservationId | None = Field(default=None,
+                                                 description="observation to use; omitted: a fresh one is taken")
     camera: Camera = "overhead"
 
 
@@ -188,16 +192,19 @@ class SegmentOutput(ToolOutput):
 def _require_found(query: str, mask: np.ndarray, confidence: float) -> np.ndarray:
     binary = np.asarray(mask) > 0.5
     if binary.sum() < MIN_MASK_PIXELS:
-        raise TargetNotFound(f"nothing in view matches {query!r} (mask of {int(binary.sum())} pixels, confidence {confidence:.2f})")
+        raise TargetNotFound(f"nothing in view matches {query!r} (mask of {int(binary.sum())} pixels, confidence "
+                             f"{confidence:.2f})")
     return binary
 
 
-@skill(SegmentInput, SegmentOutput, "Segment the object a query names (MapleGrasp mask); returns a mask handle.", reads_only=True)
+@skill(SegmentInput, SegmentOutput, "Segment the object a query names (MapleGrasp mask); returns a mask handle.",
+       reads_only=True)
 def segment_target(ctx: SkillContext, args: SegmentInput) -> SegmentOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
     detection = ctx.detector.detect(view, args.query, k=1)
     binary = _require_found(args.query, detection.mask, detection.confidence)
-    record = MaskRecord(observation_id, args.camera, detection.mask, float(detection.confidence), args.query, detection.quality,
+    record = MaskRecord(observation_id, args.camera, detection.mask, float(detection.confidence), args.query,
+                        detection.quality,
                         grasps_json(args.query, float(detection.confidence), [], []))
     mask_id = ctx.store.put_mask(record)
     return SegmentOutput(
@@ -234,7 +241,8 @@ class DetectGraspInput(ToolInput):
         }
     }
     query: Query
-    observation_id: ObservationId | None = Field(default=None, description="observation to use; omitted: a fresh one is taken")
+    observation_id: ObservationId | None = Field(default=None,
+                                                 description="observation to use; omitted: a fresh one is taken")
     camera: Camera = "overhead"
     k: int = Field(default=5, ge=1, le=20, description="how many ranked 2D grasps to lift")
 
@@ -244,8 +252,10 @@ class DetectGraspOutput(ToolOutput):
     mask_id: str
     query: str
     confidence: float = Field(description="mean mask probability over the predicted region (0..1)")
-    presence: float | None = Field(default=None, description="the second source's calibrated probability that the query's "
-                                                             "referent is here at all; below its threshold the call fails as not_found")
+    presence: float | None = Field(default=None,
+                                   description="the second source's calibrated probability that the query's "
+                                                             "referent is here at all; below its threshold the call "
+                                                             "fails as not_found")
     mask: MaskSummary
     grasps: list[GraspCandidate] = Field(description="lifted 6-DoF grasps, reachable first, then by 2D rank")
     unlifted: list[Unlifted] = Field(description="2D grasps no collision-free 6-DoF grasp was found for")
@@ -274,9 +284,12 @@ def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, cam
         candidates.append(candidate(ctx, ctx.store.put_grasp(record), record))
     candidates.sort(key=lambda c: (not c.reachable, c.rank))
     json_grasps = {**grasps_json(query, confidence, detection.grasps, candidates), "source": source}
-    ctx.store.fill(mask_id, MaskRecord(observation_id, camera, detection.mask, confidence, query, detection.quality, json_grasps, source))
+    ctx.store.fill(mask_id,
+                   MaskRecord(observation_id, camera, detection.mask, confidence, query, detection.quality, json_grasps,
+                              source))
     if not candidates:
-        reasons = "; ".join(f"#{u.rank}: {u.reason}" for u in unlifted[:3]) or "the network proposed no rectangle on the mask"
+        reasons = ("; ".join(f"#{u.rank}: {u.reason}" for u in unlifted[:3])
+                   or "the network proposed no rectangle on the mask")
         reasons += f" (and {len(unlifted) - 3} more)" if len(unlifted) > 3 else ""
         raise NoGraspFound(f"found {query!r} (confidence {confidence:.2f}) but no grasp could be lifted: {reasons}")
     return DetectGraspOutput(
@@ -294,13 +307,15 @@ def lift_and_store(ctx: SkillContext, view: CameraView, observation_id: str, cam
 @skill(
     DetectGraspInput,
     DetectGraspOutput,
-    "Find the object a query names and propose ranked grasps on it (MapleGrasp), each lifted to 6-DoF as a grasp handle.",
+    "Find the object a query names and propose ranked grasps on it (MapleGrasp), each lifted to 6-DoF as a grasp "
+    "handle.",
     reads_only=True,
 )
 def detect_grasp(ctx: SkillContext, args: DetectGraspInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
     presence = present_candidates(ctx, view, args.query)[0].score
-    return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k), presence=presence)
+    return lift_and_store(ctx, view, observation_id, args.camera, ctx.detector.detect(view, args.query, k=args.k),
+                          presence=presence)
 
 
 # -- grasp_6dof ----------------------------------------------------------------------------------
@@ -322,7 +337,8 @@ class Grasp6DofInput(ToolInput):
     theta_deg: float = Field(ge=-90, le=90, description="jaw-closing direction, counter-clockwise from +u")
     width_px: float = Field(gt=0, le=1000, description="jaw opening in pixels")
     height_px: float = Field(default=10.0, gt=0, le=500, description="finger width in pixels")
-    mask_id: MaskId | None = Field(default=None, description="keep only points inside this mask of the same observation")
+    mask_id: MaskId | None = Field(default=None,
+                                   description="keep only points inside this mask of the same observation")
     camera: Camera = "overhead"
 
 
@@ -330,7 +346,8 @@ class Grasp6DofOutput(ToolOutput):
     grasp: GraspCandidate
 
 
-@skill(Grasp6DofInput, Grasp6DofOutput, "Lift a 2D grasp rectangle to a collision-free 6-DoF grasp; returns a grasp handle.", reads_only=True)
+@skill(Grasp6DofInput, Grasp6DofOutput,
+       "Lift a 2D grasp rectangle to a collision-free 6-DoF grasp; returns a grasp handle.", reads_only=True)
 def grasp_6dof(ctx: SkillContext, args: Grasp6DofInput) -> Grasp6DofOutput:
     view = ctx.store.view(args.observation_id, args.camera)
     mask = None
@@ -364,36 +381,45 @@ class EnsembleInput(ToolInput):
         }
     }
     query: Query
-    observation_id: ObservationId | None = Field(default=None, description="observation to use; omitted: a fresh one is taken")
+    observation_id: ObservationId | None = Field(default=None,
+                                                 description="observation to use; omitted: a fresh one is taken")
     mask_id: MaskId | None = Field(default=None, description="MapleGrasp's mask to compare against; omitted: computed")
     camera: Camera = "overhead"
     k: int = Field(default=5, ge=1, le=20, description="how many ranked 2D grasps to lift")
     force: bool = Field(default=False, description="pool the second source's mask even when MapleGrasp is confident "
-                                                   "(the retry ladder's fallback does, after MapleGrasp's grasps failed)")
+                                                   "(the retry ladder's fallback does, after MapleGrasp's grasps "
+                                                   "failed)")
 
 
 class EnsembleOutput(DetectGraspOutput):
     ensembled: bool = Field(description="whether the second source's mask was pooled (else the network's own)")
     reason: str = Field(description="why, by the rule: the confidence against τ, the chosen candidate's overlap")
     threshold: float = Field(description="τ: below this network confidence the second source's mask is pooled")
-    geometric_grasps: bool = Field(description="whether the grasps came from the mask's geometry (else from the network's grasp heads)")
-    grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, names the network never learnt, "
+    geometric_grasps: bool = Field(description="whether the grasps came from the mask's geometry (else from the "
+                                               "network's grasp heads)")
+    grasp_reason: str = Field(description="why, by the rule: the best grasp's quality against τ_q, names the network "
+                                          "never learnt, "
                                           "or the type the mask looks like")
-    grasp_threshold: float = Field(description="τ_q: below this best-grasp quality the grasps come from the mask's geometry")
-    geometric_types: list[str] = Field(description="the types a mask may look like for its grasps to come from its geometry "
+    grasp_threshold: float = Field(description="τ_q: below this best-grasp quality the grasps come from the mask's "
+                                               "geometry")
+    geometric_types: list[str] = Field(description="the types a mask may look like for its grasps to come from its "
+                                                   "geometry "
                                                    "(the sweep's table: where geometry beat the network's grasp heads)")
     mask_source: str = Field(description="the second mask source's name")
     candidate_score: float | None = Field(default=None, description="the source's score of the pooled candidate")
-    candidate_label: str | None = Field(default=None, description="what the source calls the pooled candidate, e.g. 'red can'")
+    candidate_label: str | None = Field(default=None,
+                                        description="what the source calls the pooled candidate, e.g. 'red can'")
 
 
 @skill(
     EnsembleInput,
     EnsembleOutput,
-    "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the best-overlapping "
+    "Find the object a query names by MapleGrasp and, when its mask confidence is low (or force), pool the "
+    "best-overlapping "
     "mask of a second, open-vocabulary source (its best one when the query has words MapleGrasp never learnt, such as "
     "'crimson' or an unseen object's name); propose ranked grasps on it, from MapleGrasp's heads, or from the mask's "
-    "geometry when their quality is low, the query names a thing MapleGrasp never learnt, or the mask looks like a type whose "
+    "geometry when their quality is low, the query names a thing MapleGrasp never learnt, or the mask looks like a "
+    "type whose "
     "grasps geometry gets right more often (a bottle, a flask); each lifted to 6-DoF as a grasp handle.",
     reads_only=True,
 )
@@ -403,10 +429,12 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
     if args.mask_id is not None:
         record = ctx.store.mask(args.mask_id)
         if record.observation_id != observation_id or record.camera != args.camera:
-            raise ToolInputError(f"field 'mask_id': {args.mask_id} was made from {record.observation_id}/{record.camera}, "
+            raise ToolInputError(f"field 'mask_id': {args.mask_id} was made from "
+                                 f"{record.observation_id}/{record.camera}, "
                                  f"not from {observation_id}/{args.camera}")
         if record.source != "maplegrasp":
-            raise ToolInputError(f"field 'mask_id': {args.mask_id} came from the {record.source} source, not from MapleGrasp",
+            raise ToolInputError(f"field 'mask_id': {args.mask_id} came from the {record.source} source, not from "
+                                 "MapleGrasp",
                                  hint="give the mask_id of a detect_grasp or segment_target result")
         network = Detection(args.query, record.mask, record.confidence, record.quality if record.quality is not None
                             else np.zeros_like(record.mask), [])
@@ -416,7 +444,8 @@ def ensemble_masks(ctx: SkillContext, args: EnsembleInput) -> EnsembleOutput:
                                         force=args.force, network=network, candidates=candidates)
     ctx.log("info", f"ensemble_masks {args.query!r}: {choice.reason}; {choice.grasp_reason}")
     found = lift_and_store(ctx, view, observation_id, args.camera, detection,
-                           ctx.mask_source.name if choice.mask is not None else "maplegrasp", presence=candidates[0].score)
+                           ctx.mask_source.name if choice.mask is not None else "maplegrasp",
+                           presence=candidates[0].score)
     return EnsembleOutput(
         **found.model_dump(),
         ensembled=choice.mask is not None,
@@ -437,10 +466,12 @@ class ZeroShotInput(ToolInput):
     """The zero-shot baseline: the second mask source's best region and a grasp from its geometry."""
 
     model_config = ToolInput.model_config | {
-        "json_schema_extra": {"examples": [{"query": "the navy cup"}, {"query": "the leftmost box", "observation_id": "obs-demo-1", "k": 2}]}
+        "json_schema_extra": {"examples": [{"query": "the navy cup"},
+                                           {"query": "the leftmost box", "observation_id": "obs-demo-1", "k": 2}]}
     }
     query: Query
-    observation_id: ObservationId | None = Field(default=None, description="observation to use; omitted: a fresh one is taken")
+    observation_id: ObservationId | None = Field(default=None,
+                                                 description="observation to use; omitted: a fresh one is taken")
     camera: Camera = "overhead"
     k: int = Field(default=4, ge=1, le=4, description="how many geometric 2D grasps to lift")
 
@@ -449,11 +480,13 @@ class ZeroShotInput(ToolInput):
     ZeroShotInput,
     DetectGraspOutput,
     "Zero-shot baseline, nothing learned: the second mask source's best region for the query and grasps across its "
-    "narrow axis, as wide as its section where the fingers close (a bottle by its neck), each lifted to 6-DoF as a grasp handle.",
+    "narrow axis, as wide as its section where the fingers close (a bottle by its neck), each lifted to 6-DoF as a "
+    "grasp handle.",
     reads_only=True,
 )
 def zero_shot_grasp(ctx: SkillContext, args: ZeroShotInput) -> DetectGraspOutput:
     observation_id, view = observation_for(ctx, args.observation_id, args.camera)
     candidates = present_candidates(ctx, view, args.query)
     detection = zero_shot_detect(ctx.mask_source, view, args.query, k=args.k, candidates=candidates)
-    return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name, presence=candidates[0].score)
+    return lift_and_store(ctx, view, observation_id, args.camera, detection, ctx.mask_source.name,
+                          presence=candidates[0].score)

@@ -170,10 +170,12 @@ ERROR_RESULT_SCHEMA: dict = {
         "error": {
             "type": "object",
             "properties": {
-                "kind": {"type": "string", "description": "machine-readable error kind, e.g. invalid_input, grasp_failed"},
+                "kind": {"type": "string",
+                         "description": "machine-readable error kind, e.g. invalid_input, grasp_failed"},
                 "message": {"type": "string"},
                 "hint": {"type": "string", "description": "what to try instead"},
-                "details": {"type": "object", "description": "what the failure found, e.g. the objects seen when not_found"},
+                "details": {"type": "object",
+                            "description": "what the failure found, e.g. the objects seen when not_found"},
             },
             "required": ["kind", "message", "hint"],
             "additionalProperties": False,
@@ -261,7 +263,8 @@ class Bounds:
                 if isinstance(node, dict):
                     bad_key = next((k for k in node if not isinstance(k, str)), None)
                     if bad_key is not None:
-                        raise ToolInputError(f"{what} hold a {type(bad_key).__name__} key{_at(trail)}; keys must be strings")
+                        raise ToolInputError(f"{what} hold a {type(bad_key).__name__} key{_at(trail)}; keys must be "
+                                             "strings")
                     chars += sum(map(len, node))
                     stack.extend((item, (*trail, key)) for key, item in node.items())
                 else:
@@ -291,7 +294,8 @@ def loads_bounded(text: str | bytes | bytearray) -> Any:
     """``json.loads`` that refuses, as ``ToolInputError``, text too long, nested too deep or
     holding an integer too long to convert (where ``json.loads`` raises RecursionError or ValueError)."""
     if len(text) > ARGUMENT_BOUNDS.chars:
-        raise ToolInputError(f"arguments are {len(text)} characters of JSON; at most {ARGUMENT_BOUNDS.chars} are accepted")
+        raise ToolInputError(f"arguments are {len(text)} characters of JSON; at most {ARGUMENT_BOUNDS.chars} are "
+                             "accepted")
     try:
         return json.loads(text, parse_int=_json_int)
     except RecursionError:

@@ -187,7 +187,8 @@ class HandleStore:
         if prefix != kind:
             raise HandleError(f"{handle!r} is a {prefix} handle where a {kind} handle is needed")
         if middle != self._middle:
-            ours = middle == self.episode_id or re.fullmatch(rf"{re.escape(self._named)}-[0-9a-f]{{{TOKEN_CHARS}}}", middle)
+            ours = middle == self.episode_id or re.fullmatch(rf"{re.escape(self._named)}-[0-9a-f]{{{TOKEN_CHARS}}}",
+                                                             middle)
             raise HandleError(
                 f"{handle!r} was not issued here: "
                 + (f"another toolbox (or an earlier run) of episode {self.episode_id!r} issued it" if ours else
@@ -230,13 +231,16 @@ class HandleStore:
 # -- handle fields for the tools' input and output models ---------------------------------
 ObservationId = Annotated[
     str,
-    Field(pattern=HANDLE_PATTERNS["obs"], max_length=140, description="an observation handle from observe, e.g. obs-ep1-1"),
+    Field(pattern=HANDLE_PATTERNS["obs"], max_length=140,
+          description="an observation handle from observe, e.g. obs-ep1-1"),
 ]
 MaskId = Annotated[
     str,
-    Field(pattern=HANDLE_PATTERNS["mask"], max_length=140, description="a mask handle from segment_target or detect_grasp"),
+    Field(pattern=HANDLE_PATTERNS["mask"], max_length=140,
+          description="a mask handle from segment_target or detect_grasp"),
 ]
 GraspId = Annotated[
     str,
-    Field(pattern=HANDLE_PATTERNS["grasp"], max_length=140, description="a grasp handle from detect_grasp or grasp_6dof"),
+    Field(pattern=HANDLE_PATTERNS["grasp"], max_length=140,
+          description="a grasp handle from detect_grasp or grasp_6dof"),
 ]

@@ -33,6 +33,16 @@ import numpy as np
 import maple_agent.skills.manipulation  # noqa: F401  (registers the manipulation tools)
 import maple_agent.skills.perception  # noqa: F401  (registers the perception tools)
 from maple_agent.control.motions import Motions
+from maple_agent.episode.feeding import (
+    ROBOT_STATE_PERIOD,
+    episode_path,
+    log_plumbing,
+    new_episode_id,
+    package_versions,
+    safe_episode_id,
+)
+from maple_agent.episode.log_status import LogStatus, log_status
+from maple_agent.episode.writer_process import ProcessRecorder
 from maple_agent.errors import MapleAgentError, NotAllowed, ToolInputError
 from maple_agent.skills.registry import (
     ARGUMENT_BOUNDS,
@@ -45,9 +55,6 @@ from maple_agent.skills.registry import (
     error_result,
     parse_raw_args,
 )
-from maple_agent.episode.log_status import LogStatus, log_status
-from maple_agent.episode.feeding import ROBOT_STATE_PERIOD, episode_path, log_plumbing, new_episode_id, package_versions, safe_episode_id
-from maple_agent.episode.writer_process import ProcessRecorder
 from maple_agent.skills.store import GraspRecord, HandleStore, MaskRecord
 from maple_agent.types import Grasp6D
 from maple_agent.world.world import World
@@ -204,13 +211,15 @@ class Toolbox:
         registry: Registry = REGISTRY,
     ) -> None:
         if world.model is None:
-            raise MapleAgentError("the world has no scene yet", hint="call world.reset(seed=...) before making a Toolbox")
+            raise MapleAgentError("the world has no scene yet",
+                                  hint="call world.reset(seed=...) before making a Toolbox")
         self.world = world
         self.registry = registry
         self.allow = None if allow is None else frozenset(allow)
         unknown = sorted((self.allow or set()) - set(registry.names()))
         if unknown:
-            raise ToolInputError(f"the allowlist names unknown tools {', '.join(unknown)}; tools: {', '.join(registry.names())}")
+            raise ToolInputError(f"the allowlist names unknown tools {', '.join(unknown)}; tools: "
+                                 f"{', '.join(registry.names())}")
         self.episode_id = safe_episode_id(episode_id) if episode_id is not None else new_episode_id()
         self.checkpoint_path = resolve_checkpoint(checkpoint)
         self.motions = motions or Motions(world)
@@ -226,7 +235,8 @@ class Toolbox:
         # which then carried every finished episode's views, masks and IK (bench soak: RSS
         # +15 to +30 % over 60 episodes, +27 % over 200); now a dropped Toolbox goes at once.
         log_line = _weakly(self.log)
-        self.context = SkillContext(world, self.motions, self.store, partial(_load_detector, self.checkpoint_path, log_line),
+        self.context = SkillContext(world, self.motions, self.store,
+                                    partial(_load_detector, self.checkpoint_path, log_line),
                                     log_line, _detector=detector, mask_source=mask_source)
         self._warn_unswept()
         self.store.listeners.append(_weakly(self._on_store))
@@ -268,7 +278,8 @@ class Toolbox:
         except Exception as error:  # the log must not take the robot down with it
             if self.recorder_error is None:
                 self.recorder_error = f"{method}: {type(error).__name__}: {error}"
-                warnings.warn(f"episode recorder failed in {method}: {type(error).__name__}: {error}", RuntimeWarning, stacklevel=3)
+                warnings.warn(f"episode recorder failed in {method}: {type(error).__name__}: {error}", RuntimeWarning,
+                              stacklevel=3)
 
     def log_status(self) -> LogStatus | None:
         """Whether the episode log holds every step so far (None: no log); after ``close``, final."""
@@ -280,7 +291,8 @@ class Toolbox:
             self._robot_state()  # the exact state of what the cameras saw, logged before it, for replay
             self._record("observation", handle, value)
         elif kind == "mask":
-            self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps, value.query, value.observation_id)
+            self._record("perception", handle, value.camera, value.mask, value.quality, value.grasps, value.query,
+                         value.observation_id)
 
     def _robot_state(self) -> None:
         self._record("robot_state", *self.world.snapshot())
@@ -298,7 +310,8 @@ class Toolbox:
         the log names the caller's file and line as its source."""
         if level not in ("info", "warning", "error"):
             raise ValueError(f"log level must be info, warning or error, got {level!r}")
-        log.log({"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}[level], "[%s] %s", self.episode_id, message)
+        log.log({"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}[level], "[%s] %s",
+                self.episode_id, message)
         self._record("log", level, message)
 
     # -- perception model --------------------------------------------------------------------------
@@ -312,7 +325,8 @@ class Toolbox:
         swept = self.context.ensemble.checkpoint_sha256
         if swept and swept != _file_sha256(self.checkpoint_path):
             self.log("warning", f"ensembling's τ = {self.context.ensemble.threshold} was swept for another checkpoint "
-                                f"({swept[:12]}…); re-run `maple-agent eval ensemble-sweep` for {self.checkpoint_path.name}")
+                                f"({swept[:12]}…); re-run `maple-agent eval ensemble-sweep` for "
+                                f"{self.checkpoint_path.name}")
 
     # -- the one door ---------------------------------------------------------------------------
     def call(self, name: str, args: Any = None, *, attempt: int = 1, parent: int | None = None) -> dict:
@@ -375,7 +389,8 @@ class Toolbox:
         """Store a grasp computed outside the tools (another grasp generator) and return its handle."""
         return self.store.put_grasp(GraspRecord(grasp, observation_id, mask_id, camera, None, 0, source))
 
-    def add_mask(self, observation_id: str, mask: np.ndarray, camera: str = "overhead", source: str = "external") -> str:
+    def add_mask(self, observation_id: str, mask: np.ndarray, camera: str = "overhead",
+                 source: str = "external") -> str:
         """Store a mask computed outside the tools (another mask source) and return its handle."""
         view = self.store.view(observation_id, camera)
         mask = np.asarray(mask, dtype=np.float32)
@@ -420,11 +435,13 @@ def _typed_method(skill: Skill):
     parameters = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
     for field_name, info in skill.input_model.model_fields.items():
         default = inspect.Parameter.empty if info.is_required() else info.get_default(call_default_factory=True)
-        parameters.append(inspect.Parameter(field_name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=info.annotation))
+        parameters.append(inspect.Parameter(field_name, inspect.Parameter.KEYWORD_ONLY, default=default,
+                                            annotation=info.annotation))
     method.__signature__ = inspect.Signature(parameters, return_annotation=skill.output_model)
     method.__name__ = name
     method.__qualname__ = f"Toolbox.{name}"
-    method.__doc__ = f"{skill.description}\n\nReturns {skill.output_model.__name__}; raises ToolError on a typed error result."
+    method.__doc__ = (f"{skill.description}\n\nReturns {skill.output_model.__name__}; raises ToolError on a typed "
+                      "error result.")
     return method
 
 
@@ -444,7 +461,8 @@ _install_typed_methods()
 def openai_tools(registry: Registry = REGISTRY) -> list[dict]:
     """The tools in OpenAI's chat-completions format (also vLLM, Ollama, llama.cpp servers)."""
     return [
-        {"type": "function", "function": {"name": s.name, "description": s.description, "parameters": _bare(s.input_schema)}}
+        {"type": "function",
+         "function": {"name": s.name, "description": s.description, "parameters": _bare(s.input_schema)}}
         for s in registry
     ]
 
