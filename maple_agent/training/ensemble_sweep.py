@@ -40,7 +40,8 @@ from maple_agent.perception.zero_shot import geometric_grasps
 from maple_agent.training.evaluate import network_outputs, pooled_grasps, sample_view
 from maple_agent.types import CameraView
 
-THRESHOLDS = (0.0, *np.round(np.arange(0.50, 1.0001, 0.025), 3).tolist(), 1.01)  # 0: network alone; 1.01: always ensemble
+# 0: network alone; 1.01: always ensemble
+THRESHOLDS = (0.0, *np.round(np.arange(0.50, 1.0001, 0.025), 3).tolist(), 1.01)
 TOP_KS = (1, 2, 3, 5)
 GRASP_THRESHOLDS = tuple(np.round(np.arange(0.0, 0.9001, 0.05), 3).tolist())
 SIGN_TEST_Z = 2.0  # how many standard errors geometry must win a type by
@@ -69,7 +70,8 @@ class SplitOutcomes:
     network: dict[str, np.ndarray]  # with the network's own mask
     swapped: dict[int, dict[str, np.ndarray]]  # per top_k: with the rule's chosen candidate
 
-    def rule(self, top_k: int, threshold: float, grasp_threshold: float) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    def rule(self, top_k: int, threshold: float,
+             grasp_threshold: float) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
         """Per sample at one setting, before any type table: whether the mask was swapped, the
         used outcome's columns, and whether τ_q or an unknown noun sent the grasp to geometry."""
         swap = (self.confidence < threshold) | self.unread
@@ -84,7 +86,8 @@ class SplitOutcomes:
         return {kind: np.array([(inside & geo & ~net).sum(), (inside & ~geo & net).sum()])
                 for kind in set(kinds) - {""} for inside in [kinds == kind]}
 
-    def score(self, top_k: int, threshold: float, grasp_threshold: float, geometric_types: tuple[str, ...] = ()) -> dict:
+    def score(self, top_k: int, threshold: float, grasp_threshold: float,
+              geometric_types: tuple[str, ...] = ()) -> dict:
         """Top-1, mask IoU and how often each half of the rule stepped in, at one setting."""
         swap, used, geometric = self.rule(top_k, threshold, grasp_threshold)
         geometric = geometric | np.isin(used["looks"], list(geometric_types))
@@ -93,7 +96,8 @@ class SplitOutcomes:
                 "ensembled_fraction": float(swap.mean()), "geometric_fraction": float(geometric.mean())}
 
 
-def geometry_duels(splits: list[SplitOutcomes], top_k: int, threshold: float, grasp_threshold: float) -> dict[str, np.ndarray]:
+def geometry_duels(splits: list[SplitOutcomes], top_k: int, threshold: float,
+                   grasp_threshold: float) -> dict[str, np.ndarray]:
     """``SplitOutcomes.duels`` summed over the splits."""
     duels: dict[str, np.ndarray] = {}
     for split in splits:
@@ -106,7 +110,8 @@ def geometric_types(duels: dict[str, np.ndarray]) -> tuple[str, ...]:
     """The types (as the mask reads) whose grasps should come from geometry: those where it
     beats the network by a sign test at ``SIGN_TEST_Z`` (wins − losses ≥ z·√(wins + losses)),
     so that chance does not add a type."""
-    return tuple(sorted(str(kind) for kind, (wins, losses) in duels.items() if wins - losses >= max(SIGN_TEST_Z * np.sqrt(wins + losses), 1)))
+    return tuple(sorted(str(kind) for kind, (wins, losses) in duels.items()
+                        if wins - losses >= max(SIGN_TEST_Z * np.sqrt(wins + losses), 1)))
 
 
 def _columns(outcomes: list[Outcome]) -> dict[str, np.ndarray]:
@@ -135,7 +140,8 @@ def collect(detector: MapleDetector, shards: RefGraspShards, source: MaskSource,
             unread_words = rule.unknown_nouns(text)
             confidence.append(float(conf))
             unread.append(bool(unread_words))
-            network.append(_outcome(sample, view, mask, extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
+            network.append(_outcome(sample, view, mask,
+                                    extract_grasps(maps, mask if (mask > 0.5).any() else None, k=1)))
             candidates = source.propose(view, text)
             outcomes: dict[int, Outcome] = {}
             for k in top_ks:
@@ -197,7 +203,8 @@ def run(n: int = 2000, checkpoint_path: str | Path | None = None, out: str | Pat
         "top_k": chosen["top_k"],
         "grasp_threshold": chosen["grasp_threshold"],
         "geometric_types": chosen["geometric_types"],
-        "geometry_duels": {str(kind): counts.tolist() for kind, counts in sorted(geometry_duels(list(outcomes.values()), *setting).items())},
+        "geometry_duels": {str(kind): counts.tolist()
+                           for kind, counts in sorted(geometry_duels(list(outcomes.values()), *setting).items())},
         "val_top1": chosen["top1"],
         "val_unseen_top1": chosen["unseen_top1"],
         "val_top1_best": max(r["top1"] for r in rows),

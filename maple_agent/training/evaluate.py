@@ -21,10 +21,10 @@ from maple_agent.data.expressions import UNSEEN_COLOUR_WORDS, with_unseen_colour
 from maple_agent.data.refgrasp_sim import CATALOG_SPLIT, RefGraspShards, generate
 from maple_agent.errors import TargetNotFound, ToolInputError
 from maple_agent.perception.detector import MapleDetector
+from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.grasp_maps import extract_grasps
 from maple_agent.perception.maplegrasp import checkpoint
 from maple_agent.perception.maplegrasp.model import normalise_input
-from maple_agent.perception.ensemble import EnsembleConfig, choose, choose_grasps, ensemble_detect
 from maple_agent.perception.metrics import grasp_success, mask_iou, rects_to_grasps
 from maple_agent.perception.proposals import MaskSource, ProposalSource
 from maple_agent.perception.zero_shot import zero_shot_detect
@@ -45,7 +45,8 @@ def sample_view(sample: dict) -> CameraView:
     fx, fy, cx, cy = (float(v) for v in sample["intrinsics"])
     height, width = sample["depth"].shape
     pose = sample["camera_pose"].astype(float)
-    return CameraView("overhead", sample["rgb"], sample["depth"].astype(np.float32), np.zeros((height, width), np.int32),
+    return CameraView("overhead", sample["rgb"], sample["depth"].astype(np.float32),
+                      np.zeros((height, width), np.int32),
                       CameraIntrinsics(width, height, fx, fy, cx, cy), Pose(pose[:3], pose[3:]))
 
 
@@ -123,12 +124,14 @@ def network_outputs(detector: MapleDetector, samples: list[dict]):
 
 def pooled_grasps(detector: MapleDetector, sample: dict, pooling_mask: np.ndarray) -> list:
     """Ranked grasps when the network pools its features with ``pooling_mask``."""
-    _, maps, _, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]), pooling_mask.astype(np.float32))
+    _, maps, _, _ = detector.infer(sample["rgb"], sample["depth"].astype(np.float32), str(sample["text"]),
+                                   pooling_mask.astype(np.float32))
     return extract_grasps(maps, pooling_mask.astype(np.float32), k=5)
 
 
-def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Sequence[dict], batch_size: int = 32, progress: bool = True,
-                    method: str = "maplegrasp", config: EnsembleConfig | None = None, source: MaskSource | None = None) -> dict:
+def evaluate_shards(detector: MapleDetector | None, shards: RefGraspShards | Sequence[dict], batch_size: int = 32,
+                    progress: bool = True, method: str = "maplegrasp", config: EnsembleConfig | None = None,
+                    source: MaskSource | None = None) -> dict:
     """Figures of one method: the network alone, the network with mask ensembling, or the
     zero-shot baseline (``source``'s best mask and a geometric grasp; no network)."""
     if method not in METHODS:
@@ -269,13 +272,15 @@ def evaluate(
     detector, path, source = None, None, ProposalSource()
     config = config or EnsembleConfig.load()
     if method != "zero-shot":
-        path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(variant if variant in MODEL_VARIANTS else "maplegrasp")
+        shipped = variant if variant in MODEL_VARIANTS else "maplegrasp"
+        path = Path(checkpoint_path) if checkpoint_path else checkpoint.shipped_checkpoint(shipped)
         detector = MapleDetector(path)
     with tempfile.TemporaryDirectory(prefix="maple-eval-") as tmp:
         if data_dir is None:
             generate(split, n, tmp, seed=seed, workers=workers)
             data_dir = tmp
-        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress, method=method, config=config, source=source)
+        figures = evaluate_shards(detector, RefGraspShards(data_dir, split), progress=progress, method=method,
+                                  config=config, source=source)
     if method == "zero-shot":
         detect = lambda view, query: zero_shot_detect(source, view, query)  # noqa: E731
     elif method == "maplegrasp+ensemble":
@@ -293,7 +298,8 @@ def evaluate(
         }
     )
     if method == "maplegrasp+ensemble":
-        figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k, "swept_for_sha256": config.checkpoint_sha256}
+        figures["ensemble"] = {"threshold": config.threshold, "top_k": config.top_k,
+                               "swept_for_sha256": config.checkpoint_sha256}
     if split in GOALS:
         figures["goals"] = goals_met(figures, split)
     return figures
@@ -309,7 +315,8 @@ GOALS = {  # (figure, the goal, whether it is a floor) per test split
 
 def goals_met(figures: dict, split: str) -> dict:
     """Each goal of ``split`` beside the figure measured for it, and whether it is met."""
-    return {name: {"goal": goal, "measured": figures[name], "met": bool(figures[name] >= goal if floor else figures[name] <= goal)}
+    return {name: {"goal": goal, "measured": figures[name],
+                   "met": bool(figures[name] >= goal if floor else figures[name] <= goal)}
             for name, goal, floor in GOALS[split]}
 
 
@@ -340,13 +347,15 @@ def compare(split: str = "test-seen", n: int = 300, out_dir: str | Path = "bench
             steps = [run.get("train_config", {}).get("steps") for run in reversed(training_runs(meta))]
             figures.update({"model": label, "train_steps": "+".join(str(k) for k in steps)})
             rows.append(figures)
-    lines = [f"| model ({split}, n={n}) | steps | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [f"| model ({split}, n={n}) | steps | Top-1 | Top-5 | mask IoU | L1 | L2 | L3 | L4 |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "missing" in r:
             lines.append(f"| {r['model']} | not shipped | | | | | | | |")
             continue
         bands = " | ".join(f"{r['by_band'].get(f'L{b}', float('nan')):.3f}" for b in range(1, 5))
-        lines.append(f"| {r['model']} | {r['train_steps']} | {r['top1']:.3f} | {r['top5']:.3f} | {r['mask_iou']:.3f} | {bands} |")
+        lines.append(f"| {r['model']} | {r['train_steps']} | {r['top1']:.3f} | {r['top5']:.3f} | {r['mask_iou']:.3f} | "
+                     f"{bands} |")
     (out / f"perception-compare-{split}.md").write_text("\n".join(lines) + "\n")
     present = [r for r in rows if "missing" not in r]
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -371,7 +380,8 @@ def with_unseen_colours(samples: list[dict]) -> list[dict]:
     return [{**s, "text": text} for s, text in swapped if text is not None]
 
 
-METHOD_LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling", "zero-shot": "Zero-shot (proposals + geometric grasp)"}
+METHOD_LABELS = {"maplegrasp": "MapleGrasp", "maplegrasp+ensemble": "MapleGrasp + ensembling",
+                 "zero-shot": "Zero-shot (proposals + geometric grasp)"}
 
 
 def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_path: str | Path | None = None,
@@ -397,8 +407,10 @@ def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_
             recoloured = with_unseen_colours(samples)
             for row in rows:
                 use = None if row["method"] == "zero-shot" else detector
-                row[split] = evaluate_shards(use, samples, progress=False, method=row["method"], config=config, source=source)
-                row[f"{split}/unseen-colours"] = evaluate_shards(use, recoloured, progress=False, method=row["method"], config=config, source=source)
+                row[split] = evaluate_shards(use, samples, progress=False, method=row["method"], config=config,
+                                             source=source)
+                row[f"{split}/unseen-colours"] = evaluate_shards(use, recoloured, progress=False, method=row["method"],
+                                                                 config=config, source=source)
     columns = [("test-seen", "few"), ("test-seen", "cluttered"), ("test-unseen", "few"), ("test-unseen", "cluttered")]
 
     def pct(value) -> str:
@@ -407,23 +419,28 @@ def compare_methods(n: int = 300, out_dir: str | Path = "bench_out", checkpoint_
     lines = [
         f"# Perception: Top-1 grasp success (%) on fresh RefGraspNet samples (n={n} per split)",
         "",
-        "| Method | Seen few (1–4) | Seen cluttered (5–10) | Unseen few | Unseen cluttered | Seen all | Unseen all | Unseen colour words | mask IoU seen / unseen |",
+        "| Method | Seen few (1–4) | Seen cluttered (5–10) | Unseen few | Unseen cluttered | Seen all | Unseen all | "
+        "Unseen colour words | mask IoU seen / unseen |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         cells = [pct(row[s]["by_clutter"][c]["top1"]) for s, c in columns]
-        colour_hits = sum(row[f"{s}/unseen-colours"]["top1"] * row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
+        colour_hits = sum(row[f"{s}/unseen-colours"]["top1"] * row[f"{s}/unseen-colours"]["n"]
+                          for s in ("test-seen", "test-unseen"))
         colour_n = sum(row[f"{s}/unseen-colours"]["n"] for s in ("test-seen", "test-unseen"))
         row["unseen_colours_top1"] = colour_hits / colour_n if colour_n else None
         lines.append(f"| {METHOD_LABELS[row['method']]} | " + " | ".join(cells)
-                     + f" | {pct(row['test-seen']['top1'])} | {pct(row['test-unseen']['top1'])} | {pct(row['unseen_colours_top1'])}"
+                     + f" | {pct(row['test-seen']['top1'])} | {pct(row['test-unseen']['top1'])} | "
+                       f"{pct(row['unseen_colours_top1'])}"
                      + f" | {row['test-seen']['mask_iou']:.3f} / {row['test-unseen']['mask_iou']:.3f} |")
     counts = " · ".join(f"{s} {c}: {rows[0][s]['by_clutter'][c]['n']}" for s, c in columns)
     lines += ["", f"Samples per cell: {counts}; unseen colour words: {colour_n} queries whose colour was swapped "
               f"({', '.join(f'{a}→{b}' for a, b in UNSEEN_COLOUR_WORDS.items())}).",
-              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = {config.top_k}, "
+              f"Checkpoint {path.name} (sha256 {detector.sha256[:12]}…); ensembling τ = {config.threshold}, top_k = "
+              f"{config.top_k}, "
               f"τ_q = {config.grasp_threshold}, geometric types = {', '.join(config.geometric_types) or 'none'}"
-              + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run `maple-agent eval ensemble-sweep`)") + "."]
+              + ("" if config.checkpoint_sha256 == detector.sha256 else " (swept for another checkpoint: re-run "
+                                                                        "`maple-agent eval ensemble-sweep`)") + "."]
     (out / "perception-methods.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     fig, ax = plt.subplots(figsize=(8, 3.5))
     labels = [f"{s.removeprefix('test-')} {c}" for s, c in columns] + ["unseen colour words"]

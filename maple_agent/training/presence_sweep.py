@@ -23,7 +23,7 @@ from maple_agent.perception.grounding import MISFITS, ground
 from maple_agent.perception.metrics import mask_iou
 from maple_agent.perception.presence import SHIPPED, PresenceModel
 from maple_agent.perception.proposals import regions
-from maple_agent.training.evaluate import RIGHT_OBJECT_IOU, separation_auc, sample_view
+from maple_agent.training.evaluate import RIGHT_OBJECT_IOU, sample_view, separation_auc
 
 SPLITS = ("val", "val-unseen")
 FALSE_REFUSAL_BUDGET = 0.015  # of rightly grounded present queries: the goal allows 2 points of present picks
@@ -31,7 +31,8 @@ NOTHING_SEEN = 10.0  # misfit of every feature when the table is empty
 THRESHOLDS = np.round(np.linspace(0.0, 1.0, 201), 3)
 
 
-def paired_misfits(shards, split: str, seed: int = 0, progress: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def paired_misfits(shards, split: str, seed: int = 0,
+                   progress: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(2N, len(MISFITS)) misfits of the top region for each sample's own query and its absent
     twin; whether the referent was present; and whether the top region was the referent (mask
     IoU ≥ ``RIGHT_OBJECT_IOU``). Samples without an absent twin are skipped."""
@@ -52,7 +53,8 @@ def paired_misfits(shards, split: str, seed: int = 0, progress: bool = True) -> 
             top = grounded.ranked[0][0] if grounded.ranked else None
             misfits.append(grounded.misfit[top] if top is not None else np.full(len(MISFITS), NOTHING_SEEN))
             present.append(label)
-            right.append(label and top is not None and mask_iou(found[top].mask, sample["mask"] > 0) >= RIGHT_OBJECT_IOU)
+            right.append(label and top is not None
+                         and mask_iou(found[top].mask, sample["mask"] > 0) >= RIGHT_OBJECT_IOU)
     return np.array(misfits), np.array(present), np.array(right)
 
 
@@ -62,7 +64,8 @@ def curve(model: PresenceModel, misfits: np.ndarray, present: np.ndarray, right:
     p = model.probability(misfits)
     refused = p[None, :] < THRESHOLDS[:, None]
     return {"threshold": THRESHOLDS.tolist(), "absent_refused": refused[:, ~present].mean(1).tolist(),
-            "present_refused": refused[:, present].mean(1).tolist(), "right_refused": refused[:, right].mean(1).tolist(),
+            "present_refused": refused[:, present].mean(1).tolist(),
+            "right_refused": refused[:, right].mean(1).tolist(),
             "auc": separation_auc(p[present], p[~present])}
 
 
@@ -94,7 +97,8 @@ def plot(curves: dict[str, dict], threshold: float, path: Path) -> None:
     plt.close(fig)
 
 
-def run(n: int = 2000, data_dirs: dict[str, str] | None = None, out: str | Path = SHIPPED, plot_dir: str | Path = "bench_out",
+def run(n: int = 2000, data_dirs: dict[str, str] | None = None, out: str | Path = SHIPPED,
+        plot_dir: str | Path = "bench_out",
         seed: int = 0, command: str = "") -> dict:
     """Fit on both val splits together, choose the threshold, write the model and its curve."""
     data_dirs = dict(data_dirs or {})
@@ -119,8 +123,9 @@ def run(n: int = 2000, data_dirs: dict[str, str] | None = None, out: str | Path 
         "bias": model.bias,
         "threshold": threshold,
         "false_refusal_budget": FALSE_REFUSAL_BUDGET,
-        "val": {split: {"n_queries": int(len(collected[split][1])), "auc": c["auc"], "absent_refused": c["absent_refused"][k],
-                        "present_refused": c["present_refused"][k], "right_refused": c["right_refused"][k]}
+        "val": {split: {"n_queries": int(len(collected[split][1])), "auc": c["auc"],
+                        "absent_refused": c["absent_refused"][k], "present_refused": c["present_refused"][k],
+                        "right_refused": c["right_refused"][k]}
                 for split, c in curves.items()},
         "seed": seed,
         "command": command,

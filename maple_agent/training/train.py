@@ -85,14 +85,16 @@ class TrainConfig:
         if config.text_encoder not in TEXT_ENCODERS:
             raise ToolInputError(f"text_encoder must be one of {TEXT_ENCODERS}, got {config.text_encoder!r}")
         if config.distill_steps and (config.text_encoder == "words" or not config.init_from):
-            raise ToolInputError("distill_steps needs text_encoder all-minilm-l6-v2 and an init_from model to distil from")
+            raise ToolInputError("distill_steps needs text_encoder all-minilm-l6-v2 and an init_from model to distil "
+                                 "from")
         if not 0.0 <= config.rephrase <= 1.0:
             raise ToolInputError(f"rephrase must lie in [0, 1], got {config.rephrase}")
         if config.variant not in VARIANTS:
             raise ToolInputError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
         unknown_types = set(config.type_weights) - set(TYPES)
         if unknown_types:
-            raise ToolInputError(f"type_weights names unknown object types {sorted(unknown_types)}; known: {sorted(TYPES)}")
+            raise ToolInputError(f"type_weights names unknown object types {sorted(unknown_types)}; known: "
+                                 f"{sorted(TYPES)}")
         if any(not w > 0 for w in config.type_weights.values()):
             raise ToolInputError(f"type_weights must be positive, got {config.type_weights}")
         return config
@@ -202,7 +204,8 @@ def losses(model: MapleGrasp, text_reader: Tokenizer | PretrainedReader, batch: 
     mask = batch["mask"]
     bce = F.binary_cross_entropy_with_logits(out.mask_logits, mask)
     probability = torch.sigmoid(out.mask_logits)
-    dice = 1 - (2 * (probability * mask).flatten(1).sum(1) + 1) / (probability.flatten(1).sum(1) + mask.flatten(1).sum(1) + 1)
+    overlap = 2 * (probability * mask).flatten(1).sum(1) + 1
+    dice = 1 - overlap / (probability.flatten(1).sum(1) + mask.flatten(1).sum(1) + 1)
     terms = {"mask_bce": bce, "mask_dice": dice.mean()}
     if grasp:
         weighted = model.config.variant != "standard-l1"
@@ -224,17 +227,20 @@ def warm_start(model: MapleGrasp, warm: MapleGrasp) -> list[str]:
 def _token_words(text: str, spans: list[tuple[int, int] | None]) -> list[int]:
     """For each encoder token, the index of the word-branch word it lies in (-1: none)."""
     word_spans = [m.span() for m in re.finditer(r"[a-z]+", text.lower())]  # text.words' reading, with places
-    return [next((i for i, (a, b) in enumerate(word_spans) if span is not None and a <= span[0] < b), -1) for span in spans]
+    return [next((i for i, (a, b) in enumerate(word_spans) if span is not None and a <= span[0] < b), -1)
+            for span in spans]
 
 
-def distill_text(model: MapleGrasp, teacher: MapleGrasp, teacher_reader: Tokenizer, texts: list[str], config: TrainConfig,
+def distill_text(model: MapleGrasp, teacher: MapleGrasp, teacher_reader: Tokenizer, texts: list[str],
+                 config: TrainConfig,
                  progress: bool = True) -> list[dict]:
     """Train ``model.text`` (the adapter) so that each token reads as the teacher's word branch
     read its word, and the sentence as its sentence (mean squared error, on ``texts``)."""
     student_reader = PretrainedReader()
     rng = np.random.default_rng(config.seed)
     optimiser = torch.optim.AdamW(model.text.parameters(), lr=config.distill_lr, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.distill_lr, total_steps=config.distill_steps, pct_start=0.05)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.distill_lr, total_steps=config.distill_steps,
+                                                   pct_start=0.05)
     teacher.eval()
     curve = []
     for step in tqdm(range(1, config.distill_steps + 1), desc="distil text", unit="step", disable=not progress):
@@ -256,7 +262,8 @@ def distill_text(model: MapleGrasp, teacher: MapleGrasp, teacher_reader: Tokeniz
         optimiser.step()
         schedule.step()
         if step % config.log_every == 0 or step == config.distill_steps:
-            curve.append({"distill_step": step, "token_mse": round(token_loss.item(), 5), "sentence_mse": round(sentence_loss.item(), 5)})
+            curve.append({"distill_step": step, "token_mse": round(token_loss.item(), 5),
+                          "sentence_mse": round(sentence_loss.item(), 5)})
     return curve
 
 
@@ -275,7 +282,8 @@ def _set_grasp_heads_trainable(model: MapleGrasp, trainable: bool) -> None:
         p.requires_grad_(trainable)
 
 
-def training_sampler(shards: list[RefGraspShards], type_weights: dict[str, float], generator: torch.Generator) -> Sampler:
+def training_sampler(shards: list[RefGraspShards], type_weights: dict[str, float],
+                     generator: torch.Generator) -> Sampler:
     """Shuffled epochs; with ``type_weights``, draws with replacement that favour the
     target types which lose the most grasps (hard-example emphasis, test sets untouched)."""
     if not type_weights:
@@ -296,7 +304,8 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
     folders = [config.data] if isinstance(config.data, str) else list(config.data)
     shards = [RefGraspShards(f, "train", cache_shards=1_000_000) for f in folders]
     train_set = ConcatDataset([MapleSamples(s, config.rephrase, config.seed + i) for i, s in enumerate(shards)])
-    model = MapleGrasp(ModelConfig(vocabulary_size=len(text_reader.vocabulary), variant=config.variant, head_dilations=config.head_dilations,
+    model = MapleGrasp(ModelConfig(vocabulary_size=len(text_reader.vocabulary), variant=config.variant,
+                                   head_dilations=config.head_dilations,
                                    text_encoder=config.text_encoder))
     optimiser = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, config.lr, total_steps=config.steps, pct_start=0.05)
@@ -316,7 +325,8 @@ def train(config: TrainConfig, progress: bool = True) -> Path:
         step, elapsed = int(state["step"]), float(state["elapsed"])
         torch.set_rng_state(state["torch_rng"])
     generator = torch.Generator().manual_seed(config.seed + step)
-    loader = DataLoader(train_set, batch_size=config.batch_size, drop_last=True, sampler=training_sampler(shards, config.type_weights, generator))
+    loader = DataLoader(train_set, batch_size=config.batch_size, drop_last=True,
+                        sampler=training_sampler(shards, config.type_weights, generator))
     stage1_steps = int(config.stage1_fraction * config.steps)
     log = (out / "curves.jsonl").open("a")
     bar = tqdm(total=config.steps, initial=step, desc=f"train {config.variant}", unit="step", disable=not progress)
@@ -421,5 +431,6 @@ def write_card(target: Path, meta: dict, figures: list[dict], last_losses: dict 
     """A shipped checkpoint's figures file (the record) and its model card, made from it."""
     from maple_agent.training.model_card import write_model_card
 
-    target.with_suffix(".json").write_text(json.dumps({"meta": meta, "figures": figures, "last_losses": last_losses}, indent=2))
+    target.with_suffix(".json").write_text(json.dumps({"meta": meta, "figures": figures, "last_losses": last_losses},
+                                                      indent=2))
     write_model_card(target.with_suffix(".md"), meta, figures, last_losses)
