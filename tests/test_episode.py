@@ -49,11 +49,13 @@ FOXGLOVE_REQUIRED = {
     "google.protobuf.Timestamp": ["seconds", "nanos"],  # Foxglove's time: sec, nsec
 }
 # Fields whose value must not be empty for the message to mean anything.
-NON_EMPTY = {"frame_id", "data", "format", "encoding", "width", "height", "step", "K", "P", "R", "transforms", "parent_frame_id", "child_frame_id", "message", "distortion_model"}
+NON_EMPTY = {"frame_id", "data", "format", "encoding", "width", "height", "step", "K", "P", "R", "transforms",
+             "parent_frame_id", "child_frame_id", "message", "distortion_model"}
 
 TOOL_SCHEMA = {
     "type": "object",
-    "properties": {"observation_id": {"type": "string"}, "query": {"type": "string"}, "grasp": {"$ref": "#/$defs/GraspRef"}},
+    "properties": {"observation_id": {"type": "string"}, "query": {"type": "string"},
+                   "grasp": {"$ref": "#/$defs/GraspRef"}},
     "$defs": {"GraspRef": {"type": "object", "properties": {"id": {"type": "string"}}, "required": ["id"]}},
 }
 RESULT_SCHEMA = {"type": "object", "properties": {"ok": {"type": "boolean"}}}
@@ -71,17 +73,21 @@ def synthetic_view(name: str, shift: int = 0) -> CameraView:
         ids[v - 12 : v + 12, u - 10 : u + 10] = k
         depth[v - 12 : v + 12, u - 10 : u + 10] = 0.85
     intrinsics = CameraIntrinsics(w, h, 200.0, 200.0, (w - 1) / 2, (h - 1) / 2)
-    return CameraView(name, rgb, depth, ids, intrinsics, Pose(np.array([0.53, 0.0, 0.9]), np.array([0.0, 0.7071, 0.7071, 0.0])))
+    return CameraView(name, rgb, depth, ids, intrinsics,
+                      Pose(np.array([0.53, 0.0, 0.9]), np.array([0.0, 0.7071, 0.7071, 0.0])))
 
 
 def synthetic_observation(t: float, shift: int = 0) -> Observation:
-    return Observation(t, {"overhead": synthetic_view("overhead", shift), "wrist": synthetic_view("wrist", -shift)}, np.linspace(-1, 1, 7), 0.08)
+    return Observation(t, {"overhead": synthetic_view("overhead", shift), "wrist": synthetic_view("wrist", -shift)},
+                       np.linspace(-1, 1, 7), 0.08)
 
 
 SCENE = {"split": "seen", "seed": 7, "objects": []}
-META = {"episode_id": "ep-test", "seed": 7, "scene": SCENE, "plan": {"task": "pick the red box"}, "checkpoint_sha256": None, "versions": {"test": "1"}}
+META = {"episode_id": "ep-test", "seed": 7, "scene": SCENE, "plan": {"task": "pick the red box"},
+        "checkpoint_sha256": None, "versions": {"test": "1"}}
 # the tools' annotations as the registry declares them (tools/*.json)
-_READS, _MOVES = {"reads_only": True, "moves_robot": False, "changes_world": False}, {"reads_only": False, "moves_robot": True, "changes_world": True}
+_READS = {"reads_only": True, "moves_robot": False, "changes_world": False}
+_MOVES = {"reads_only": False, "moves_robot": True, "changes_world": True}
 ANNOTATIONS = {"observe": _READS, "detect_grasp": _READS, "execute_grasp": _MOVES, "verify_grasp": _READS}
 
 
@@ -94,7 +100,8 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
         recorder.tool_call(number, tool, args, attempt, parent, TOOL_SCHEMA, ANNOTATIONS[tool])
         result = body()
         recorder.tool_result(number, tool, result, duration, RESULT_SCHEMA)
-        steps.append({"step": number, "tool": tool, "args": args, "attempt": attempt, "parent": parent, "result": result, "duration_s": duration})
+        steps.append({"step": number, "tool": tool, "args": args, "attempt": attempt, "parent": parent,
+                      "result": result, "duration_s": duration})
 
     def observe():
         recorder.observation("obs-0", synthetic_observation(0.6))
@@ -105,7 +112,8 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
         mask[38:62, 30:50] = 0.97
         quality = (mask * 0.8).astype(np.float32)
         rows = [[40.0, 50.0, 0.0, 30.0, 8.0, 0.9], [40.0, 48.0, 0.3, 28.0, 8.0, 0.7]]
-        grasps = {"ranked_2d": [dict(zip(("u", "v", "theta", "width", "height", "quality"), row), rank=i) for i, row in enumerate(rows)],
+        grasps = {"ranked_2d": [dict(zip(("u", "v", "theta", "width", "height", "quality"), row), rank=i)
+                                for i, row in enumerate(rows)],
                   "grasps_6d": [{"position": [0.4, 0.1, 0.03], "quat_wxyz": [0, 1, 0, 0], "width": 0.04, "score": 0.9}]}
         # the mask's own query and observation
         recorder.perception("mask-0", "overhead", mask, quality, grasps, "the red box", "obs-0")
@@ -115,12 +123,15 @@ def run_synthetic_episode(recorder: EpisodeRecorder) -> list[dict]:
         def body():
             for k in range(6):
                 joints = {f"joint{i}": float(np.sin(k + i)) for i in range(1, 8)}
-                frames = {"tcp": Pose(np.array([0.4, 0.1, 0.3 - 0.02 * k])), "object1": (np.array([0.4, 0.1, 0.03]), np.array([1.0, 0, 0, 0]))}
+                frames = {"tcp": Pose(np.array([0.4, 0.1, 0.3 - 0.02 * k])),
+                          "object1": (np.array([0.4, 0.1, 0.03]), np.array([1.0, 0, 0, 0]))}
                 recorder.robot_state(0.6 + 0.05 * (k + 1) + 0.3 * len(steps), joints, frames, rng.random(64))
             if ok:
                 return {"ok": True, "holding": True}
             recorder.log("warning", "fingers closed on nothing")
-            return {"ok": False, "error": {"kind": "grasp_failed", "message": "jaw closed to 0.0 mm", "hint": "Try the next-ranked grasp."}}
+            return {"ok": False,
+                    "error": {"kind": "grasp_failed", "message": "jaw closed to 0.0 mm",
+                              "hint": "Try the next-ranked grasp."}}
 
         return body
 
@@ -151,13 +162,15 @@ def test_episode_reads_back_step_for_step(episode_file):
     assert len(episode.steps) == len(written)
     for step, expected in zip(episode.steps, written):
         result = expected["result"]
-        assert (step.step, step.tool, step.attempt, step.parent, step.args) == (expected["step"], expected["tool"], expected["attempt"], expected["parent"], expected["args"])
+        assert ((step.step, step.tool, step.attempt, step.parent, step.args)
+                == (expected["step"], expected["tool"], expected["attempt"], expected["parent"], expected["args"]))
         assert step.ok == result["ok"] and step.result == result and step.duration_s == expected["duration_s"]
         assert step.error == result.get("error")
         assert step.finished_at >= step.called_at
     summary = episode.summary()
     assert summary["task"] == "pick the red box" and summary["success"] is True and summary["attempts"] == 2
-    assert summary["retries"] == [{"step": 3, "tool": "execute_grasp", "attempt": 2, "after_step": 2, "why": "step 2 execute_grasp: grasp_failed: jaw closed to 0.0 mm"}]
+    assert summary["retries"] == [{"step": 3, "tool": "execute_grasp", "attempt": 2, "after_step": 2,
+                                   "why": "step 2 execute_grasp: grasp_failed: jaw closed to 0.0 mm"}]
     # categories from the tools' logged annotations: verify_grasp reads only, so it counts as perception
     assert summary["perception_s"] == pytest.approx(0.071) and summary["motion_s"] == pytest.approx(0.9)
     assert [line.message for line in episode.logs if line.level == "warning"][0] == "fingers closed on nothing"
@@ -269,7 +282,8 @@ for step in range(200):
     recorder.tool_call(step, "observe", {{"n": step}}, 1, None, {{"type": "object"}})
     recorder.observation(f"obs-{{step}}", synthetic_observation(0.1 * step, shift=step % 5))
     recorder.robot_state(0.1 * step, {{"joint1": 0.1 * step}}, {{}}, np.full(32, float(step)))
-    recorder.tool_result(step, "observe", {{"ok": True, "observation_id": f"obs-{{step}}"}}, 0.001, {{"type": "object"}})
+    recorder.tool_result(step, "observe", {{"ok": True, "observation_id": f"obs-{{step}}"}}, 0.001,
+                         {{"type": "object"}})
     print(step, flush=True)
     time.sleep(0.02)
 """
@@ -293,7 +307,8 @@ def _wait_for_exit(pid: int, timeout_s: float = 30.0) -> None:
 def test_sigkilled_episode_keeps_every_finished_step(tmp_path, writer):
     path = tmp_path / "killed.mcap"
     script = KILLED_EPISODE.format(tests=str(Path(__file__).parent), path=str(path), in_process=writer == "in-process")
-    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, cwd=REPO)
     writer_pid = int(process.stdout.readline() or 0)
     printed = []
     deadline = time.monotonic() + 60
@@ -313,7 +328,8 @@ def test_sigkilled_episode_keeps_every_finished_step(tmp_path, writer):
     assert set(printed) <= set(logged) <= set(printed) | {max(printed) + 1}
     assert all(s.finished and s.ok for s in episode.steps if s.step in printed)  # the step in flight may be half there
     assert {o.observation_id for o in episode.observations} >= {f"obs-{n}" for n in printed}
-    assert np.array_equal(episode.view(f"obs-{printed[-1]}", "overhead").rgb, synthetic_observation(0, shift=printed[-1] % 5).views["overhead"].rgb)
+    assert np.array_equal(episode.view(f"obs-{printed[-1]}", "overhead").rgb,
+                          synthetic_observation(0, shift=printed[-1] % 5).views["overhead"].rgb)
     scan = episode.scan
     assert not scan.complete and any("never closed" in p for p in scan.problems)
     if writer_pid:
@@ -336,7 +352,8 @@ def test_sigkilled_episode_keeps_every_finished_step(tmp_path, writer):
 def test_a_corrupt_chunk_is_skipped_and_named(episode_file, tmp_path):
     path, written = episode_file
     contents = mcap_scan.read(path)
-    result_of_step_2 = next(m for m in contents.messages if contents.topic(m) == "/tool/result" and json.loads(m.data)["step"] == 2)
+    result_of_step_2 = next(m for m in contents.messages
+                            if contents.topic(m) == "/tool/result" and json.loads(m.data)["step"] == 2)
     data = bytearray(path.read_bytes())
     for k in range(60, 90):  # inside the chunk's compressed records
         data[result_of_step_2.offset + k] ^= 0xFF
@@ -356,7 +373,8 @@ def test_a_corrupt_chunk_is_skipped_and_named(episode_file, tmp_path):
 def test_a_truncated_file_reads_as_far_as_it_is_whole(episode_file, tmp_path):
     path, _ = episode_file
     contents = mcap_scan.read(path)
-    cut_inside = next(m for m in contents.messages if contents.topic(m) == "/tool/call" and json.loads(m.data)["step"] == 3).offset + 50
+    cut_inside = next(m for m in contents.messages
+                      if contents.topic(m) == "/tool/call" and json.loads(m.data)["step"] == 3).offset + 50
     truncated = tmp_path / "truncated.mcap"
     truncated.write_bytes(path.read_bytes()[:cut_inside])
     episode = read_episode(truncated)
@@ -405,7 +423,8 @@ def test_exported_frames_show_the_mask_and_grasps(episode_file, tmp_path):
 def test_episode_ids_never_leave_the_log_folder(tmp_path):
     assert safe_episode_id("pick-red-can_01") == "pick-red-can_01"
     assert safe_episode_id("run-3.mcap") == "run-3"
-    for bad in ("../escape", "/etc/passwd", "a/b", "a\\b", "", ".", "..", ".hidden", "x\x00y", "a..b", "run.3", "x" * 65, 5):
+    for bad in ("../escape", "/etc/passwd", "a/b", "a\\b", "", ".", "..", ".hidden", "x\x00y", "a..b", "run.3",
+                "x" * 65, 5):
         with pytest.raises(ToolInputError):
             safe_episode_id(bad)
     assert episode_path(tmp_path, "ok-1").parent == tmp_path.resolve()
@@ -430,7 +449,8 @@ def test_audit_cli_on_a_folder_and_a_file(tmp_path, capsys):
     args = parser.parse_args(["audit", "export", str(tmp_path / "ep-0.mcap"), str(tmp_path / "x"), "--json"])
     assert args.func(args) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["summary"]["retries"][0]["why"].startswith("step 2 execute_grasp: grasp_failed") and report["export"]["contact_sheet"]
+    assert (report["summary"]["retries"][0]["why"].startswith("step 2 execute_grasp: grasp_failed")
+            and report["export"]["contact_sheet"])
 
 
 # -- a real episode in the simulator, audited and replayed --------------------------------------------
@@ -440,7 +460,10 @@ def test_a_simulated_pick_is_logged_whole(world, tmp_path, checkpoint_path):
     from maple_agent.perception.detector import MapleDetector
 
     path = tmp_path / "pick.mcap"  # written by the writer process, as the Toolbox writes
-    make = lambda scene: ProcessRecorder(path, {"episode_id": "pick", "seed": 2, "scene": scene.to_dict(), "plan": None, "checkpoint_sha256": None, "versions": {}})  # noqa: E731
+
+    def make(scene):
+        return ProcessRecorder(path, {"episode_id": "pick", "seed": 2, "scene": scene.to_dict(), "plan": None,
+                                      "checkpoint_sha256": None, "versions": {}})
     figures, recorder = simulate_episode(world, Motions(world), 2, 3, make, detector=MapleDetector(checkpoint_path))
     recorder.close()
     episode = read_episode(path)
@@ -463,7 +486,9 @@ def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path, checkpoi
     target = world.ground_truth()[0]
     path = tmp_path / "perceive.mcap"
     query = f"the {target.label}"
-    with EpisodeRecorder(path, {"episode_id": "perceive", "seed": 4, "scene": scene.to_dict(), "plan": None, "checkpoint_sha256": detector.sha256, "versions": {}}) as recorder:
+    meta = {"episode_id": "perceive", "seed": 4, "scene": scene.to_dict(), "plan": None,
+            "checkpoint_sha256": detector.sha256, "versions": {}}
+    with EpisodeRecorder(path, meta) as recorder:
         recorder.tool_call(0, "observe", {}, 1, None, {})
         recorder.robot_state(*world.snapshot())
         observation = world.observe(("overhead",))
@@ -471,7 +496,8 @@ def test_replay_reruns_perception_on_the_logged_frames(world, tmp_path, checkpoi
         recorder.tool_result(0, "observe", {"ok": True, "observation_id": "obs-0"}, 0.01, {})
         recorder.tool_call(1, "detect_grasp", {"observation_id": "obs-0", "query": query}, 1, None, {})
         detection = detector.detect(observation.view("overhead"), query)
-        grasps = {"ranked_2d": [{"u": g.u, "v": g.v, "theta": g.theta, "width": g.width, "height": g.height, "quality": g.quality} for g in detection.grasps]}
+        grasps = {"ranked_2d": [{"u": g.u, "v": g.v, "theta": g.theta, "width": g.width, "height": g.height,
+                                 "quality": g.quality} for g in detection.grasps]}
         recorder.perception("mask-0", "overhead", detection.mask, detection.quality, grasps, query, "obs-0")
         recorder.tool_result(1, "detect_grasp", {"ok": True, "mask_id": "mask-0"}, 0.05, {})
     episode = read_episode(path)
@@ -514,7 +540,8 @@ def test_a_failure_in_the_writer_process_reaches_the_caller_and_keeps_the_log(tm
     with pytest.raises(RecorderError, match="a mask must be"):
         recorder.close()
     episode = read_episode(path)  # what came before the failure is there, and why it ends
-    assert [s.step for s in episode.steps if s.finished] == [0] and episode.view("obs-0", "overhead").rgb.shape == (120, 160, 3)
+    assert ([s.step for s in episode.steps if s.finished] == [0]
+            and episode.view("obs-0", "overhead").rgb.shape == (120, 160, 3))
     assert "the recorder failed" in episode.logs[-1].message
 
 
@@ -535,12 +562,14 @@ def test_a_dead_writer_process_is_an_error_and_the_next_log_gets_a_new_one(tmp_p
 def test_the_logging_bench_pairs_real_episodes_and_writes_its_table_and_plot(tmp_path):
     from maple_agent.bench.logging import run_logging_bench
 
-    figures = run_logging_bench(episodes=1, repeats=2, oracle_perception=True, out_dir=tmp_path / "out", work_dir=tmp_path / "logs")
+    figures = run_logging_bench(episodes=1, repeats=2, oracle_perception=True, out_dir=tmp_path / "out",
+                                work_dir=tmp_path / "logs")
     assert figures["overhead_pairs"] == 2
     low, high = figures["overhead_fraction_90ci"]
     assert low <= figures["overhead_fraction"] <= high
     assert 0 < figures["overhead_fraction_on_thread"] < 1 and figures["mb_per_episode"] > 0.05
-    assert figures["meets_goal"] == (figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05)
+    assert (figures["meets_goal"]
+            == (figures["overhead_fraction"] <= 0.05 and figures["overhead_fraction_on_thread"] <= 0.05))
     table = (tmp_path / "out" / "logging.md").read_text()
     assert "median of 2 pairs" in table and "| process (the Toolbox default) |" in table and "| in-process |" in table
     assert set(figures["writers"]) == {"process", "in-process"} and figures["writer"] == "process"

@@ -418,7 +418,8 @@ def test_every_call_and_result_reaches_the_recorder(world, checkpoint_path):
     calls, results = recorder.of("tool_call"), recorder.of("tool_result")
     assert [c[0] for c in calls] == [r[0] for r in results] == [1, 2, 3, 4]
     assert [c[1] for c in calls] == ["observe", "detect_grasp", "lift", "open_gripper"]
-    for (step, name, args, attempt, parent, schema, annotations), (_, _, result, duration, result_schema) in zip(calls, results):
+    for call, (_, _, result, duration, result_schema) in zip(calls, results):
+        step, name, args, attempt, parent, schema, annotations = call
         assert attempt == 1 and parent is None and duration >= 0
         jsonschema.validate(args, {"type": "object"})
         jsonschema.validate(result, result_schema)  # every result matches the schema it is logged with
