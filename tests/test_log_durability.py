@@ -414,9 +414,8 @@ def _cli_env() -> dict:
 def test_a_dead_writer_makes_skill_exit_4_and_say_so_in_its_json(tmp_path):
     from maple_agent.episode.log_status import LOG_FAILED_EXIT
 
-    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}', "--objects",
-               "1",
-               "--log-dir", str(tmp_path)]
+    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}',
+               "--objects", "1", "--log-dir", str(tmp_path)]
     skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS.parent,
                              env=_cli_env())
     _kill_writer_of(skill)
