@@ -33,3 +33,23 @@ def test_a_closed_toolbox_and_its_episode_data_go_without_the_cyclic_collector(w
         assert [ref() for ref in gone] == [None] * len(gone)
     finally:
         gc.enable()
+
+
+def test_a_failed_plan_leaves_no_cycle_holding_its_toolbox(world, tmp_path):
+    # A failed step is raised up the runner's frames; a frame holding the failure it raised
+    # made a cycle (failure → traceback → frame → failure) that kept the whole episode.
+    from maple_agent.agent.runner import Runner
+
+    world.reset(seed=3, n_objects=3)
+    toolbox = Toolbox(world, log_dir=tmp_path)
+    plan = {"name": "fails", "steps": [{"tool": "observe"}, {"tool": "execute_grasp", "args": {"grasp_id": "grasp-none-1"}}]}
+    gc.disable()
+    try:
+        summary = Runner(toolbox).run(plan)
+        assert summary.outcome == "failed" and summary.error["tool"] == "execute_grasp"
+        toolbox.close()
+        gone = [weakref.ref(o) for o in (toolbox, toolbox.store, toolbox.context)]
+        del toolbox
+        assert [ref() for ref in gone] == [None] * len(gone)
+    finally:
+        gc.enable()

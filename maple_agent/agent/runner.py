@@ -352,7 +352,14 @@ class Runner:
                 failure = next_failure
                 continue
             return step.model_copy(update={"tool": alternative.tool, "args": alternative.args, "fallback": []}), result
-        raise failure
+        try:
+            raise failure
+        finally:
+            # The raised failure's traceback holds this frame, and the frame held the failure:
+            # a cycle that only a full GC collection frees, rare in a long-lived process, which
+            # through the callers' frames kept a failed episode's whole Toolbox (its views and
+            # masks) for episodes after it (bench soak: 17-35 MiB after each failed pick).
+            del failure
 
     # -- loops -------------------------------------------------------------------------------
     def _loop(self, step: RepeatStep | ForEachStep, where: str, attempt: _Attempt) -> None:
