@@ -42,7 +42,8 @@ def test_a_failed_plan_leaves_no_cycle_holding_its_toolbox(world, tmp_path):
 
     world.reset(seed=3, n_objects=3)
     toolbox = Toolbox(world, log_dir=tmp_path)
-    plan = {"name": "fails", "steps": [{"tool": "observe"}, {"tool": "execute_grasp", "args": {"grasp_id": "grasp-none-1"}}]}
+    plan = {"name": "fails",
+            "steps": [{"tool": "observe"}, {"tool": "execute_grasp", "args": {"grasp_id": "grasp-none-1"}}]}
     gc.disable()
     try:
         summary = Runner(toolbox).run(plan)

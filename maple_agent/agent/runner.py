@@ -65,7 +65,8 @@ def kind_lineage(kind: str) -> frozenset[str]:
     def walk(cls: type) -> None:
         for sub in cls.__subclasses__():
             if sub.kind == kind:
-                lineages.append({b.kind for b in sub.__mro__ if issubclass(b, MapleAgentError) and b is not MapleAgentError})
+                lineages.append({b.kind for b in sub.__mro__
+                                 if issubclass(b, MapleAgentError) and b is not MapleAgentError})
             walk(sub)
 
     walk(MapleAgentError)
@@ -133,9 +134,12 @@ class RunSummary(BaseModel):
     duration_s: float
     log_path: str | None
     saved: dict[str, Any] = Field(description="results saved by save_as, as they ended up")
-    dry_run: dict | None = Field(default=None, description="for a dry run (in a copy of the world): the objects it moved")
-    logging: dict | None = Field(default=None, description="whether the episode log holds every step: ok, steps, steps_logged, "
-                                 "error, path (null: no log). The episode runs on when its log fails; see Toolbox._record")
+    dry_run: dict | None = Field(default=None,
+                                 description="for a dry run (in a copy of the world): the objects it moved")
+    logging: dict | None = Field(default=None,
+                                 description="whether the episode log holds every step: ok, steps, steps_logged, "
+                                 "error, path (null: no log). The episode runs on when its log fails; see "
+                                 "Toolbox._record")
 
     def to_dict(self) -> dict:
         return self.model_dump(mode="json")
@@ -165,7 +169,8 @@ def goal_checks(records: Iterable) -> list[GoalCheck]:
                                   what="holds what the grasp took (no query to check it against)")
             else:
                 check = GoalCheck(step=record.step, tool=record.name, verified=False,
-                                  what=f"holds something, but what could not be checked against {query!r}: {referent.get('skipped')}")
+                                  what=f"holds something, but what could not be checked against {query!r}: "
+                                       f"{referent.get('skipped')}")
             picks[str(result.get("grasp_id"))] = check
         elif record.name == "place" and isinstance(result.get("placed"), dict):
             placed = result["placed"]
@@ -234,7 +239,8 @@ class Runner:
         check_plan(plan, self.toolbox.registry, set(given))
         refused = sorted(t for t in tools_of(plan) if not self.toolbox.allows(t))
         if refused:
-            self.toolbox.log("error", f"plan {plan.name!r} refused: it needs {', '.join(refused)}, not on the allowlist")
+            self.toolbox.log("error",
+                             f"plan {plan.name!r} refused: it needs {', '.join(refused)}, not on the allowlist")
             raise PlanNotAllowed(f"plan {plan.name!r} needs tools that are not on the allowlist: {', '.join(refused)}",
                                  hint="allow them, or give a plan that uses only the allowed tools")
         self.scope: dict[str, Any] = {"vars": plan.vars, **given}
@@ -249,7 +255,9 @@ class Runner:
             self._steps(plan.steps, "steps", _Attempt())
         except _StepFailed as failure:
             error = {**failure.error, "step": failure.step, "tool": failure.tool}
-            self.toolbox.log("error", f"plan {plan.name!r} failed at step {failure.step} ({failure.tool}): {failure.kind}: {failure.error.get('message')}")
+            self.toolbox.log("error",
+                             f"plan {plan.name!r} failed at step {failure.step} ({failure.tool}): {failure.kind}: "
+                             f"{failure.error.get('message')}")
         except _StopLoop:  # check_plan keeps stop_if inside loops; be safe anyway
             pass
         duration = time.perf_counter() - start
@@ -264,7 +272,8 @@ class Runner:
         elif error is None:
             self.toolbox.log("error", f"plan {plan.name!r} failed: {reason}")
         steps = [
-            StepSummary(step=r.step, tool=r.name, attempt=r.attempt, parent=r.parent, ok=r.ok, duration_s=r.duration_s, error_kind=r.error_kind)
+            StepSummary(step=r.step, tool=r.name, attempt=r.attempt, parent=r.parent, ok=r.ok, duration_s=r.duration_s,
+                        error_kind=r.error_kind)
             for r in self.toolbox.history
             if r.step > first_step
         ]
@@ -311,7 +320,9 @@ class Runner:
                     self.toolbox.log("error", f"{here}: {error.message}")
                     raise _StepFailed({**error.to_dict()}, None, "stop_if") from None
                 if stop:
-                    self.toolbox.log("info", f"{here}: stop_if holds ({step.note or step.stop_if.model_dump(exclude_unset=True)}); loop ends")
+                    self.toolbox.log("info",
+                                     f"{here}: stop_if holds "
+                                     f"({step.note or step.stop_if.model_dump(exclude_unset=True)}); loop ends")
                     raise _StopLoop()
 
     def _resolve(self, args: Any, tool: str) -> Any:
@@ -369,11 +380,13 @@ class Runner:
             items = self._resolve(step.for_each, "for_each")
             if not isinstance(items, list):
                 raise _StepFailed(
-                    PlanReferenceError(f"{where}.for_each: {step.for_each!r} is a {type(items).__name__}, not a list").to_dict(), None, "for_each"
+                    PlanReferenceError(f"{where}.for_each: {step.for_each!r} is a {type(items).__name__}, not a "
+                                       "list").to_dict(), None, "for_each"
                 )
             if len(items) > MAX_LOOP_ITEMS:  # check_plan counted a referred list as at most this long
                 raise _StepFailed(PlanReferenceError(f"{where}.for_each: {step.for_each!r} has {len(items)} items; "
-                                                     f"a loop runs at most {MAX_LOOP_ITEMS}").to_dict(), None, "for_each")
+                                                     f"a loop runs at most {MAX_LOOP_ITEMS}").to_dict(), None,
+                                  "for_each")
         outer = self.scope.get("loop")
         try:
             for index, item in enumerate(items):
@@ -384,7 +397,9 @@ class Runner:
                     return
                 except _StepFailed as failure:
                     if kind_in(failure.kind, step.stop_on):
-                        self.toolbox.log("info", f"{where}: loop ends after {index} iterations: step {failure.step} {failure.tool}: {failure.kind}")
+                        self.toolbox.log("info",
+                                         f"{where}: loop ends after {index} iterations: step {failure.step} "
+                                         f"{failure.tool}: {failure.kind}")
                         return
                     raise
             self.toolbox.log("info", f"{where}: loop ran all {len(items)} iterations")
@@ -417,14 +432,17 @@ class Runner:
                 )
                 if last:
                     why = "not a retried kind" if not retried else f"{policy.max_attempts} attempts used"
-                    self.toolbox.log("error", f"{where}: attempt {attempt.number} failed ({failure.kind}); giving up: {why}")
-                    if kind_in(failure.kind, (WrongObject.kind,)):  # not what was asked for: it goes back, not away with the hand
+                    self.toolbox.log("error",
+                                     f"{where}: attempt {attempt.number} failed ({failure.kind}); giving up: {why}")
+                    # not what was asked for: it goes back, not away with the hand
+                    if kind_in(failure.kind, (WrongObject.kind,)):
                         self._put_back(failure, started, _Attempt(attempt.number + 1, attempt.parent), where)
                     self.blocks.append(BlockSummary(where=where, attempts=attempt.number, success=False, rungs=rungs))
                     raise
                 self.toolbox.log(
                     "warning",
-                    f"{where}: attempt {attempt.number}/{policy.max_attempts} failed at step {failure.step} ({failure.tool}): "
+                    f"{where}: attempt {attempt.number}/{policy.max_attempts} failed at step {failure.step} "
+                    f"({failure.tool}): "
                     f"{failure.kind}: {failure.error.get('message')}; recovering and retrying",
                 )
                 attempt = _Attempt(attempt.number + 1, failure.step if failure.step is not None else attempt.parent)
@@ -432,7 +450,9 @@ class Runner:
                 for tool in policy.recover:
                     result = self.toolbox.call(tool, {}, attempt=attempt.number, parent=attempt.parent)
                     if not result["ok"]:
-                        self.toolbox.log("warning", f"{where}: recovery {tool} failed: {result['error']['kind']}: {result['error']['message']}")
+                        self.toolbox.log("warning",
+                                         f"{where}: recovery {tool} failed: {result['error']['kind']}: "
+                                         f"{result['error']['message']}")
 
     def _put_back(self, failure: _StepFailed, started: int, attempt: _Attempt, where: str) -> None:
         """Put back what the failed attempt left in the hand (the hand closed in it and has not
@@ -442,13 +462,17 @@ class Runner:
         if not hand or hand[-1].name != HAND_CLOSES:
             return
         if not self.toolbox.available(PUT_BACK_TOOL):
-            self.toolbox.log("warning", f"{where}: {PUT_BACK_TOOL} is not available here; the recovery tools release what the hand holds")
+            self.toolbox.log("warning",
+                             f"{where}: {PUT_BACK_TOOL} is not available here; the recovery tools release what the "
+                             "hand holds")
             return
         self.toolbox.log("info", f"{where}: attempt {attempt.number - 1} left the hand closed ({failure.kind}); "
                                  "putting what it holds back where it was")
         result = self.toolbox.call(PUT_BACK_TOOL, {}, attempt=attempt.number, parent=attempt.parent)
         if not result["ok"]:
-            self.toolbox.log("warning", f"{where}: {PUT_BACK_TOOL} failed: {result['error']['kind']}: {result['error']['message']}")
+            self.toolbox.log("warning",
+                             f"{where}: {PUT_BACK_TOOL} failed: {result['error']['kind']}: "
+                             f"{result['error']['message']}")
 
     def _rung_blocker(self, rung: str, source: str | None) -> str | None:
         """Why ``rung`` cannot apply now (None: it can)."""
@@ -478,7 +502,8 @@ class Runner:
             getattr(self, f"_rung_{rung}")(source, attempt)
             return rung
         self._mark_rung("repeat")
-        self.toolbox.log("warning", f"attempt {attempt.number}: no rung of the ladder applies; repeating the attempt as it was")
+        self.toolbox.log("warning",
+                         f"attempt {attempt.number}: no rung of the ladder applies; repeating the attempt as it was")
         return "repeat"
 
     def _mark_rung(self, rung: str) -> None:
@@ -489,7 +514,9 @@ class Runner:
         result = self.scope[source]
         tried, rest = result["grasps"][0], result["grasps"][1:]
         self.scope[source] = {**result, "grasps": rest}
-        self.toolbox.log("info", f"attempt {attempt.number}: next-ranked grasp {rest[0]['grasp_id']} (after {tried['grasp_id']})")
+        self.toolbox.log("info",
+                         f"attempt {attempt.number}: next-ranked grasp {rest[0]['grasp_id']} (after "
+                         f"{tried['grasp_id']})")
 
     def _redetect(self, source: str, tool: str, args: dict, attempt: _Attempt) -> None:
         camera = args.get("camera", "overhead")
@@ -500,7 +527,8 @@ class Runner:
             args.pop("mask_id", None)
         self.scope[source] = self._call(tool, args, attempt)
         grasps = self.scope[source].get("grasps", [])
-        self.toolbox.log("info", f"attempt {attempt.number}: {tool} on {observed['observation_id']} gave {len(grasps)} grasps")
+        self.toolbox.log("info",
+                         f"attempt {attempt.number}: {tool} on {observed['observation_id']} gave {len(grasps)} grasps")
 
     def _rung_reobserve(self, source: str, attempt: _Attempt) -> None:
         producer = self.producers[source]
@@ -510,7 +538,9 @@ class Runner:
     def _rung_ensemble(self, source: str, attempt: _Attempt) -> None:
         previous = self.scope[source]
         args = {"query": previous["query"], "force": True}  # the network's own mask has already failed
-        self.toolbox.log("info", f"attempt {attempt.number}: mask ensembling for {previous['query']!r} (the second source's mask)")
+        self.toolbox.log("info",
+                         f"attempt {attempt.number}: mask ensembling for {previous['query']!r} (the second source's "
+                         "mask)")
         self._redetect(source, ENSEMBLE_TOOL, args, attempt)
 
 
