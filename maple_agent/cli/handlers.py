@@ -128,6 +128,17 @@ def eval_ensemble_sweep(args: argparse.Namespace) -> int:
     )
 
 
+def eval_relation_reader(args: argparse.Namespace) -> int:
+    from maple_agent.language.relations import SHIPPED
+    from maple_agent.training.relations import run
+
+    return _print(
+        run(n=args.n, val_n=args.val_n, data_dir=args.data, seed=args.seed, out=args.out or SHIPPED,
+            command=_command()),
+        args,
+    )
+
+
 def bench_grasp_exec(args: argparse.Namespace) -> int:
     from maple_agent.bench import grasp_exec
 

@@ -123,6 +123,23 @@ def add(commands: argparse._SubParsersAction) -> None:
     presence.add_argument(
         "--plot-dir", metavar="DIR", default=BENCH_OUT, help=f"where presence_curve.png goes (default: {BENCH_OUT})"
     )
+    reader = evaluations.add_parser(
+        "relation-reader",
+        help="train the relation reader on the training phrasing; set its threshold on val-paraphrase",
+    )
+    reader.add_argument("--n", type=int, default=8000, help="training texts (said forms, nothing rendered)")
+    reader.add_argument("--val-n", type=int, default=500, help="val-paraphrase samples when --data is not given")
+    reader.add_argument(
+        "--data", metavar="DIR", help="use these val-paraphrase shards instead of generating fresh ones"
+    )
+    reader.add_argument("--seed", type=int, default=0)
+    reader.add_argument(
+        "--out",
+        metavar="PATH",
+        help="where the reader goes (default: the shipped maple_agent/checkpoints/relations.pt)",
+    )
+    add_json(reader)
+    reader.set_defaults(func=lazy(f"{HANDLERS}:eval_relation_reader"))
     card = evaluations.add_parser(
         "card", help="re-measure a shipped checkpoint's model-card figures with this code (its weights stay)"
     )

@@ -9,11 +9,13 @@ more ways to say each relation (``language.vocabulary``) and every colour of the
 Words it does not know are not errors: a head noun no known type has is kept as
 ``unknown_noun`` (perception weighs it by the text encoder), other unknown words are kept
 in ``unread``; a strict reader (the rule planner) refuses them itself. When reading past
-them finds a relation ("the can on the left-hand side of the box", "the mug sitting behind
-the bowl"), that reading wins, and ``wording`` gives the text without them: what the network
-reads, so it sees the phrasing it was trained on. The encoder does not choose substitutes:
-its similarities put antonyms side by side (leftmost/rightmost 0.89, behind/front 0.69).
-What is no referring expression at all is a typed ``ToolInputError``: text in another
+them finds a relation ("the can located on the left side of the box"), that reading wins,
+and ``wording`` gives the text without them: what the network reads, so it sees phrasing it
+was trained on. When it finds none, the relation reader (``language.relations``, the text
+encoder's) may lend one it is sure of ("the can leftward of the box"), if the words have
+that relation's shape. The encoder never picks a substitute word: its similarities put
+antonyms side by side (leftmost/rightmost 0.89, behind/front 0.69). What is no referring
+expression at all is a typed ``ToolInputError``: text in another
 script, nothing left once filler is set aside, or noise.
 """
 
@@ -26,6 +28,7 @@ from functools import lru_cache
 from maple_agent.errors import ToolInputError
 from maple_agent.language.colours import BASIC_NAMES, ColourName, find_colour_words, lexicon
 from maple_agent.language.vocabulary import (
+    ANCHORED,
     ANCHORED_PHRASES,
     ARTICLES,
     COPULAS,
@@ -48,7 +51,8 @@ MAX_SYMBOL_SHARE = 0.25  # of the non-space characters: more digits and symbols 
 MIN_KNOWN_SHARE = 0.2  # of the words, once there are NOISE_WORDS: fewer known than this is noise
 NOISE_WORDS = 6
 PARTICIPLES = ("ing", "ed")  # "sitting", "placed": after a noun these say where it is, they name nothing
-NEGATIONS = frozenset(("not", "no", "never", "without", "except", "nor", "but", "isn", "aren", "than"))  # a reading past these could say the opposite
+# A reading past these could say the opposite.
+NEGATIONS = frozenset(("not", "no", "never", "without", "except", "nor", "but", "isn", "aren", "than"))
 PUNCTUATION = set(".,;:!?'\"-()")
 _SUPERLATIVES_LONGEST = sorted(SUPERLATIVE_PHRASES, key=lambda p: -len(p.split()))
 _ANCHORED_LONGEST = sorted(ANCHORED_PHRASES, key=lambda p: -len(p.split()))
@@ -100,22 +104,88 @@ def wording(text: str, vocabulary: Vocabulary = KNOWN) -> str:
     return _reading(text, vocabulary)[1]
 
 
+def forget() -> None:
+    """Read every text afresh (after the relation reader in use changed)."""
+    _reading.cache_clear()
+
+
 @lru_cache(maxsize=4096)
 def _reading(text: str, vocabulary: Vocabulary) -> tuple[Reference, str]:
     reference = _parse_once(text, vocabulary)
     words = words_of(text)
-    skipped = _skippable(words, vocabulary)
-    if not skipped or any(words[i] in NEGATIONS for i in skipped):
+    if any(w in NEGATIONS for w in words):
         return reference, text
+    skipped = _skippable(words, vocabulary)
+    past = _read_past(text, words, skipped, reference, vocabulary) if skipped else None
+    if past is not None:
+        return past
+    if reference.relation is None and _new_words(words, reference, vocabulary):
+        return _read_by_encoder(text, reference, vocabulary), text
+    return reference, text
+
+
+def _read_past(text: str, words: list[str], skipped: list[int], reference: Reference,
+               vocabulary: Vocabulary) -> tuple[Reference, str] | None:
+    """The reading without the ``skipped`` words, when it finds the relation (the same one, if
+    the first reading found any)."""
     plain = _without(text, skipped)
     try:
         past = _parse_once(plain, vocabulary)
     except ToolInputError:
-        return reference, text
+        return None
     if past.relation is None or reference.relation not in (None, past.relation) or past.target.says_nothing:
-        return reference, text
+        return None
     unread = tuple(words[i] for i in skipped)
     return replace(past, target=replace(past.target, unread=(*unread, *past.target.unread))), plain
+
+
+def _new_words(words: list[str], reference: Reference, vocabulary: Vocabulary) -> list[str]:
+    """The phrase's words no table knows, but its head nouns."""
+    known = _known_words(vocabulary, requests=False)
+    heads = {p.unknown_noun for p in (reference.target, *reference.anchors)}
+    start = words.index("the") if "the" in words else 0
+    return [w for w in words[start:] if w not in known and w not in heads]
+
+
+def _read_by_encoder(text: str, reference: Reference, vocabulary: Vocabulary) -> Reference:
+    """``reference`` with the relation the encoder's reader is sure of (``language.relations``),
+    when the phrase has the shape that relation needs; else ``reference`` as it was."""
+    from maple_agent.language.relations import shipped_reader
+
+    reader = shipped_reader()
+    relation = reader.read(text).relation if reader is not None else None
+    if relation is None:
+        return reference
+    if relation not in ANCHORED:
+        return replace(reference, relation=relation)
+    return _anchored_by_shape(_phrase_of(text, vocabulary), relation, vocabulary) or reference
+
+
+def _anchored_by_shape(words: list[str], relation: str, vocabulary: Vocabulary) -> Reference | None:
+    """The target phrase up to its known head noun, the anchors from the next article on (two,
+    joined by "and", for between); None when the words do not fall into that shape."""
+    heads = _noun_words(vocabulary) | set(HEADS) | HEAD_PLURALS
+    first = next((i for i, w in enumerate(words) if w in ARTICLES), None)
+    head = next((i for i in range(first + 1, len(words)) if words[i] in heads), None) if first is not None else None
+    if head is None:
+        return None
+    while head + 1 < len(words) and words[head + 1] in heads:
+        head += 1
+    start = next((i for i in range(head + 1, len(words)) if words[i] in ARTICLES), None)
+    if start is None:
+        return None
+    rest = words[start:]
+    if relation == "between":
+        if "and" not in rest:
+            return None
+        parts = [rest[: rest.index("and")], rest[rest.index("and") + 1 :]]
+    else:
+        parts = [rest]
+    anchors = tuple(_noun_phrase(part, vocabulary) for part in parts)
+    if any(a.noun is None and not a.generic and a.colour is None for a in anchors):
+        return None
+    target = _noun_phrase(words[: head + 1], vocabulary)
+    return Reference(replace(target, unread=(*target.unread, *words[head + 1 : start])), relation, anchors)
 
 
 def _skippable(words: list[str], vocabulary: Vocabulary) -> list[int]:
@@ -123,12 +193,14 @@ def _skippable(words: list[str], vocabulary: Vocabulary) -> list[int]:
     article are set aside anyway), unless one could be a head noun: after an article, a colour,
     size or shape word, or after another new word and no participle ("the teapot", "the tea
     pot", but "the teapot sitting")."""
-    known, modifiers, nouns = _known_words(vocabulary, requests=False), _modifier_words(vocabulary), _noun_words(vocabulary)
+    known, nouns = _known_words(vocabulary, requests=False), _noun_words(vocabulary)
+    modifiers = _modifier_words(vocabulary)
     start = words.index("the") if "the" in words else 0
 
     def may_be_head(i: int) -> bool:
         before = words[i - 1]
-        return (before in modifiers and before not in nouns) or (before not in known and not words[i].endswith(PARTICIPLES))
+        after_modifier = before in modifiers and before not in nouns
+        return after_modifier or (before not in known and not words[i].endswith(PARTICIPLES))
 
     return [i for i in range(start, len(words)) if words[i] not in known and not (i and may_be_head(i))]
 
@@ -145,10 +217,16 @@ def _without(text: str, skipped: list[int]) -> str:
     return " ".join("".join([*kept, text[start:]]).split())
 
 
-def _parse_once(text: str, vocabulary: Vocabulary) -> Reference:
+def _phrase_of(text: str, vocabulary: Vocabulary) -> list[str]:
+    """The words that say the phrase: without filler and what a request says after it."""
     words = [w for w in _readable_words(text, vocabulary) if w not in FILLER]
     while trailer := next((t for t in TRAILERS if words[-len(t.split()):] == t.split()), None):
         words = words[: -len(trailer.split())]
+    return words
+
+
+def _parse_once(text: str, vocabulary: Vocabulary) -> Reference:
+    words = _phrase_of(text, vocabulary)
     if not words:
         raise ToolInputError(f"query {text!r} names nothing once its filler is set aside",
                              hint="name the object: 'the red can', 'the tallest box'")
@@ -187,7 +265,8 @@ def _known_words(vocabulary: Vocabulary, requests: bool = True) -> frozenset[str
     """Every word some table holds: what tells a phrase with a few new words from noise
     (``requests``: with the words a request says before its phrase, "could you hand me")."""
     phrases = [*ARTICLES, *FILLER, *RELATIVES, *COPULAS, *SIZE_ALIASES, *HEADS, *HEAD_PLURALS, *VIEWERS, *TRAILERS,
-               *SUPERLATIVE_PHRASES, *ANCHORED_PHRASES, *vocabulary.spoken, *vocabulary.plurals, *vocabulary.shapes, *lexicon(), "to", "from", "and",
+               *SUPERLATIVE_PHRASES, *ANCHORED_PHRASES, *vocabulary.spoken, *vocabulary.plurals, *vocabulary.shapes,
+               *lexicon(), "to", "from", "and",
                *(LEADERS if requests else ())]
     return frozenset(w for p in phrases for w in p.split())
 
@@ -227,7 +306,8 @@ def _anchored(words: list[str]) -> tuple[int, int, str] | None:
         for phrase in _ANCHORED_LONGEST:
             if _starts_at(words, i, phrase):
                 return i, i + len(phrase.split()), ANCHORED_PHRASES[phrase]
-        if SUPERLATIVE_PHRASES.get(words[i]) == "nearest" and words[i + 1 : i + 2] == ["to"] and not _viewer_after(words, i + 1):
+        nearest_to = SUPERLATIVE_PHRASES.get(words[i]) == "nearest" and words[i + 1 : i + 2] == ["to"]
+        if nearest_to and not _viewer_after(words, i + 1):
             return i, i + 2, "next_to"
     return None
 
@@ -298,7 +378,8 @@ def _noun_phrase(said: list[str], vocabulary: Vocabulary) -> NounPhrase:
     for i in range(len(words)):
         said_noun = take(vocabulary.said_nouns, i)
         if said_noun is not None:
-            noun, many = vocabulary.spoken.get(said_noun) or vocabulary.plurals[said_noun], said_noun in vocabulary.plurals
+            noun = vocabulary.spoken.get(said_noun) or vocabulary.plurals[said_noun]
+            many = said_noun in vocabulary.plurals
     for i, word in enumerate(words):
         said_shape = take(vocabulary.said_shapes, i)
         shape = vocabulary.shapes[said_shape] if said_shape is not None else shape
