@@ -56,6 +56,9 @@ def save(path: str | Path, model: MapleGrasp, tokenizer: Tokenizer | PretrainedR
 def load(path: str | Path) -> tuple[MapleGrasp, Tokenizer | PretrainedReader, dict]:
     """The model (in eval mode), the reader of its text branch and its metadata."""
     path = Path(path)
+    if not path.is_file() and path.parent == SHIPPED and path.name.startswith("ablation-"):
+        raise CheckpointError(f"no checkpoint at {path}: the ablations' weights do not ship in the wheel",
+                              f"from a source checkout: maple-agent train --config configs/{path.stem}.yaml --ship")
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
