@@ -412,20 +412,32 @@ def _cli_env() -> dict:
 
 
 def test_a_dead_writer_makes_skill_exit_4_and_say_so_in_its_json(tmp_path):
+    """A writer killed while the Toolbox is still opening the episode refuses the command before
+    anything moves (exit 2, a typed ``recorder`` error); killed later, the lift is done and the
+    log's failure is said (exit 4). Which one a kill lands in is a race: both must be clean, and
+    the later one must be seen."""
     from maple_agent.episode.log_status import LOG_FAILED_EXIT
 
-    command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}',
-               "--objects", "1", "--log-dir", str(tmp_path)]
-    skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS.parent,
-                             env=_cli_env())
-    _kill_writer_of(skill)
-    out, err = skill.communicate(timeout=120)
-    result = json.loads(out)
-    assert result["ok"] is True and skill.returncode == LOG_FAILED_EXIT, err[-2000:]  # the lift itself succeeded
-    status = result["logging"]
-    assert (status["ok"] is False and "writer process" in status["error"]
-            and status["steps"] == 1 > status["steps_logged"])
-    assert "LOG FAILED: 0 of 1 steps are logged" in err
+    for attempt in range(8):
+        folder = tmp_path / str(attempt)
+        command = [sys.executable, "-m", "maple_agent.cli", "skill", "lift", "--args", '{"height_m": 0.05}',
+                   "--objects", "1", "--log-dir", str(folder)]
+        skill = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 cwd=TESTS.parent, env=_cli_env())
+        _kill_writer_of(skill)
+        out, err = skill.communicate(timeout=120)
+        if not out.strip():  # refused while opening: nothing ran
+            refusal = json.loads(err.strip().splitlines()[-1])
+            assert skill.returncode == 2 and refusal["error"]["kind"] == "recorder", err
+            continue
+        result = json.loads(out)
+        assert result["ok"] is True and skill.returncode == LOG_FAILED_EXIT, err[-2000:]  # the lift itself succeeded
+        status = result["logging"]
+        assert (status["ok"] is False and "writer process" in status["error"]
+                and status["steps"] == 1 > status["steps_logged"])
+        assert "LOG FAILED: 0 of 1 steps are logged" in err
+        return
+    raise AssertionError("every kill landed while the episode was opening")
 
 
 class _RawMcpClient:
