@@ -69,6 +69,20 @@ LOGGED_RAW_CHARS = 4096  # refused raw arguments are logged up to here: the reco
 UNKNOWN_TOOL_SCHEMA = {"type": "object", "description": "arguments of an unknown tool"}
 
 
+class _TrimWhenReleased:
+    """A Toolbox's last attribute, dropped after the others when the Toolbox is let go, so that
+    glibc's heap is trimmed once the episode's views, masks and IK are freed. ``close`` trims
+    too, but its caller still holds the Toolbox then, so those pages stayed resident until the
+    next episode's close (bench soak: samples 10-20 MiB high after a failed pick or at random,
+    on 1 in 4 episodes or so; with this the RSS follows what is allocated)."""
+
+    __slots__ = ()
+
+    def __del__(self, trim=_MALLOC_TRIM) -> None:
+        if trim is not None:
+            trim(0)
+
+
 class ToolError(MapleAgentError):
     """A typed method's tool returned an error result; ``kind`` is the result's kind."""
 
@@ -242,6 +256,8 @@ class Toolbox:
         self.store.listeners.append(_weakly(self._on_store))
         self._previous_tick = self.motions.on_tick
         self.motions.on_tick = _weakly(self._on_tick)
+        # Last, so that it goes last when the Toolbox is let go: see _TrimWhenReleased.
+        self._trim_when_released = _TrimWhenReleased()
 
     # -- recorder ----------------------------------------------------------------------------
     def meta(self, plan: dict | None = None) -> dict:
