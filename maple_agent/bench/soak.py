@@ -8,8 +8,9 @@ folder); after each, the process's resident set (``VmRSS``) and open descriptors
 (``/proc/self/fd``) are read. Growth is measured from episode ``WARMUP`` (the model,
 the renderers and the allocator's pools are in place by then) to the last: sample to
 sample, and, what the goal is judged on, median to median over ``WINDOW`` episodes
-around each end, since one episode's own working set is not growth (after a pick retried
-four times RSS stands 10-40 MiB higher for an episode or a few, then comes back).
+around each end, since one episode's own working set is not growth (a pick retried four
+times used to leave RSS 10-40 MiB higher for an episode or a few: its failure's reference
+cycle, and a heap trimmed before the episode's data was freed; both are fixed).
 Goal (issue 22): ≤ 3 % RSS growth over 200 episodes, descriptors flat.
 
 ``maple-agent bench soak --episodes 200 --json``
