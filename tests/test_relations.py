@@ -21,15 +21,10 @@ def test_the_shipped_reader_lends_a_relation_no_table_holds():
 def test_a_relation_the_tables_read_stands_whatever_the_reader_says():
     reader = relations.RelationReader.load()
     reader.min_confidence = 0.0  # believe it whenever it reads any relation at all
-    relations.use(reader)
-    reference.forget()
-    try:
+    with reference.reading_with(reader):
         texts, labels = said_forms("train", TRAIN, 200, seed=3)
         for text, label in zip(texts, labels):
             assert (parse(text).relation or "none") == label, text
-    finally:
-        relations.use(None)
-        reference.forget()
 
 
 def test_an_anchored_relation_needs_an_anchor_with_a_head():

@@ -22,8 +22,11 @@ script, nothing left once filler is set aside, or noise.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 from maple_agent.errors import ToolInputError
 from maple_agent.language.colours import BASIC_NAMES, ColourName, find_colour_words, lexicon
@@ -44,6 +47,9 @@ from maple_agent.language.vocabulary import (
     Vocabulary,
     plural,
 )
+
+if TYPE_CHECKING:
+    from maple_agent.language.relations import RelationReader
 
 COLOUR_HEADS = frozenset((*BASIC_NAMES, "cyan"))  # colour words that may end a phrase ("the red"), never a head noun
 HEAD_PLURALS = frozenset(plural(h) for h in HEADS)
@@ -104,9 +110,19 @@ def wording(text: str, vocabulary: Vocabulary = KNOWN) -> str:
     return _reading(text, vocabulary)[1]
 
 
-def forget() -> None:
-    """Read every text afresh (after the relation reader in use changed)."""
+@contextmanager
+def reading_with(reader: RelationReader) -> Iterator[None]:
+    """Parse with ``reader`` as the relation reader inside the block, every text read afresh;
+    the shipped reader again after it (a sweep's thresholds, the tables alone)."""
+    from maple_agent.language import relations
+
+    relations.use(reader)
     _reading.cache_clear()
+    try:
+        yield
+    finally:
+        relations.use(None)
+        _reading.cache_clear()
 
 
 @lru_cache(maxsize=4096)

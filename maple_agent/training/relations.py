@@ -22,8 +22,8 @@ from maple_agent.data.expressions import Description, describe
 from maple_agent.data.refgrasp_sim import SPLIT_SEED_OFFSET
 from maple_agent.language.encoder import TextEncoder
 from maple_agent.language.phrasing import TRAIN, VAL, Phrasing, say
-from maple_agent.language.reference import parse
-from maple_agent.language.relations import LABELS, SHIPPED, RelationClassifier, features
+from maple_agent.language.reference import parse, reading_with
+from maple_agent.language.relations import LABELS, SHIPPED, RelationClassifier, RelationReader, features
 from maple_agent.types import Pose
 from maple_agent.world.scene import sample_scene
 from maple_agent.world.world import ObjectState
@@ -98,19 +98,12 @@ def fit(n: int = 8000, steps: int = 300, seed: int = 0) -> tuple[RelationClassif
 
 def text_figures(model: RelationClassifier, n: int, seed: int) -> dict:
     """On ``n`` val-paraphrase texts: how often the reader, the parser, and both read the relation."""
-    from maple_agent.language import reference, relations
-
     encoder = TextEncoder.load()
     texts, labels = said_forms("val", VAL, n, seed)
     with torch.inference_mode():
         read = model(_encoded(encoder, texts)).softmax(dim=1)
-    relations.use(relations.RelationReader(model, 1.01, encoder))  # never sure enough: the tables alone
-    reference.forget()
-    try:
+    with reading_with(RelationReader(model, 1.01, encoder)):  # never sure enough: the tables alone
         parsed = [parse(t).relation or "none" for t in texts]
-    finally:
-        relations.use(None)
-        reference.forget()
     truth = torch.tensor([LABELS.index(label) for label in labels])
     return {
         "val_paraphrase_texts": n,
@@ -129,7 +122,6 @@ def run(n: int = 8000, val_n: int = 500, data_dir: str | Path | None = None, see
         command: str = "") -> dict:
     """Fit, measure on val-paraphrase texts, choose the threshold by the shipped path's Top-1 on
     val-paraphrase (``data_dir``, or ``val_n`` fresh samples), save to ``out``; the figures."""
-    from maple_agent.language import reference, relations
     from maple_agent.training.evaluate import evaluate
 
     started = time.perf_counter()
@@ -137,18 +129,13 @@ def run(n: int = 8000, val_n: int = 500, data_dir: str | Path | None = None, see
     model, figures = fit(n=n, seed=seed)
     figures |= text_figures(model, 1000, seed)
     _save(model, 1.0, figures, out)
-    reader = relations.RelationReader.load(out)
+    reader = RelationReader.load(out)
     top1 = {}
-    try:
-        for threshold in THRESHOLDS:
-            reader.min_confidence = threshold
-            relations.use(reader)
-            reference.forget()
+    for threshold in THRESHOLDS:
+        reader.min_confidence = threshold
+        with reading_with(reader):
             top1[threshold] = evaluate("val-paraphrase", val_n, variant="maplegrasp+ensemble", data_dir=data_dir,
                                        progress=False)["top1"]
-    finally:
-        relations.use(None)
-        reference.forget()
     best = max(top1.values())
     threshold = max(t for t, v in top1.items() if v >= best - NEAR_BEST)
     figures |= {"val_paraphrase_top1_by_threshold": top1, "min_confidence": threshold, "command": command,

@@ -19,6 +19,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from maple_agent.errors import ToolInputError
+from maple_agent.language.reference import wording
+
 PAD, UNK = "<pad>", "<unk>"
 MAX_TOKENS = 24
 TEXT_ENCODERS = ("words", "all-minilm-l6-v2")
@@ -111,9 +114,6 @@ class PretrainedReader:
 
 
 def _worded(text: str) -> str:
-    from maple_agent.errors import ToolInputError
-    from maple_agent.language.reference import wording
-
     try:
         return wording(text)
     except ToolInputError:  # no referring expression: the skills refuse it; a batch still reads it as said
